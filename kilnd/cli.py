@@ -1,4 +1,5 @@
-"""The `kilnd` command: run, check-config, tail, sim-hardware, record, replay, estimate.
+"""The `kilnd` command: run, check-config, tail, sim-hardware, record, replay, estimate, plot,
+dashboard, opcua.
 
 A user's mistake (a bad config, a bus that cannot open) prints a clear message and exits 2;
 only a bug shows a traceback.
@@ -96,7 +97,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.no_bus:
         for key in sorted(publisher.latest):
             sample = publisher.latest[key]
-            if "value" in sample:
+            if "value" in sample and "quality" in sample:
                 print(f"{key:40s} {sample['value']!s:>14} {sample['unit']:6s} {sample['quality']}")
     return 0
 
@@ -114,7 +115,8 @@ def _sim_hardware(argv: list[str]) -> int:
     return bench.main(argv)
 
 
-_TOOLS = {"record": "kilnd.record", "replay": "kilnd.replay", "estimate": "kilnd.estimate"}
+_TOOLS = {"record": "kilnd.record", "replay": "kilnd.replay", "estimate": "kilnd.estimate",
+          "plot": "kilnd.plot", "dashboard": "kilnd.dashboard.server", "opcua": "kilnd.opcua.gateway"}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -140,6 +142,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="run the configured observers on a recording (kilnd replay --help)")
     sub.add_parser("estimate", add_help=False,
                    help="identify slice R and C from a recording (kilnd estimate --help)")
+    sub.add_parser("plot", add_help=False, help="PNG figures of a recording (kilnd plot --help)")
+    sub.add_parser("dashboard", add_help=False,
+                   help="live web dashboard of the bus (kilnd dashboard --help)")
+    sub.add_parser("opcua", add_help=False,
+                   help="OPC UA gateway of the bus for a DCS or historian (kilnd opcua --help)")
     return p
 
 

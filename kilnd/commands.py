@@ -6,9 +6,10 @@ A command arrives as a JSON object on ``{prefix}/cmd/{kind}`` (``kind`` is the k
 :class:`CommandQueue` (a full queue rejects, it never blocks nor overwrites) that the loop
 drains at a cycle boundary.
 
-Kinds so far: ``drive/speed`` -> :class:`SpeedCommand`. A new kind is one more model with a
-``kind`` class variable, added to :data:`COMMAND_MODELS` (and to the ``Command`` union), plus
-its bounds check in :func:`_check_bounds`.
+Kinds: ``drive/speed`` -> :class:`SpeedCommand`, ``drive/mode`` -> :class:`ModeCommand`,
+``alarm/ack`` -> :class:`AlarmAck`, ``tune`` -> :class:`TuneCommand`. A new kind is one more
+model with a ``kind`` class variable, added to :data:`COMMAND_MODELS` (and to the ``Command``
+union), plus its bounds check in :func:`_check_bounds`.
 """
 
 from __future__ import annotations
@@ -18,26 +19,35 @@ import math
 import threading
 from collections import deque
 from dataclasses import dataclass
-from typing import Annotated, ClassVar, Union
+from typing import Annotated, Callable, ClassVar, Literal, Mapping, Union
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-__all__ = ["CommandLimits", "SpeedCommand", "Command", "Rejection", "COMMAND_MODELS",
-           "parse_command", "RateLimiter", "CommandQueue", "MAX_PAYLOAD"]
+__all__ = ["CommandLimits", "SpeedCommand", "ModeCommand", "AlarmAck", "TuneCommand", "MODES", "Command", "Rejection", "COMMAND_MODELS",
+           "parse_command", "RateLimiter", "CommandQueue", "CommandLog", "MAX_PAYLOAD"]
 
 MAX_PAYLOAD = 1024  # bytes; a command is a small JSON object
 _ID = Annotated[str, Field(min_length=1, max_length=64)]
 
 
+MODES = ("auto", "manual", "creep", "stop")
+
+
 @dataclass(frozen=True, slots=True)
 class CommandLimits:
     """Bounds and rate limit of the command intake. The rate limit is a token bucket shared by
-    every command kind: ``burst`` commands at once, then ``rate_per_s`` on average."""
+    every command kind: ``burst`` commands at once, then ``rate_per_s`` on average.
+
+    ``alarm_names``: the alarms an ack may name (besides "all"). ``tunables``: name -> check of
+    a proposed value, returning why it is refused or None (built from the config by
+    :mod:`kilnd.tunables`)."""
 
     speed_max_rpm: float = 5.0  # kiln rpm; drive.speed_max_rpm
     rate_per_s: float = 2.0
     burst: int = 5
     queue_len: int = 16
+    alarm_names: frozenset[str] = frozenset()
+    tunables: Mapping[str, Callable[[float], str | None]] = ()  # type: ignore[assignment]
 
 
 class _CommandModel(BaseModel):
@@ -55,8 +65,36 @@ class SpeedCommand(_CommandModel):
     speed_rpm: Annotated[float, Field(allow_inf_nan=False)]
 
 
-Command = Union[SpeedCommand]  # more kinds (mode, alarm ack, tunables) join this union
-COMMAND_MODELS: dict[str, type[_CommandModel]] = {m.kind: m for m in (SpeedCommand,)}
+class ModeCommand(_CommandModel):
+    """``{prefix}/cmd/drive/mode``: ``{"id": "...", "mode": "manual"}``. auto: the configured
+    speed program (speed_ref_profile / speed_ref_rpm); manual: the operator's speed setpoint;
+    creep: drive.safe_state.creep_rpm; stop: ramp to zero and hold it there (an eccentric kiln
+    left without torque rolls back).
+    It also leaves the drive's safe state, once the cause is gone."""
+
+    kind: ClassVar[str] = "drive/mode"
+    mode: Literal["auto", "manual", "creep", "stop"]
+
+
+class AlarmAck(_CommandModel):
+    """``{prefix}/cmd/alarm/ack``: ``{"id": "...", "alarm": "bzt_high"}`` or ``"alarm": "all"``."""
+
+    kind: ClassVar[str] = "alarm/ack"
+    alarm: Annotated[str, Field(min_length=1, max_length=200)]
+
+
+class TuneCommand(_CommandModel):
+    """``{prefix}/cmd/tune``: ``{"id": "...", "name": "drive.speed_ramp_rpm_per_s", "value": 0.2}``;
+    the names are listed in :mod:`kilnd.tunables`."""
+
+    kind: ClassVar[str] = "tune"
+    name: Annotated[str, Field(min_length=1, max_length=100)]
+    value: Annotated[float, Field(allow_inf_nan=False)]
+
+
+Command = Union[SpeedCommand, ModeCommand, AlarmAck, TuneCommand]
+COMMAND_MODELS: dict[str, type[_CommandModel]] = {
+    m.kind: m for m in (SpeedCommand, ModeCommand, AlarmAck, TuneCommand)}
 
 
 @dataclass(frozen=True, slots=True)
@@ -93,6 +131,15 @@ def _check_bounds(cmd: _CommandModel, limits: CommandLimits) -> str | None:
     if isinstance(cmd, SpeedCommand):
         if not 0.0 <= cmd.speed_rpm <= limits.speed_max_rpm:
             return f"speed_rpm: {cmd.speed_rpm} out of bounds 0 .. {limits.speed_max_rpm} rpm"
+    elif isinstance(cmd, AlarmAck):
+        if cmd.alarm != "all" and cmd.alarm not in limits.alarm_names:
+            return f"alarm: no alarm named {cmd.alarm!r}"
+    elif isinstance(cmd, TuneCommand):
+        check = limits.tunables.get(cmd.name) if limits.tunables else None
+        if check is None:
+            known = ", ".join(sorted(limits.tunables)) if limits.tunables else "none"
+            return f"name: {cmd.name!r} is not tunable; tunable: {known}"
+        return check(cmd.value)
     return None
 
 
@@ -188,3 +235,30 @@ class CommandQueue:
 
     def __len__(self) -> int:
         return len(self._q)
+
+
+class CommandLog:
+    """What the tasks did with the commands they drained: applied, or refused and why (the mode
+    changed between intake and cycle). Written by the task threads, published as
+    ``status/commands`` by the drive task."""
+
+    __slots__ = ("count", "refused", "last", "_lock")
+
+    def __init__(self) -> None:
+        self.count = 0
+        self.refused = 0
+        self.last: dict | None = None
+        self._lock = threading.Lock()
+
+    def record(self, cmd: BaseModel, refused: str | None) -> None:
+        entry = {"kind": getattr(cmd, "kind", "?"), **cmd.model_dump(),
+                 "result": "applied" if refused is None else "refused", "reason": refused}
+        with self._lock:
+            self.last = entry
+            self.count += 1
+            self.refused += refused is not None
+
+    def status(self, wall: float) -> dict:
+        with self._lock:
+            return {"last": self.last, "applied": self.count - self.refused, "refused": self.refused,
+                    "ts": wall}

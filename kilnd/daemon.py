@@ -7,16 +7,18 @@ import threading
 import time
 
 from kilnd.backends import load_backend
-from kilnd.commands import CommandLimits, CommandQueue
+from kilnd.commands import AlarmAck, CommandLimits, CommandLog, CommandQueue, ModeCommand, SpeedCommand, TuneCommand
 from kilnd.config.root import KilndConfig
 from kilnd.loop.clock import Clock, MonotonicClock, VirtualClock
 from kilnd.loop.notify import Notifier
 from kilnd.loop.realtime import freeze_heap, set_gil_switch_interval
 from kilnd.loop.runner import TaskRunner
 from kilnd.loop.scheduler import ThreadedScheduler, VirtualScheduler
+from kilnd.tasks.alarm_sets import alarm_names
 from kilnd.tasks.drive import DriveTask, drive_points
 from kilnd.tasks.outputs import Publisher
 from kilnd.tasks.thermal import ThermalTask, thermal_points
+from kilnd.tunables import tunables
 
 log = logging.getLogger("kilnd")
 
@@ -35,12 +37,22 @@ class Daemon:
         self.publisher = publisher
         backend = load_backend(cfg)
         d_in, d_out = drive_points(cfg)
+        t_in = thermal_points(cfg)
         # Commands over the bus, only with a real zenoh session: a queryable on {prefix}/cmd/**
-        # feeds a bounded queue the drive task drains at a cycle boundary.
-        limits = CommandLimits(speed_max_rpm=cfg.drive.speed_max_rpm)
-        self.commands = CommandQueue(limits.queue_len) if session is not None else None
-        self.drive = DriveTask(cfg, backend.hardware("drive", d_in, d_out), publisher, commands=self.commands)
-        self.thermal = ThermalTask(cfg, backend.hardware("thermal", thermal_points(cfg), []), publisher)
+        # feeds a bounded queue per task, drained at that task's cycle boundary.
+        self.tunables = tunables(cfg)
+        limits = CommandLimits(speed_max_rpm=cfg.drive.speed_max_rpm, alarm_names=alarm_names(cfg, d_in, t_in),
+                               tunables={n: t.check for n, t in self.tunables.items()})
+        with_bus = session is not None
+        self.commands = CommandQueue(limits.queue_len) if with_bus else None
+        self.thermal_commands = CommandQueue(limits.queue_len) if with_bus else None
+        self.command_log = CommandLog() if with_bus else None
+        self.drive = DriveTask(cfg, backend.hardware("drive", d_in, d_out), publisher, commands=self.commands,
+                               command_log=self.command_log)
+        self.thermal = ThermalTask(cfg, backend.hardware("thermal", t_in, []), publisher,
+                                   commands=self.thermal_commands, command_log=self.command_log)
+        # The drive's safe state creeps while the kiln is hot.
+        self.drive.kiln_temperature = self.thermal.hottest_temperature
         self.backend = backend
         tasks = (self.drive, self.thermal)
         self._status = {t.name: publisher.declare(f"status/loop/{t.name}", "") for t in tasks}
@@ -52,16 +64,51 @@ class Daemon:
                        cpu=rate.cpu)
             for t, rate in ((self.drive, loop.drive), (self.thermal, loop.thermal))
         ]
+        drive_runner = self.runners[0]
+        self.drive.consecutive_overruns = lambda: 0 if drive_runner.grid is None else drive_runner.grid.consecutive
         self._scheduler: ThreadedScheduler | VirtualScheduler | None = None
         self._stop = threading.Event()
         self.intake = None
+        self._pending_mode: tuple[str, float] | None = None
         if session is not None:
             from kilnd.bus.commands import CommandIntake  # the only zenoh import, and only with a bus
 
-            self.intake = CommandIntake(session, cfg.zenoh.prefix, limits, time.monotonic, queue=self.commands)
+            self.intake = CommandIntake(session, cfg.zenoh.prefix, limits, time.monotonic, queue=self.commands,
+                                        route=self._route, gate=self._gate)
+
+    def _route(self, cmd: object) -> tuple:
+        """The queues of the tasks that apply ``cmd``."""
+        drive, thermal = self.commands, self.thermal_commands
+        if isinstance(cmd, AlarmAck):
+            if cmd.alarm == "all":
+                return (drive, thermal)
+            return (drive,) if cmd.alarm in self.drive.alarms.alarms else (thermal,)
+        if isinstance(cmd, TuneCommand):
+            return (drive,) if self.tunables[cmd.name].task == "drive" else (thermal,)
+        return (drive,)
+
+    def _gate(self, cmd: object) -> str | None:
+        """Refuse what the drive's mode refuses. A mode command accepted a moment ago but not
+        yet applied counts (a client sends mode manual, then a setpoint, back to back) for as
+        long as the drive task takes to apply it."""
+        modes = self.drive.modes
+        now = time.monotonic()
+        if isinstance(cmd, SpeedCommand):
+            pending = self._pending_mode
+            fresh = pending is not None and now - pending[1] < 10.0 * self.drive.period + 0.5
+            return modes.refuse_speed(pending[0] if fresh else None)
+        if isinstance(cmd, ModeCommand):
+            why = modes.refuse_mode(cmd.mode)
+            if why is None:
+                self._pending_mode = (cmd.mode, now)
+            return why
+        return None
 
     def _publish_stats(self, task: str, report: dict) -> None:
         """Loop statistics and device health, from the task's own thread at the stats interval."""
+        errors = getattr(self.publisher, "total_errors", None)  # puts the bus refused, all tasks
+        if isinstance(errors, int):
+            report["publish_errors"] = errors
         self.publisher.put_json(self._status[task], report)
         handle, hw = self._health[task]
         devices = hw.health()
@@ -69,6 +116,7 @@ class Daemon:
                                          "devices": devices, "ts": report["ts"]})
         if task == "drive":
             self.drive.publish_command_status(report["ts"])
+            self.drive.publish_drive_status(report["ts"])
 
     def run(self, duration: float | None = None) -> None:
         """Run until `duration` seconds have passed (of virtual time on a VirtualClock) or stop()."""

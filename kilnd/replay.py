@@ -59,6 +59,8 @@ from kilnd.io.points import Point
 from kilnd.loop.clock import VirtualClock
 from kilnd.loop.runner import TaskRunner
 from kilnd.loop.scheduler import VirtualScheduler
+from kilnd.plot import Pyrometers, draw_t1, pyrometer_slices
+from kilnd.plotting import PlotError, Sources, require_matplotlib, save, time_axis
 from kilnd.quality import Quality
 from kilnd.recording import (
     Recording,
@@ -322,6 +324,8 @@ def _replay_config(cfg: KilndConfig, thermal: TaskReplay | None, drive: TaskRepl
     """The config copy the tasks run with: loop rates from the recording, no sim truth."""
     data = cfg.model_dump()
     data["zenoh"]["publish_sim_truth"] = False
+    # A recording's values repeat where it was rounded or held; that is not a frozen sensor.
+    data["signals"].update(frozen_s=0.0, drive_frozen_s=0.0)
     if thermal is not None:
         data["loop"]["thermal"].update(rate_hz=thermal.rate_hz, publish_hz=None)
         try:
@@ -478,7 +482,7 @@ def replay(cfg: KilndConfig, recording: Recording, out_path: str | Path, plot_pa
     result = ReplayResult(out_path, None if plot_path is None else str(plot_path),
                           {p.name: p for p in plans}, signals, writer.rows, t_end - t_start, wall, notices)
     if plot_path is not None:
-        plot_replay(recording, read_recording(out_path), plot_path)
+        plot_replay(recording, read_recording(out_path), plot_path, pyrometers=pyrometer_slices(cfg))
     return result
 
 
@@ -487,61 +491,26 @@ def replay(cfg: KilndConfig, recording: Recording, out_path: str | Path, plot_pa
 # ---------------------------------------------------------------------------------------------
 def _require_matplotlib() -> None:
     try:
-        import matplotlib  # noqa: F401
-    except ImportError:
-        raise ReplayError("--plot needs matplotlib, an optional dependency: pip install matplotlib") from None
+        require_matplotlib("--plot")
+    except PlotError as exc:
+        raise ReplayError(str(exc)) from None
 
 
-def plot_replay(recording: Recording, result: Recording, path: str | Path, title: str | None = None) -> None:
-    """Per slice, measured T2 and T3, the observed T1 hat, the validation T1 and the simulation's
-    ground truth T1 where the recording has them, in degC against hours (cf. the thesis's
-    Figs 20-22). matplotlib is imported here only: it is an optional dependency."""
+def plot_replay(recording: Recording, result: Recording, path: str | Path, title: str | None = None,
+                pyrometers: Pyrometers | None = None) -> None:
+    """Per slice, measured T2 and T3, the observed T1 hat, the validation T1, the pyrometer aimed
+    at the slice and the simulation's ground truth T1 where the recording has them, in degC
+    (cf. the thesis's Figs 20-22; the figure of ``kilnd plot``'s t1.png, with the replay's T1
+    hat). matplotlib is imported by the drawing only: it is an optional dependency."""
     _require_matplotlib()
-    from matplotlib.figure import Figure
-
     slices = sorted({int(m[1]) for s in result.signals
                      if (m := re.fullmatch(r"thermal/slice/(\d+)/t1_hat", s))})
     if not slices:
         raise ReplayError("nothing to plot: the replay computed no T1 hat")
-    t0 = min(float(recording.t[0]), float(result.t[0]))
-    ncols = 1 if len(slices) <= 4 else 2
-    nrows = math.ceil(len(slices) / ncols)
-    fig = Figure(figsize=(6.5 * ncols, 1.9 * nrows + 1.0), layout="constrained")
-    axes = fig.subplots(nrows, ncols, sharex=True, squeeze=False).ravel()
-
-    def line(ax, rec: Recording, name: str, **kw) -> None:
-        if name in rec:
-            t, v, q = rec.samples(name)
-            ok = (q != BAD) & np.isfinite(v)
-            if ok.any():
-                ax.plot((t[ok] - t0) / 3600.0, v[ok], **kw)
-
-    for k, (ax, n) in enumerate(zip(axes, slices)):
-        # The observer first, so that the references it should follow stay visible on top.
-        line(ax, result, slice_key(n, "t1_hat"), color="tab:blue", lw=1.2, alpha=0.8,
-             label="T1 hat (observer)")
-        line(ax, recording, slice_key(n, "t1"), color="tab:red", lw=0.8, label="T1 validation TC")
-        line(ax, recording, "sim/" + slice_key(n, "t1"), color="black", lw=1.0, ls="--",
-             label="T1 ground truth (sim)")
-        line(ax, recording, slice_key(n, "t2"), color="tab:orange", lw=1.0, label="T2 measured")
-        line(ax, recording, slice_key(n, "t3"), color="tab:green", lw=1.0, label="T3 measured")
-        ax.set_title(f"slice {n}", fontsize=9, loc="left")
-        ax.set_ylabel("°C")
-        ax.grid(alpha=0.3)
-        if k + ncols >= len(slices):  # the lowest plot of its column
-            ax.set_xlabel("hours")
-            ax.xaxis.set_tick_params(labelbottom=True)
-    for ax in axes[len(slices):]:
-        ax.set_visible(False)
-    handles: dict = {}
-    for ax in axes[: len(slices)]:
-        for h, lab in zip(*ax.get_legend_handles_labels()):
-            handles.setdefault(lab, h)
-    if handles:
-        fig.legend(list(handles.values()), list(handles), loc="outside lower center",
-                   ncols=min(len(handles), 5), fontsize=8)
-    fig.suptitle(title or f"replay of {Path(recording.path).name}", fontsize=10)
-    fig.savefig(str(path), dpi=110)
+    # The replay's T1 hat, not a live one the recording may also hold: the result comes first.
+    src = Sources(result, recording)
+    fig = draw_t1(src, time_axis(src), slices, pyrometers or {}, measured=True)
+    save(fig, path, title or f"replay of {Path(recording.path).name}")
 
 
 # ---------------------------------------------------------------------------------------------

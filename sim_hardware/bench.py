@@ -9,6 +9,14 @@ line per device and then `ready`, and takes control lines on standard input:
 
     stop DEVICE | start DEVICE | fault DEVICE ok|silent|garbage|truncated|error
     latency DEVICE SECONDS | status | quit
+    sensor DEVICE CHANNEL MODE [VALUE] | sensor SIGNAL MODE [VALUE] | sensor list | sensor clear-all
+    watchdog DEVICE     (a T7's watchdog: on/off, timeout, mode, how often it ran out)
+
+`sensor` sets a fault on one simulated sensor (sim_hardware.sensor_faults), seen through every
+protocol: MODE is open, current MA (loops), value X, offset X (X in the input's units: degC, mA,
+V, counts), freeze or clear; e.g. `sensor t7 AIN50 open`, `sensor ni ai0 current 2.0`,
+`sensor thermal/slice/3/t2 freeze`, `sensor t7 AIN50 clear`. The config's [[sim.faults]] are
+scheduled at start, in seconds since the bench started.
 """
 
 from __future__ import annotations
@@ -25,6 +33,7 @@ import numpy as np
 from kilnd.config import ConfigError, KilndConfig, load_config
 from sim_hardware.emulators.faults import Faults
 from sim_hardware.kiln import SimDrive, SimThermal
+from sim_hardware.sensor_faults import SensorFaultError
 from sim_hardware.wiring import WallClockKiln
 
 DEFAULT_BENCH = Path(__file__).resolve().parents[1] / "config" / "bench.toml"
@@ -75,12 +84,14 @@ class Bench:
         self.cfg = cfg
         self.kiln = WallClockKiln(cfg, SimThermal(cfg, np.random.default_rng(seeds[0])),
                                   SimDrive(cfg, np.random.default_rng(seeds[1])), time.monotonic())
+        self.sensors = self.kiln.faults
         self.faults: dict[str, Faults] = {}
         self.emulators: dict[str, object] = {}
         for name, dev in cfg.devices.items():
             emu = self._emulator(name, dev)
             if emu is not None:
                 self.emulators[name] = emu
+        self.sensors.schedule_config(cfg.sim.faults)  # SensorFaultError is a ValueError
 
     def _emulator(self, name: str, dev):
         faults = self.faults.setdefault(name, Faults())
@@ -102,6 +113,8 @@ class Bench:
             which = "fuel" if b.fuel.device == name else "air" if b.air.device == name else None
             if which is None:
                 raise ValueError(f"devices.{name}: a serial MFC must carry burner.fuel or burner.air")
+            self.sensors.exclude(name, "the serial MFC emulator answers from the plant's flow itself; "
+                                       f"`fault {name} ...` gives device faults")
             Path(dev.serial_port).parent.mkdir(parents=True, exist_ok=True)
             # The pty's /dev/pts/N changes on every start; the daemon opens the stable link.
             return MfcSerialEmulator(self.kiln, which, unit_id=dev.unit_id, faults=faults,
@@ -121,6 +134,13 @@ class Bench:
         if not words:
             return ""
         cmd, args = words[0], words[1:]
+        if cmd == "sensor":
+            return self._sensor(args, line)
+        if cmd == "watchdog" and len(args) == 1:
+            wd = getattr(self.emulators.get(args[0]), "watchdog", None)
+            if wd is None:
+                return f"error: {args[0]} is not an emulated T7"
+            return f"ok {args[0]} watchdog {wd.describe()}"
         if cmd == "status":
             return " ".join(f"{n}={'up' if e.running else 'down'}/{self.faults[n].mode}"
                             f"/{self.faults[n].latency_s:g}s" for n, e in self.emulators.items())
@@ -144,6 +164,36 @@ class Bench:
                 self.faults[args[0]].latency_s = seconds
                 return f"ok {args[0]} latency {seconds:g}"
         return f"error: cannot parse '{line.strip()}' (see kilnd sim-hardware --help)"
+
+
+    def _sensor(self, args: list[str], line: str) -> str:
+        """sensor DEVICE CHANNEL MODE [VALUE] | sensor SIGNAL MODE [VALUE] | list | clear-all"""
+        if args == ["list"]:
+            return f"ok {self.sensors.describe()}"
+        if args == ["clear-all"]:
+            self.sensors.clear_all()
+            return "ok no sensor faults"
+        try:
+            if args and "/" in args[0]:
+                (device, channel), rest = self.sensors.resolve(args[0]), args[1:]
+            elif len(args) >= 3:
+                (device, channel), rest = (args[0], args[1]), args[2:]
+            else:
+                raise SensorFaultError("expected: sensor DEVICE CHANNEL MODE [VALUE], "
+                                       "sensor SIGNAL MODE [VALUE], sensor list or sensor clear-all")
+            if not 1 <= len(rest) <= 2:
+                raise SensorFaultError(f"cannot parse '{line.strip()}': MODE [VALUE] after the channel")
+            value = None
+            if len(rest) == 2:
+                try:
+                    value = float(rest[1])
+                except ValueError:
+                    raise SensorFaultError(f"'{rest[1]}' is not a number") from None
+            fault = self.sensors.set(device, channel, rest[0], value)
+        except SensorFaultError as exc:
+            return f"error: {exc}"
+        signal = self.sensors.channel(device, channel).signal
+        return f"ok sensor {device} {channel} ({signal}) {fault.describe() if fault else 'clear'}"
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -5,6 +5,12 @@ of the plant to the time of the read (lockstep with whatever clock drives the lo
 virtual), then samples the wiring's sources in device units (deg C, loop mA, volts, counts) and
 scales them to engineering units with the functions the real drivers use (kilnd.io.scaling).
 write() turns the command into output volts and hands them to the wiring's sink.
+
+Sensor faults for fault-injection tests: `backend.faults` (a sim_hardware.sensor_faults table,
+one per backend, reached from a test as `load_backend(cfg).faults` or `Daemon(...).backend.faults`)
+takes `set(device, channel, mode, value)`, `set_signal(signal, mode, value)` and
+`schedule(..., at_s=, until_s=)`; the config's [[sim.faults]] entries are scheduled on it at
+construction, so a `kilnd run` subprocess on the 'sim' backend can have them too.
 """
 
 from __future__ import annotations
@@ -13,12 +19,14 @@ import math
 
 import numpy as np
 
+from kilnd.backends import BackendError
 from kilnd.config.root import KilndConfig
 from kilnd.io import scaling
 from kilnd.io.hardware import TruthSignal
 from kilnd.io.image import IOImage
 from kilnd.io.points import Point
 from sim_hardware.kiln import SimDrive, SimThermal
+from sim_hardware.sensor_faults import SensorFaultError, SensorFaults
 from sim_hardware.wiring import Source, Wiring
 
 RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
@@ -43,6 +51,11 @@ class SimBackend:
         self.thermal = SimThermal(cfg, np.random.default_rng(seeds[0]))
         self.drive = SimDrive(cfg, np.random.default_rng(seeds[1]))
         self.wiring = Wiring(cfg, self.thermal, self.drive)
+        self.faults: SensorFaults = self.wiring.faults
+        try:
+            self.faults.schedule_config(cfg.sim.faults)
+        except SensorFaultError as exc:
+            raise BackendError(str(exc)) from None
 
     def hardware(self, task: str, inputs: list[Point], outputs: list[Point]):
         if task == "thermal":

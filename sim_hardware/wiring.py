@@ -10,7 +10,9 @@ the simulation puts that thermocouple's signal on. Sources give what the device'
 
 and sinks take what the device's output drives (kind "voltage": the drive command in volts).
 The in-process backend and the protocol emulators (Modbus TCP T7, DAQmx gRPC, serial MFC) read
-the same sources, so every backend sees one plant through one wiring.
+the same sources, so every backend sees one plant through one wiring. Every source reads through
+the wiring's per-channel fault table (`faults`, sim_hardware.sensor_faults), so a fault set on it
+shows in every backend on this plant.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from kilnd.io.points import Point
 from kilnd.tasks.drive import drive_points
 from kilnd.tasks.thermal import thermal_points
 from sim_hardware.kiln import SimDrive, SimThermal
+from sim_hardware.sensor_faults import SensorFaults
 
 _SLICE = re.compile(r"^thermal/slice/(\d+)/(t[1-4])$")
 _PYRO = re.compile(r"^pyrometer/(\d+)/temperature$")
@@ -53,12 +56,16 @@ class Wiring:
         self.drive = drive
         self.temps: dict[str, object] = {}
         self.snapshot_thermal()
+        self.faults = SensorFaults()
         d_in, d_out = drive_points(cfg)
         self.sources: dict[tuple[str, str], Source] = {}
-        for p in thermal_points(cfg):
-            self.sources[(p.device, p.channel)] = Source(p, *self._thermal_source(p), "thermal")
-        for p in d_in:
-            self.sources[(p.device, p.channel)] = Source(p, *self._drive_source(p), "drive")
+        clocks = {"thermal": lambda: thermal.t, "drive": lambda: drive.plant.time_s}
+        for part, points, make in (("thermal", thermal_points(cfg), self._thermal_source),
+                                   ("drive", d_in, self._drive_source)):
+            for p in points:
+                kind, read = make(p)
+                read = self.faults.wrap(p.device, p.channel, p.signal, kind, read, clocks[part])
+                self.sources[(p.device, p.channel)] = Source(p, kind, read, part)
         self.sinks = {(p.device, p.channel): Sink(p, "voltage", self._command_sink(p)) for p in d_out}
 
     def source(self, device: str, channel: str) -> Source | None:
@@ -124,6 +131,7 @@ class WallClockKiln:
 
     def __init__(self, cfg: KilndConfig, thermal: SimThermal, drive: SimDrive, now: float) -> None:
         self.wiring = Wiring(cfg, thermal, drive)
+        self.faults = self.wiring.faults  # per-channel sensor faults, seen by every emulator
         self.lock = threading.RLock()
         self._t_thermal = now
         self._t_drive = now

@@ -16,12 +16,16 @@ from kilnd.config import DEFAULT_CONFIG
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def daemon_config(tmp_path: Path, prefix: str, endpoint: str, connect: str | None = None) -> Path:
+def daemon_config(tmp_path: Path, prefix: str, endpoint: str, connect: str | None = None,
+                  zenoh_config: Path | None = None) -> Path:
     """The lab config with its own key prefix, listening on `endpoint` (and connecting out to
-    `connect`, e.g. a recorder that listens, so it hears the daemon from its first cycle)."""
+    `connect`, e.g. a recorder that listens, so it hears the daemon from its first cycle);
+    `zenoh_config` becomes `[zenoh] config_file` (a zenoh JSON5 file: TLS, access control)."""
     text = DEFAULT_CONFIG.read_text()
     text = text.replace('prefix = "kiln/lab"', f'prefix = "{prefix}"', 1)
     listen = f'listen = ["{endpoint}"]' + (f'\nconnect = ["{connect}"]' if connect else "")
+    if zenoh_config is not None:
+        listen += f"\nconfig_file = {json.dumps(str(zenoh_config))}"  # a JSON string is a TOML one
     text = text.replace('listen = ["tcp/127.0.0.1:7447"]', listen, 1)
     assert prefix in text and endpoint in text
     path = tmp_path / "kiln.toml"

@@ -9,17 +9,30 @@ import threading
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from kilnd.commands import (MAX_PAYLOAD, CommandLimits, CommandQueue, RateLimiter, Rejection,
-                            SpeedCommand, parse_command)
+from kilnd.commands import (MAX_PAYLOAD, MODES, AlarmAck, CommandLimits, CommandQueue, ModeCommand, RateLimiter,
+                            Rejection, SpeedCommand, TuneCommand, parse_command)
 
-LIMITS = CommandLimits(speed_max_rpm=5.0)
+
+def _ramp_check(v: float) -> str | None:
+    return None if 0.01 <= v <= 5.0 else f"value: {v} out of bounds"
+
+
+LIMITS = CommandLimits(speed_max_rpm=5.0, alarm_names=frozenset({"bzt_high", "sensor/thermal/slice/1/t2"}),
+                       tunables={"drive.speed_ramp_rpm_per_s": _ramp_check})
+ACCEPTED = (SpeedCommand, ModeCommand, AlarmAck, TuneCommand)
 
 json_values = st.recursive(
     st.none() | st.booleans() | st.integers() | st.floats(allow_nan=False, allow_infinity=False) | st.text(),
     lambda children: st.lists(children, max_size=4) | st.dictionaries(st.text(max_size=8), children, max_size=4),
     max_leaves=12,
 )
-keys = st.sampled_from(["drive/speed", "drive/mode", "", "drive", "drive/speed/x"]) | st.text(max_size=20)
+keys = st.sampled_from(["drive/speed", "drive/mode", "alarm/ack", "tune", "", "drive", "drive/speed/x"]) | st.text(max_size=20)
+command_like = st.fixed_dictionaries(
+    {"id": st.text(max_size=70)},
+    optional={"speed_rpm": st.floats() | st.integers() | st.text(max_size=5), "mode": st.sampled_from(MODES) | st.text(max_size=8),
+              "alarm": st.sampled_from(["all", "bzt_high", "nope"]) | st.text(max_size=10),
+              "name": st.sampled_from(["drive.speed_ramp_rpm_per_s", "thermal.x"]) | st.text(max_size=10),
+              "value": st.floats() | st.integers() | st.none(), "extra": st.integers()})
 
 
 def _payload(obj: object) -> bytes:
@@ -29,7 +42,7 @@ def _payload(obj: object) -> bytes:
 @given(st.text(max_size=30), st.binary(max_size=2 * MAX_PAYLOAD))
 def test_arbitrary_bytes_never_raise(key, payload):
     r = parse_command(key, payload, LIMITS)
-    assert isinstance(r, (Rejection, SpeedCommand))
+    assert isinstance(r, (Rejection,) + ACCEPTED)
     if isinstance(r, Rejection):
         assert r.reason
 
@@ -39,10 +52,34 @@ def test_arbitrary_json_never_raises_and_refusals_have_a_reason(key, obj):
     r = parse_command(key, _payload(obj), LIMITS)
     if isinstance(r, Rejection):
         assert isinstance(r.reason, str) and r.reason
-    else:  # only a well-formed speed command gets through
-        assert key == "drive/speed" and isinstance(r, SpeedCommand)
-        assert isinstance(obj, dict) and set(obj) == {"id", "speed_rpm"}
+    else:  # only a well-formed command of a known kind gets through
+        _assert_well_formed(key, obj, r)
+
+
+def _assert_well_formed(key, obj, r):
+    assert isinstance(obj, dict) and isinstance(obj.get("id"), str) and 1 <= len(obj["id"]) <= 64
+    if isinstance(r, SpeedCommand):
+        assert key == "drive/speed" and set(obj) == {"id", "speed_rpm"}
         assert 0.0 <= r.speed_rpm <= LIMITS.speed_max_rpm
+    elif isinstance(r, ModeCommand):
+        assert key == "drive/mode" and set(obj) == {"id", "mode"} and r.mode in MODES
+    elif isinstance(r, AlarmAck):
+        assert key == "alarm/ack" and set(obj) == {"id", "alarm"}
+        assert r.alarm == "all" or r.alarm in LIMITS.alarm_names
+    else:
+        assert isinstance(r, TuneCommand) and key == "tune" and set(obj) == {"id", "name", "value"}
+        assert r.name in LIMITS.tunables and 0.01 <= r.value <= 5.0
+
+
+@given(keys, command_like)
+def test_command_shaped_json_is_accepted_only_when_every_field_is_right(key, obj):
+    r = parse_command(key, _payload(obj), LIMITS)
+    if isinstance(r, Rejection):
+        assert r.reason
+        if 0 < len(obj["id"]) <= 64:
+            assert r.id == obj["id"] or key not in ("drive/speed", "drive/mode", "alarm/ack", "tune")
+    else:
+        _assert_well_formed(key, obj, r)
 
 
 @given(st.floats(min_value=0.0, max_value=5.0), st.text(min_size=1, max_size=64))

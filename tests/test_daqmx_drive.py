@@ -6,6 +6,8 @@ separate processes, watched through Zenoh).
 
 from __future__ import annotations
 
+import json
+
 import time
 from pathlib import Path
 
@@ -404,14 +406,30 @@ def test_daemon_closes_the_drive_loop_through_daqmx(tmp_path, key_prefix):
         assert latest[f"{key_prefix}/drive/command"]["quality"] == "good"
         assert wait_until(lambda: latest.get(f"{key_prefix}/status/devices/drive", {}).get("ok") is True, 5.0)
 
-        # Unplug the NI drive device: the speed goes bad; plugged back in, the loop closes again.
+        # Unplug the NI drive device: the speed goes bad and the drive enters its safe state
+        # (blind: it coasts). Plugged back in, the loop closes again and the hot kiln creeps
+        # until an operator puts it back in auto.
+        status = f"{key_prefix}/status/drive"
         sim.send("stop ni_drive")
         sim.expect("ok ni_drive stopped", 5)
         assert wait_until(lambda: latest[speed]["quality"] == "bad", 5.0)
+        assert wait_until(lambda: latest.get(status, {}).get("safe_state") == "encoder bad", 5.0)
         sim.send("start ni_drive")
         sim.expect("ok ni_drive", 5)
         assert wait_until(lambda: latest[speed]["quality"] == "good", 10.0)
-        assert wait_until(settled, 15.0), history.get(speed, [])[-5:]
+        assert wait_until(lambda: latest[status]["mode"] == "creep" and latest[ref]["value"] == pytest.approx(0.3), 15.0)
+        assert latest[status]["safe_state"] == "encoder bad"  # latched
+        reply = None
+        for _ in range(20):  # the daemon's queryable answers once it is reachable
+            replies = [r.ok for r in session.get(f"{key_prefix}/cmd/drive/mode", payload=b'{"id": "op", "mode": "auto"}',
+                                                 timeout=2.0) if r.ok is not None]
+            if replies:
+                reply = json.loads(replies[0].payload.to_bytes())
+                break
+        assert reply is not None and reply["accepted"] is True, reply
+        assert wait_until(lambda: latest[status]["safe_state"] is None and latest[status]["mode"] == "auto", 5.0)
+        assert wait_until(lambda: latest[ref]["value"] == pytest.approx(1.9), 15.0)
+        assert wait_until(settled, 20.0), history.get(speed, [])[-5:]
     finally:
         if sub is not None:
             sub.undeclare()

@@ -33,6 +33,9 @@ def thesis_kiln(fuel_profile):
     data["burner"]["wall_fraction"] = 0.1  # ~100 W into each slice, as in the thesis
     data["loop"]["thermal"] = {"rate_hz": 10.0}
     data["sim"].update(tc_noise_c=0.0, fuel_profile=fuel_profile, mfc_time_constant_s=0.5)
+    # Noise-free readings do not move, and these scaled slices run hotter than any thermocouple
+    # type reads: neither is a fault here.
+    data["signals"] = {"frozen_s": 0.0, "tc_type_range": False, "thermocouple": {"low": -50.0, "high": 1e6}}
     return parse_config(data)
 
 

@@ -94,12 +94,46 @@ FAMILIES: tuple[Family, ...] = (
     Family("DIO", "_EF_INDEX", 44100, _DIO, "UINT32", True),
 )
 
+# The T7's watchdog (T-series datasheet section 23; LJM's ljm_constants.json, firmware 1.0016+).
+# All are UINT32 except the DAC voltages. The *_DEFAULT registers are kept in flash: they
+# survive a power cycle, and every write costs a flash erase/write cycle. The watchdog must be
+# disabled (WATCHDOG_ENABLE_DEFAULT = 0) before any other of them is written, except
+# WATCHDOG_STRICT_CLEAR; the device refuses the write otherwise (error 2671, SWDT_ENABLED).
+# Normal mode: any communication (Modbus over USB, Ethernet or WiFi) clears the timer. Strict
+# mode: only writing WATCHDOG_STRICT_KEY_DEFAULT's value to WATCHDOG_STRICT_CLEAR does. When
+# the timer reaches WATCHDOG_TIMEOUT_S_DEFAULT the enabled actions run (reset the device, set
+# DIO, set DAC0/DAC1 to WATCHDOG_DACn_DEFAULT volts); without a reset the timer starts over and
+# the actions repeat at every further timeout. WATCHDOG_STARTUP_DELAY_S_DEFAULT is the first
+# timeout after boot. A DAC set by the watchdog stays there until written again.
+WATCHDOG_REGISTERS: tuple[Register, ...] = (
+    Register("WATCHDOG_ENABLE_DEFAULT", 61600, "UINT32", True),
+    Register("WATCHDOG_ADVANCED_DEFAULT", 61602, "UINT32", True),  # bit0/1: IO_CONFIG on timeout
+    Register("WATCHDOG_TIMEOUT_S_DEFAULT", 61604, "UINT32", True),
+    Register("WATCHDOG_STARTUP_DELAY_S_DEFAULT", 61606, "UINT32", True),
+    Register("WATCHDOG_STRICT_ENABLE_DEFAULT", 61610, "UINT32", True),
+    Register("WATCHDOG_STRICT_KEY_DEFAULT", 61612, "UINT32", True),
+    Register("WATCHDOG_STRICT_CLEAR", 61614, "UINT32", True),  # write-only on a T7
+    Register("WATCHDOG_RESET_ENABLE_DEFAULT", 61620, "UINT32", True),
+    Register("WATCHDOG_DIO_ENABLE_DEFAULT", 61630, "UINT32", True),
+    Register("WATCHDOG_DIO_STATE_DEFAULT", 61632, "UINT32", True),
+    Register("WATCHDOG_DIO_DIRECTION_DEFAULT", 61634, "UINT32", True),
+    Register("WATCHDOG_DIO_INHIBIT_DEFAULT", 61636, "UINT32", True),
+    Register("WATCHDOG_DAC0_ENABLE_DEFAULT", 61640, "UINT32", True),
+    Register("WATCHDOG_DAC0_DEFAULT", 61642, "FLOAT32", True),
+    Register("WATCHDOG_DAC1_ENABLE_DEFAULT", 61650, "UINT32", True),
+    Register("WATCHDOG_DAC1_DEFAULT", 61652, "FLOAT32", True),
+)
+WATCHDOG_ENABLE = "WATCHDOG_ENABLE_DEFAULT"
+WATCHDOG_CLEAR = "WATCHDOG_STRICT_CLEAR"
+SWDT_ENABLED = 2671  # the device's error for a watchdog setting written while it is enabled
+
 SINGLES: dict[str, Register] = {
     r.name: r
     for r in (
         Register("TEST_FLOAT32", 55124, "FLOAT32", False),
         Register("PRODUCT_ID", 60000, "FLOAT32", False),
         Register("SERIAL_NUMBER", 60028, "UINT32", False),
+        *WATCHDOG_REGISTERS,
     )
 }
 

@@ -17,9 +17,13 @@ channel's EF_CONFIG registers and a DIO's EF_INDEX may only change while its EF 
     3. AIN#_EF_CONFIG_A = 1 (deg C), AIN#_EF_CONFIG_B = 60052 (CJC: TEMPERATURE_DEVICE_K);
        DIO#_EF_ENABLE = 1 (both phases)
 each step one batch (one eWriteNames, or FC16 writes of contiguous registers),
-after checking TEST_FLOAT32 (word order) and PRODUCT_ID. A quadrature pair that is already
-counting (EF_INDEX 10 and enabled on both phases) is left alone: re-arming zeroes the count, so
-a reconnect after a network dropout keeps the count continuous; after a T7 reboot it restarts.
+after checking TEST_FLOAT32 (word order) and PRODUCT_ID. A driver that writes DACs then sets up
+the T7's own watchdog (drivers.labjack.watchdog: disabled, configured, enabled, each a batch, and
+only when the device's settings differ), so the DACs go to their zero command by themselves if
+the daemon stops talking; in strict mode write() also clears it every timeout/4. A quadrature
+pair that is already counting (EF_INDEX 10 and enabled on both phases) is left alone: re-arming
+zeroes the count, so a reconnect after a network dropout keeps the count continuous; after a T7
+reboot it restarts.
 
 A point the T7 cannot serve (a 4-20 mA loop without shunt_ohm, an AIN that is not a Mux80
 positive channel, an unknown kind, ...) is the user's wiring, not a device fault: the driver
@@ -39,12 +43,14 @@ from __future__ import annotations
 
 import math
 import struct
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
 
 from drivers.base import DeviceError
 from drivers.labjack import registers as regmap
+from drivers.labjack.watchdog import T7Watchdog
 from drivers.modbus import framing
 from drivers.modbus.client import ModbusClient
 from drivers.modbus.framing import ModbusError
@@ -330,6 +336,7 @@ class T7Driver:
         self.serial_number: int | None = None
         self.transport: Transport | None = None
         self._plan = self._compile()  # raises T7ConfigError
+        self.watchdog = self._watchdog()
         self._read_batch: object = None
         self._write_batch: object = None
         self._raw = [0.0] * len(self.inputs)
@@ -352,12 +359,22 @@ class T7Driver:
             for step in steps:
                 if step:
                     t.write(t.prepare_write(list(step)), list(step.values()))
+            if self.watchdog is not None:
+                self.watchdog.configure(t, time.monotonic())
             self._read_batch = t.prepare_read(plan.read_names) if plan.read_names else None
             self._write_batch = t.prepare_write(plan.out_names) if plan.out_names else None
         except BaseException:
             t.close()
             raise
         self.transport = t
+
+    def _watchdog(self) -> T7Watchdog | None:
+        """The watchdog of a driver that writes DACs: each goes to its output's zero_v."""
+        if not self.outputs:
+            return None  # an input-only driver (the thermal task's) leaves the watchdog alone
+        dacs = {regmap.channel_number(p.channel, "DAC"): float(p.params.get("zero_v", 0.0))
+                for p in self.outputs}
+        return T7Watchdog(self.name, self.settings.watchdog_s, self.settings.watchdog_strict, dacs)
 
     def _make_transport(self) -> Transport:
         s = self.settings
@@ -526,6 +543,8 @@ class T7Driver:
             raw[i] = convs[i](values[i])
         try:
             t.write(self._write_batch, raw)
+            if self.watchdog is not None:
+                self.watchdog.feed(t, time.monotonic())
         except DeviceError:
             self.close()
             raise

@@ -15,7 +15,7 @@ from __future__ import annotations
 import json
 import logging
 import threading
-from typing import Callable
+from typing import Callable, Sequence
 
 import zenoh
 
@@ -30,13 +30,21 @@ CMD_PREFIX = "cmd"
 
 
 class CommandIntake:
+    """``route(cmd)`` names the queues of the tasks that apply a command (default: ``queue``);
+    ``gate(cmd)`` says why the daemon's present state refuses it (a speed setpoint while the
+    drive creeps in its safe state), or None. Both run on zenoh's thread: they only read."""
+
     def __init__(self, session: zenoh.Session, prefix: str, limits: CommandLimits,
-                 clock_now: Callable[[], float], queue: CommandQueue | None = None) -> None:
+                 clock_now: Callable[[], float], queue: CommandQueue | None = None,
+                 route: Callable[[object], Sequence[CommandQueue]] | None = None,
+                 gate: Callable[[object], str | None] | None = None) -> None:
         self.prefix = check_key(prefix, "prefix")
         self.limits = limits
         self.now = clock_now
         self.queue = queue if queue is not None else CommandQueue(limits.queue_len)
         self.limiter = RateLimiter(limits.rate_per_s, limits.burst)
+        self.route = route if route is not None else (lambda cmd: (self.queue,))
+        self.gate = gate
         self._root = f"{self.prefix}/{CMD_PREFIX}/"
         self._lock = threading.Lock()  # zenoh may call back from several threads at once
         self.accepted = 0
@@ -54,12 +62,19 @@ class CommandIntake:
             payload = query.payload.to_bytes() if query.payload is not None else b""
             with self._lock:
                 result = parse_command(suffix, payload, self.limits, self.limiter, self.now())
+                refused = None
+                if not isinstance(result, Rejection) and self.gate is not None:
+                    refused = self.gate(result)
                 if isinstance(result, Rejection):
                     cid, accepted, reason = result.id, False, result.reason
-                elif self.queue.put(result):
-                    cid, accepted, reason = result.id, True, "queued; applied at the next drive cycle"
+                elif refused is not None:
+                    cid, accepted, reason = result.id, False, refused
                 else:
-                    cid, accepted, reason = result.id, False, "command queue full"
+                    queues = self.route(result)
+                    if all(len(q) < q.maxlen for q in queues) and all(q.put(result) for q in queues):
+                        cid, accepted, reason = result.id, True, "queued; applied at the next cycle"
+                    else:
+                        cid, accepted, reason = result.id, False, "command queue full"
                 if accepted:
                     self.accepted += 1
                 else:

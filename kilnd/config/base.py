@@ -97,6 +97,17 @@ class Device(Strict):
     # backoff_max_s while it keeps failing.
     backoff_s: Annotated[float, Field(gt=0)] = 0.5
     backoff_max_s: Annotated[float, Field(gt=0)] = 30.0
+    # labjack-t7: the T7's own watchdog, set up at open by the driver that writes the T7's DACs
+    # (the drive task's). When no qualifying communication arrives for this many whole seconds
+    # (the register is UINT32 seconds), the T7 itself sets every DAC that carries a kilnd output
+    # to that output's zero_v, the zero command (zero armature current: the kiln coasts), and
+    # holds it there until written again. 0 (or None from Python) turns it off, and the driver
+    # then disables a watchdog it finds on. The settings live in the T7's flash: the driver
+    # rewrites them only when they differ. watchdog_strict: only the driver's key write (every
+    # timeout/4) clears the timer, not any communication, so another connection (the thermal
+    # task's reads) cannot keep the outputs alive while the drive task is stuck.
+    watchdog_timeout_s: Annotated[int, Field(ge=0, le=3600)] | None = 2
+    watchdog_strict: bool = True
 
     @model_validator(mode="after")
     def _transport_fits(self) -> "Device":
@@ -109,4 +120,15 @@ class Device(Strict):
             raise ValueError("transport 'modbus-tcp' needs 'host'")
         if self.transport == "serial" and not self.serial_port:
             raise ValueError("transport 'serial' needs 'serial_port'")
+        # Written, and not the default: a dumped-and-reparsed config (replay) carries defaults.
+        wd = {f for f in ("watchdog_timeout_s", "watchdog_strict")
+              if f in self.model_fields_set and getattr(self, f) != type(self).model_fields[f].default}
+        if self.model != "labjack-t7" and wd:
+            raise ValueError(f"{', '.join(sorted(wd))}: a LabJack T7 setting; "
+                             f"a {self.model} has no such watchdog")
         return self
+
+    @property
+    def watchdog_s(self) -> int:
+        """The T7 watchdog timeout in seconds, 0 when off."""
+        return self.watchdog_timeout_s or 0

@@ -7,6 +7,7 @@ from typing import Annotated, Literal
 from pydantic import Field, model_validator
 
 from kilnd.config.base import AnalogInput, AnalogOutput, EncoderInput, PositiveFloat, Strict
+from kilnd.config.safety import SafeState
 from kilnd.config.thermal import RiseGains
 
 
@@ -56,6 +57,7 @@ class Drive(Strict):
     # steady-state Kalman filter (torque_kalman), which also publishes the torque's std.
     torque_method: Literal["rise", "kalman"] = "rise"
     torque_kalman: TorqueKalman = TorqueKalman()
+    safe_state: SafeState = SafeState()
 
     @property
     def j_eq(self) -> float:

@@ -8,6 +8,7 @@ from kilnd.config.base import Device, Strict
 from kilnd.config.drive import Drive
 from kilnd.config.loop import Loop
 from kilnd.config.process import Burner, Pyrometer
+from kilnd.config.safety import Alarms, InputChecks
 from kilnd.config.sim import Sim
 from kilnd.config.thermal import Geometry, Material, Thermal
 
@@ -35,6 +36,8 @@ class KilndConfig(Strict):
     pyrometers: list[Pyrometer] = []
     burner: Burner
     drive: Drive
+    signals: InputChecks = InputChecks()
+    alarms: Alarms = Alarms()
     sim: Sim | None = None
     recording: Recording = Recording()
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from kilnd.config.base import Finite, PositiveFloat, Strict
 
@@ -29,6 +29,35 @@ class SimBurden(Strict):
     breakaway_ratio: Annotated[float, Field(ge=1)] = 1.0  # Coulomb torque at standstill / running
 
 
+class SimSensorFault(Strict):
+    """A fault of one simulated sensor (sim_hardware.sensor_faults: open, current, value, offset,
+    freeze, clear) from at_s to until_s (or for good) in seconds of plant time: since the daemon's
+    first cycle on the 'sim' backend, since the start of `kilnd sim-hardware`. The channel is
+    `signal` (thermal/slice/3/t2) or `device` and `channel` (t7, AIN50). `value` is in the
+    input's units: degC (thermocouple), mA (loop), V (analog input), counts (encoder)."""
+
+    signal: str | None = None
+    device: str | None = None
+    channel: str | None = None
+    mode: Literal["open", "current", "value", "offset", "freeze", "clear"]
+    value: float | None = None
+    at_s: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 0.0
+    until_s: Annotated[float, Field(gt=0, allow_inf_nan=False)] | None = None
+
+    @model_validator(mode="after")
+    def _consistent(self) -> "SimSensorFault":
+        if self.signal is not None and (self.device is not None or self.channel is not None):
+            raise ValueError("name the channel by signal or by device and channel, not both")
+        if self.signal is None and (self.device is None or self.channel is None):
+            raise ValueError("needs signal, or device and channel")
+        if (self.value is None) == (self.mode in ("current", "value", "offset")):
+            what = "needs a value" if self.value is None else "takes no value"
+            raise ValueError(f"mode '{self.mode}' {what}")
+        if self.until_s is not None and not self.until_s > self.at_s:
+            raise ValueError(f"until_s ({self.until_s}) must be after at_s ({self.at_s})")
+        return self
+
+
 class Sim(Strict):
     seed: int = 1
     start: Literal["ambient", "steady"] = "steady"  # 'steady': start hot at the t=0 heat input
@@ -44,3 +73,4 @@ class Sim(Strict):
     dropout_ma: Finite = 3.9
     burden: SimBurden
     drive_amplifier_v_max: PositiveFloat = 90.0
+    faults: list[SimSensorFault] = []  # [[sim.faults]]: sensor faults for fault-injection runs

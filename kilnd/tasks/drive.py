@@ -17,14 +17,18 @@ from kilnd.algorithms.kalman import DriveKalman
 from kilnd.algorithms.pi import PI, CascadeSpeedController, current_pi_gains, speed_pi_gains
 from kilnd.algorithms.speed_estimator import EncoderSpeedEstimator
 from kilnd.algorithms.torque_observer import LoadTorqueObserver
-from kilnd.commands import CommandQueue, SpeedCommand
+from kilnd.alarms import AlarmBoard
+from kilnd.commands import AlarmAck, CommandLog, CommandQueue, ModeCommand, SpeedCommand, TuneCommand
 from kilnd.config.root import KilndConfig
 from kilnd.io import scaling
 from kilnd.io.hardware import Hardware
 from kilnd.io.image import IOImage
 from kilnd.io.points import Point
+from kilnd.io.validity import InputValidator
 from kilnd.profile import Profile
 from kilnd.quality import LABELS, Quality
+from kilnd.tasks.alarm_sets import AlarmOutput, drive_alarms
+from kilnd.tasks.drive_modes import AUTO, CREEP, MANUAL, STOP, DriveModes, kiln_is_hot
 from kilnd.tasks.outputs import Publisher
 
 GOOD, UNCERTAIN, BAD = int(Quality.GOOD), int(Quality.UNCERTAIN), int(Quality.BAD)
@@ -34,6 +38,7 @@ ENCODER = "drive/encoder_count"
 CURRENT = "drive/armature_current"
 COMMAND = "drive/command"
 COMMAND_STATUS = "status/commands"
+DRIVE_STATUS = "status/drive"
 
 # (suffix, unit) of everything this task publishes, in the order DriveTask.publish() puts them.
 SIGNALS = [
@@ -65,7 +70,7 @@ class DriveTask:
     name = "drive"
 
     def __init__(self, cfg: KilndConfig, hardware: Hardware, publisher: Publisher,
-                 commands: CommandQueue | None = None) -> None:
+                 commands: CommandQueue | None = None, command_log: CommandLog | None = None) -> None:
         d = cfg.drive
         rate = cfg.loop.drive
         self.period = 1.0 / rate.rate_hz
@@ -75,6 +80,7 @@ class DriveTask:
         self.pub = publisher
         inputs, outputs = drive_points(cfg)
         self.image = IOImage(inputs, outputs)
+        self.validator = InputValidator(self.image, cfg.signals, self.period, frozen_s=cfg.signals.drive_frozen_s)
         self._i_count = self.image.index(ENCODER)
         self._i_current = self.image.index(CURRENT)
         self._o_command = self.image.out_index(COMMAND)
@@ -84,6 +90,25 @@ class DriveTask:
         self.ramp = d.speed_ramp_rpm_per_s / RPM_PER_RAD_S * d.gear_ratio  # motor rad/s^2
         self.speed_target = d.speed_ref_rpm / RPM_PER_RAD_S * d.gear_ratio  # motor rad/s
         self.speed_ref = 0.0
+        self.program_rpm = d.speed_ref_rpm  # auto mode without a profile
+        self.setpoint_rpm = d.speed_ref_rpm  # manual mode: the operator's
+        self.modes = DriveModes(d.safe_state)
+        self.hot_above_c = d.safe_state.hot_above_c
+        self.on_shutdown = d.safe_state.on_shutdown
+        self.rated_torque = d.rated_torque_nm
+        self.i_max = d.current_limit_a
+        self.b_visc = d.motor.b
+        self.j_eq = d.j_eq
+        # Wired by the daemon: the kiln's hottest temperature (the thermal task's), and the
+        # drive task's consecutive overruns. Unknown temperature counts as hot.
+        self.kiln_temperature = lambda: math.nan
+        self.consecutive_overruns = lambda: 0
+        self.i_creep = 0.0  # open-loop creep current, from the last load estimate
+        self.coasting = False  # blind safe state: no current
+        self.alarms = AlarmBoard(drive_alarms(cfg, inputs), cfg.alarms.republish_s)
+        self._overload = self.alarms.alarms.get("drive_overload")
+        self._sensor_alarms = [(self.alarms.alarms.get(f"sensor/{p.signal}"), i) for i, p in enumerate(inputs)]
+        self._sensor_alarms = [(a, i) for a, i in self._sensor_alarms if a is not None]
         self.speed_profile = Profile(d.speed_ref_profile) if d.speed_ref_profile else None
         self._t0: float | None = None
         i_max = d.current_limit_a
@@ -127,8 +152,7 @@ class DriveTask:
         self._truth: list[tuple[int, object]] = []
         # Operator commands (kilnd.bus.commands), drained at the start of compute.
         self.commands = commands
-        self.last_command: dict | None = None  # the last applied command, for status/commands
-        self.commands_applied = 0
+        self.command_log = command_log  # what was applied or refused, for status/commands
         self._cmd_handle: int | None = None
         self._cmd_published = 0
 
@@ -139,11 +163,15 @@ class DriveTask:
         self._truth = [(self.pub.declare("sim/" + ts.signal, ts.unit), ts.read) for ts in truth]
         if self.commands is not None:
             self._cmd_handle = self.pub.declare(COMMAND_STATUS, "")
+        self._drive_status = self.pub.declare(DRIVE_STATUS, "")
+        self._alarm_out = AlarmOutput(self.alarms, self.pub)
         self.hw.open()
 
     def stop(self) -> None:
         if self.daemon_current_loop:
             self.safe_command = self.ctrl.ke * self.omega
+        elif self.on_shutdown == "creep" and kiln_is_hot(self.kiln_temperature(), self.hot_above_c):
+            self.safe_command = self._creep_current()
         self.image.out[self._o_command] = self.command = self.safe_command
         try:
             self.hw.write(self._t_last, 0.0, self.image)
@@ -153,6 +181,7 @@ class DriveTask:
     # -- cycle ----------------------------------------------------------------------------
     def read(self, t: float, dt: float) -> None:
         self.hw.read(t, dt, self.image)
+        self.validator.apply(t)
 
     def compute(self, t: float, dt: float) -> None:
         if self.commands is not None and len(self.commands):
@@ -166,16 +195,22 @@ class DriveTask:
             self.i_meas = img.value[self._i_current]
         if self._t0 is None:
             self._t0 = t
-        if self.speed_profile is not None:
-            self.set_speed_rpm(self.speed_profile.value(t - self._t0))
+        modes = self.modes
+        hot = kiln_is_hot(self.kiln_temperature(), self.hot_above_c)
+        modes.observe(t, q_enc == BAD, q_cur == BAD, self.consecutive_overruns(), hot)
+        self._update_target(t)
         self.q_speed = q_enc
         self.q_torque = q_enc if q_enc > q_cur else q_cur
+        self._update_alarms(t)
         if q_enc == BAD:
-            # Hold the last command (the issue 'keeps the kiln safe' adds the safe state). When the
-            # encoder comes back its count may have restarted (a rebooted T7): lock onto it anew.
+            # Without speed feedback: hold the last command until the safe state takes over
+            # (after safe_state.stale_s), then coast. When the encoder
+            # comes back its count may have restarted (a rebooted T7): lock onto it anew.
             self._lock_until = None
-            self._started = False
+            if modes.safe_reason is not None and self._started:
+                self._blind(dt, q_cur)
             return
+        self.coasting = False
         if not self._locked(t, int(count), dt):
             return
         self.omega = self.speed_est.step(int(count), dt)
@@ -194,6 +229,50 @@ class DriveTask:
             self.command = self.ctrl.ke * self.omega
         self.torque_hat = self.torque_obs.step(self.omega, self.kt * self.i_meas, dt)
 
+    def _update_target(self, t: float) -> None:
+        mode = self.modes.mode
+        if mode == AUTO:
+            rpm = self.speed_profile.value(t - self._t0) if self.speed_profile is not None else self.program_rpm
+        elif mode == MANUAL:
+            rpm = self.setpoint_rpm
+        elif mode == CREEP:
+            rpm = self.modes.creep_rpm
+        else:
+            rpm = 0.0
+        self.speed_target = rpm / RPM_PER_RAD_S * self.gear
+
+    def _coast_command(self) -> float:
+        return self.ctrl.ke * self.omega if self.daemon_current_loop else 0.0
+
+    def _blind(self, dt: float, q_cur: int) -> None:
+        """Safe state without an encoder: no current, the kiln coasts to rest (DriveModes says
+        why creep is not possible blind). The speed value published meanwhile is the drive-train
+        model's, J dw/dt = k_t i - T_load - b w (thesis eq 48), for information only: BAD, it is
+        no measurement."""
+        self.coasting = True
+        self.command = self._coast_command()
+        i = self.i_meas if q_cur != BAD else 0.0
+        w = self.omega
+        w_next = w + dt * (self.kt * i - self.torque_hat - self.b_visc * w) / self.j_eq
+        self.omega = 0.0 if w_next * w <= 0.0 else w_next  # friction stops it, it does not reverse it
+        self.speed_ref = 0.0
+
+    def _creep_current(self) -> float:
+        """Open-loop creep: the current that holds the last load estimate (plus viscous friction)
+        at creep speed, within the current limit. Without an encoder it is the best guess there is."""
+        w = self.modes.creep_rpm / RPM_PER_RAD_S * self.gear
+        i = (self.torque_hat + self.b_visc * w) / self.kt
+        if not math.isfinite(i):
+            return 0.0
+        return max(-self.i_max, min(self.i_max, i))
+
+    def _update_alarms(self, t: float) -> None:
+        if self._overload is not None and self.q_torque != BAD and self._started:
+            self._overload.update_value(abs(self.torque_hat) / self.rated_torque, t)
+        q = self.image.quality
+        for alarm, i in self._sensor_alarms:
+            alarm.update_condition(q[i] == BAD, t)
+
     def _locked(self, t: float, count: int, dt: float) -> bool:
         """Bumpless start: the kiln may already be turning (a restart). For the first `lock_s`
         the command holds the measured current (zero current with the daemon's current loop)
@@ -202,6 +281,7 @@ class DriveTask:
         instead of from zero."""
         est = self.speed_est
         if self._lock_until is None:
+            self._started = False
             est.reset(count)
             self._lock_from = (t, est.position_counts)
             self._lock_until = t + self.lock_s
@@ -252,27 +332,70 @@ class DriveTask:
             put(h[7], self.torque_hat * self.gear, q_torque, wall)
         for handle, read in self._truth:
             put(handle, read(), "good", wall)
-        if self._cmd_published != self.commands_applied:
+        self._alarm_out.publish(t, wall)
+        if self.modes.changed:
+            self.publish_drive_status(wall)
+        if self.command_log is not None and self._cmd_published != self.command_log.count:
             self.publish_command_status(wall)
 
     # -- operator interface ----------------------------------------------------------------
     def _apply(self, cmd: object) -> None:
-        """Apply one validated command at this cycle boundary. A speed command replaces the
-        configured speed_ref_profile for the rest of the run (the operator has taken over)."""
+        """Apply one validated command at this cycle boundary and log the outcome (the intake
+        has checked it against the mode too; the mode may have changed since)."""
+        modes = self.modes
+        why = None
         if isinstance(cmd, SpeedCommand):
-            self.speed_profile = None
-            self.set_speed_rpm(cmd.speed_rpm)
-            self.last_command = {"id": cmd.id, "kind": cmd.kind, "speed_rpm": cmd.speed_rpm}
-            self.commands_applied += 1
+            why = modes.refuse_speed()
+            if why is None:
+                # The operator takes over from the configured program.
+                self.setpoint_rpm = cmd.speed_rpm
+                if modes.mode == AUTO:
+                    modes.set_mode(MANUAL)
+        elif isinstance(cmd, ModeCommand):
+            if cmd.mode == MANUAL and modes.mode != MANUAL:
+                # Bumpless: manual starts from the reference the drive is following now.
+                self.setpoint_rpm = max(0.0, self.speed_ref * RPM_PER_RAD_S / self.gear)
+            why = modes.set_mode(cmd.mode)
+        elif isinstance(cmd, AlarmAck):
+            self.alarms.ack(cmd.alarm)  # the intake sends "all" to the thermal task too
+        elif isinstance(cmd, TuneCommand):
+            why = self._tune(cmd.name, cmd.value)
+        else:
+            return
+        if self.command_log is not None:
+            self.command_log.record(cmd, why)
 
-    def command_status(self, wall: float) -> dict:
-        return {"last": self.last_command, "applied": self.commands_applied, "ts": wall}
+    def _tune(self, name: str, value: float) -> str | None:
+        if name == "drive.speed_ramp_rpm_per_s":
+            self.ramp = value / RPM_PER_RAD_S * self.gear
+        elif name == "drive.safe_state.creep_rpm":
+            self.modes.creep_rpm = value
+        elif name == "alarms.drive_overload.limit" and self._overload is not None:
+            self._overload.limit = value
+        elif name == "drive.torque_observer.k1" and hasattr(self.torque_obs, "a"):
+            self.torque_obs.a = value + 1.0
+        elif name == "drive.torque_observer.k2" and hasattr(self.torque_obs, "k2"):
+            self.torque_obs.k2 = value
+        else:
+            return f"{name} is not a drive tunable"
+        return None
+
+    def owns_tunable(self, name: str) -> bool:
+        return name.startswith("drive.") or name == "alarms.drive_overload.limit"
+
+    def drive_status(self, wall: float) -> dict:
+        m = self.modes
+        return {"mode": m.mode, "safe_state": m.safe_reason, "operator_stop": m.operator_stop,
+                "coasting": self.coasting, "speed_target_rpm": self.speed_target * RPM_PER_RAD_S / self.gear,
+                "setpoint_rpm": self.setpoint_rpm, "ts": wall}
+
+    def publish_drive_status(self, wall: float) -> None:
+        """status/drive: on change and at the stats interval."""
+        self.modes.changed = False
+        self.pub.put_json(self._drive_status, self.drive_status(wall))
 
     def publish_command_status(self, wall: float) -> None:
         """status/commands: from the drive thread, on change (publish) and at the stats interval."""
-        if self._cmd_handle is not None:
-            self._cmd_published = self.commands_applied
-            self.pub.put_json(self._cmd_handle, self.command_status(wall))
-
-    def set_speed_rpm(self, rpm: float) -> None:
-        self.speed_target = rpm / RPM_PER_RAD_S * self.gear
+        if self._cmd_handle is not None and self.command_log is not None:
+            self._cmd_published = self.command_log.count
+            self.pub.put_json(self._cmd_handle, self.command_log.status(wall))

@@ -12,13 +12,19 @@ the observers converge.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
+from kilnd.alarms import AlarmBoard
+from kilnd.commands import AlarmAck, CommandLog, CommandQueue, TuneCommand
 from kilnd.config.root import KilndConfig
 from kilnd.io.hardware import Hardware
 from kilnd.io.image import IOImage
 from kilnd.io.points import Point
+from kilnd.io.validity import InputValidator
 from kilnd.quality import LABELS, Quality
+from kilnd.tasks.alarm_sets import AlarmOutput, thermal_alarms
 from kilnd.tasks.estimation import PARAMS, OnlineEstimation
 from kilnd.tasks.outputs import Publisher
 from kilnd.tasks.slice_observers import slice_observers
@@ -55,7 +61,8 @@ def thermal_points(cfg: KilndConfig) -> list[Point]:
 class ThermalTask:
     name = "thermal"
 
-    def __init__(self, cfg: KilndConfig, hardware: Hardware, publisher: Publisher) -> None:
+    def __init__(self, cfg: KilndConfig, hardware: Hardware, publisher: Publisher,
+                 commands: CommandQueue | None = None, command_log: CommandLog | None = None) -> None:
         self.period = 1.0 / cfg.loop.thermal.rate_hz
         self.publish_every = cfg.loop.thermal.publish_every
         self.hw = hardware
@@ -66,7 +73,23 @@ class ThermalTask:
         self.settle_s = cfg.thermal.settle_s
         self.heating_value = cfg.burner.heating_value_w_per_unit
         self.image = IOImage(thermal_points(cfg), [])
+        self.validator = InputValidator(self.image, cfg.signals, self.period, digital_devices=frozenset(
+            name for name, dev in cfg.devices.items() if dev.model == "mfc-serial"))
         idx = self.image.index
+        # Alarms, and the kiln's hottest temperature for the drive's safe state (read from the
+        # drive thread: a float attribute, replaced whole).
+        self.alarms = AlarmBoard(thermal_alarms(cfg, self.image.inputs), cfg.alarms.republish_s)
+        self._bzt = self.alarms.alarms.get("bzt_high")
+        self._shell = self.alarms.alarms.get("shell_high")
+        self._sensor_alarms = [(self.alarms.alarms[f"sensor/{p.signal}"], i)
+                               for i, p in enumerate(self.image.inputs) if f"sensor/{p.signal}" in self.alarms.alarms]
+        self._shell_idx = np.array([idx(slice_key(i + 1, "t4")) for i, sl in enumerate(cfg.thermal.slices)
+                                    if sl.t4 is not None], dtype=int)
+        self._tc_idx = np.array([i for i, p in enumerate(self.image.inputs) if p.kind == "thermocouple"
+                                 and not p.signal.endswith("/t1")], dtype=int)
+        self.hottest_c = math.nan
+        self.commands = commands
+        self.command_log = command_log
         self.obs = slice_observers(self.rc, cfg.thermal, self.period)
         self.nodes = self.obs.inputs  # T2, T3 (and T4 for the Kalman filter); T1 is validation only
         self._node_idx = {node: np.array([idx(slice_key(i, node)) for i in range(1, n + 1)])
@@ -101,17 +124,27 @@ class ThermalTask:
             for i in self.estimation.idx]
         truth = self.hw.truth if self.publish_truth else []
         self._truth = [(self.pub.declare("sim/" + ts.signal, ts.unit), ts.read) for ts in truth]
+        self._alarm_out = AlarmOutput(self.alarms, self.pub)
         self.hw.open()
+
+    def hottest_temperature(self) -> float:
+        """The hottest good reading or estimate of the kiln (degC); NaN when none is good."""
+        return self.hottest_c
 
     def stop(self) -> None:
         self.hw.close()
 
     def read(self, t: float, dt: float) -> None:
         self.hw.read(t, dt, self.image)
+        self.validator.apply(t)
 
     def compute(self, t: float, dt: float) -> None:
+        if self.commands is not None and len(self.commands):
+            for cmd in self.commands.drain(8):
+                self._apply(cmd)
         value = np.asarray(self.image.value)
         quality = np.asarray(self.image.quality, dtype=np.int8)
+        self._measured_alarms(t, value, quality)
         q_in = np.full(self.n, GOOD, dtype=np.int8)
         fresh = np.ones(self.n, dtype=bool)
         for node in self.nodes:
@@ -135,6 +168,7 @@ class ThermalTask:
             self._running |= new
         if not self._running.any():
             self.q_virtual[:] = BAD
+            self._hottest(value, quality)
             return
         t1_hat, q_hat = self.obs.step(x, dt, fresh & self._running)
         self.t1_hat = np.where(self._running, t1_hat, np.nan)
@@ -142,8 +176,61 @@ class ThermalTask:
         settling = (t - self._started_at) < self.settle_s
         q_v = np.maximum(q_in, np.where(settling, UNCERTAIN, GOOD)).astype(np.int8)
         self.q_virtual = np.where(self._running, q_v, BAD).astype(np.int8)
+        self._hottest(value, quality)
+        if self._bzt is not None:
+            usable = self.q_virtual != BAD
+            if usable.any():
+                self._bzt.update_value(float(np.max(self.t1_hat[usable])), t)
         if self.estimation is not None:
             self._estimate(t, dt, value, quality)
+
+    def _measured_alarms(self, t: float, value: np.ndarray, quality: np.ndarray) -> None:
+        for alarm, i in self._sensor_alarms:
+            alarm.update_condition(bool(quality[i] == BAD), t)
+        if self._shell is not None and self._shell_idx.size:
+            good = quality[self._shell_idx] != BAD
+            if good.any():
+                self._shell.update_value(float(np.max(value[self._shell_idx][good])), t)
+
+    def _hottest(self, value: np.ndarray, quality: np.ndarray) -> None:
+        tc = self._tc_idx
+        cands = [value[tc][quality[tc] != BAD]]
+        if self._running.any():
+            cands.append(self.t1_hat[self.q_virtual != BAD])
+        both = np.concatenate(cands)
+        both = both[np.isfinite(both)]
+        self.hottest_c = float(both.max()) if both.size else math.nan
+
+    def _apply(self, cmd: object) -> None:
+        why = None
+        if isinstance(cmd, AlarmAck):
+            self.alarms.ack(cmd.alarm)
+            if cmd.alarm == "all":
+                return  # the drive task logs an ack of all
+        elif isinstance(cmd, TuneCommand):
+            why = self._tune(cmd.name, cmd.value)
+        else:
+            return
+        if self.command_log is not None:
+            self.command_log.record(cmd, why)
+
+    def _tune(self, name: str, value: float) -> str | None:
+        if name == "thermal.max_hold_s":
+            self.max_hold_s = value
+        elif name == "alarms.bzt_high.limit" and self._bzt is not None:
+            self._bzt.limit = value
+        elif name == "alarms.shell_high.limit" and self._shell is not None:
+            self._shell.limit = value
+        elif name.startswith("thermal.") and name.endswith((".k1", ".k2")) and hasattr(self.obs, "t1"):
+            obs, gain = name.split(".")[1:]
+            core = (self.obs.t1 if obs == "t1_observer" else self.obs.q)._core
+            if gain == "k1":
+                core.a[:] = value + 1.0
+            else:
+                core.k2[:] = value
+        else:
+            return f"{name} is not a thermal tunable"
+        return None
 
     def _estimate(self, t: float, dt: float, value: np.ndarray, quality: np.ndarray) -> None:
         """Least squares needs every input good in a step: a held value would be read as data."""
@@ -166,8 +253,11 @@ class ThermalTask:
             return
         put = self.pub.put
         img = self.image
-        for handle, v, q in zip(self._input_handles, img.value, img.quality):
-            put(handle, v, LABELS[q], wall)
+        for handle, v, q, why in zip(self._input_handles, img.value, img.quality, self.validator.fault):
+            if why is None:
+                put(handle, v, LABELS[q], wall)
+            else:
+                put(handle, v, LABELS[q], wall, fault=why)
         t1_std, q_std = self.obs.t1_std, self.obs.q_std
         for i in range(self.n):
             h_t1, h_q = self._virtual_handles[i]
@@ -189,3 +279,4 @@ class ThermalTask:
         put(self._heat_handle, img.value[fuel_i] * self.heating_value, LABELS[img.quality[fuel_i]], wall)
         for handle, read in self._truth:
             put(handle, read(), "good", wall)
+        self._alarm_out.publish(t, wall)

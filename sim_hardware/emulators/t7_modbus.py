@@ -25,8 +25,16 @@ bytes in pymodbus's trace_packet hook (silent also fails the request first, so n
 request asked for takes effect). Garbage always has a non-zero protocol id, so it can never
 happen to parse as a reply; truncated keeps the first half of the reply.
 
-start() rebuilds the register map (a restarted emulator is a rebooted T7: configuration lost)
-and rebinds the port of the previous start.
+start() rebuilds the register map (a restarted emulator is a rebooted T7: configuration lost,
+except the watchdog settings, which a T7 keeps in flash) and rebinds the port of the previous
+start.
+
+The T7's watchdog (sim_hardware.emulators.t7_watchdog): when enabled and no qualifying request
+arrives for its timeout, the DACs it is set up for take their watchdog voltages and the wiring's
+sink sees them at once (the drive amplifier gets the zero command); they stay there until
+written again. The timer keeps running while the emulator is stopped (an unplugged cable does
+not stop a T7), so a stopped emulator's DACs go safe at the deadline too. `writes` logs the
+accepted writes as (address, registers), for tests of what a driver writes in what order.
 
 While serving, a ticker advances the plant every `tick_s` as well. The plant steps the drive in
 50 us substeps, so catching up costs ~15 ms of CPU per second of wall time: without the ticker
@@ -42,6 +50,7 @@ import os
 import struct
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 
 from pymodbus.constants import ExcCodes
@@ -50,6 +59,7 @@ from pymodbus.simulator import DataType, SimData, SimDevice
 
 from drivers.labjack import registers as regmap
 from sim_hardware.emulators.faults import Faults
+from sim_hardware.emulators.t7_watchdog import T7Watchdog
 from sim_hardware.wiring import Sink, Source, WallClockKiln
 
 _F32 = struct.Struct(">f")
@@ -121,6 +131,13 @@ class T7ModbusEmulator:
         self._live: dict[int, tuple[str, Live]] = {}  # register address -> (plant part, filler)
         self._sinks: dict[int, Sink] = {}  # DAC register address -> sink
         self._encoders: dict[int, tuple[int, Source]] = {}  # phase A DIO -> (phase B, source)
+        self.watchdog = T7Watchdog()
+        self.writes: deque[tuple[int, tuple[int, ...]]] = deque(maxlen=4096)
+        self._wd_lock = threading.RLock()  # the watchdog from the server, ticker and offline timer
+        self._offline: threading.Timer | None = None
+        self._regs: list | None = None  # the register map of this boot, once a request showed it
+        self._regs_start = 0
+        self._pending_dacs: dict[int, float] = {}  # DAC address -> volts set before _regs was known
         self._wire()
         parts = {part for part, _ in self._live.values()} | ({"drive"} if self._sinks else set())
         self._parts = tuple(sorted(parts))  # what this device's wiring touches
@@ -138,6 +155,7 @@ class T7ModbusEmulator:
     def start(self) -> str:
         if self.running:
             return self.endpoint
+        self._end_offline()
         self._reset_state()
         loop = asyncio.new_event_loop()
         thread = threading.Thread(target=loop.run_forever, name=f"t7-modbus-{self.device}", daemon=True)
@@ -163,6 +181,7 @@ class T7ModbusEmulator:
             thread.join(5.0)
             loop.close()
             self._loop = self._thread = self._server = None
+            self._start_offline()
 
     def __enter__(self) -> "T7ModbusEmulator":
         self.start()
@@ -173,6 +192,8 @@ class T7ModbusEmulator:
 
     async def _serve(self) -> tuple[ModbusTcpServer, int]:
         self._sync()  # catch up on the time this emulator was stopped
+        with self._wd_lock:
+            self.watchdog.boot(time.monotonic())
         server = ModbusTcpServer(self._build_device(), address=(self.host, self._port),
                                  trace_packet=self._trace_packet)
         await server.serve_forever(background=True)
@@ -188,7 +209,59 @@ class T7ModbusEmulator:
     async def _tick(self, period: float) -> None:
         while True:
             await asyncio.sleep(period)
+            self._poll_watchdog(time.monotonic())
             self._sync()
+
+    # ------------------------------------------------------------------------ watchdog
+    def _poll_watchdog(self, now: float) -> None:
+        """Run the watchdog's actions if its timer ran out by `now`."""
+        with self._wd_lock:
+            at = self.watchdog.expired(now)
+            if at is None:
+                return
+            actions = self.watchdog.fire(at)
+            while (again := self.watchdog.expired(now)) is not None:  # a long gap: more expiries
+                self.watchdog.fire(again)  # set the same DACs again
+            with self.kiln.lock:
+                if self._sinks:
+                    self.kiln.sync(at, ("drive",))  # the plant had the old command up to `at`
+                for n, volts in actions:
+                    self._set_dac(regmap.lookup(f"DAC{n}").address, volts)
+
+    def _set_dac(self, address: int, volts: float) -> None:
+        if self._regs is not None:
+            _put_f32(self._regs, address - self._regs_start, volts)
+        else:
+            self._pending_dacs[address] = volts
+        sink = self._sinks.get(address)
+        if sink is not None:
+            lo, hi = DAC_RANGE_V
+            sink.write(min(hi, max(lo, volts)))
+
+    def _start_offline(self) -> None:
+        """Stopped: keep the watchdog's timer running until its next expiry."""
+        with self._wd_lock:
+            d = self.watchdog.deadline if self.watchdog.enabled else None
+            if d is None:
+                return
+            self._offline = threading.Timer(max(0.0, d - time.monotonic()), self._offline_expiry)
+            self._offline.daemon = True
+            self._offline.start()
+
+    def _offline_expiry(self) -> None:
+        with self._wd_lock:
+            if self._offline is not None and not self.running:
+                self._regs = None  # this boot's registers are gone; only the sinks matter now
+                self._poll_watchdog(time.monotonic())
+
+    def _end_offline(self) -> None:
+        with self._wd_lock:
+            timer, self._offline = self._offline, None
+            if timer is not None:
+                timer.cancel()
+            self._regs = None
+            self._poll_watchdog(time.monotonic())  # a deadline that passed while stopped
+            self._pending_dacs.clear()  # a reboot starts with a fresh register map
 
     async def _shutdown(self) -> None:
         if self._server is not None:
@@ -207,6 +280,9 @@ class T7ModbusEmulator:
                                   datatype=_DTYPES[fam.dtype], readonly=not fam.writable))
         singles = {"TEST_FLOAT32": regmap.TEST_FLOAT32_VALUE, "PRODUCT_ID": regmap.PRODUCT_ID_T7,
                    "SERIAL_NUMBER": self.serial_number}
+        for reg in regmap.WATCHDOG_REGISTERS:  # from "flash": they survive a reboot
+            v = self.watchdog.flash[reg.name]
+            singles[reg.name] = float(v) if reg.dtype == "FLOAT32" else int(v)
         for name, value in singles.items():
             reg = regmap.lookup(name)
             blocks.append(SimData(address=reg.address, values=value, datatype=_DTYPES[reg.dtype],
@@ -311,6 +387,11 @@ class T7ModbusEmulator:
             await asyncio.sleep(f.latency_s)
         if f.mode in ("error", "silent"):  # silent: the reply is dropped in _trace_packet
             return ExcCodes.DEVICE_FAILURE
+        if self._regs is None:
+            self._adopt(regs, start)
+        wd = self.watchdog
+        if values is not None and wd.touches(address, len(values)) and not wd.allows(address, values):
+            return ExcCodes.DEVICE_FAILURE  # a T7: SWDT_ENABLED, disable the watchdog first
         now = time.monotonic()
         if values is None:
             self._on_read(now, start, address, count, regs)
@@ -346,9 +427,26 @@ class T7ModbusEmulator:
             fills.append(fill)
         return tuple(sorted(parts)), fills
 
+    def _adopt(self, regs: list, start: int) -> None:
+        """The register map of this boot, seen for the first time: DACs the watchdog set before."""
+        with self._wd_lock:
+            self._regs, self._regs_start = regs, start
+            for a, volts in self._pending_dacs.items():
+                _put_f32(regs, a - start, volts)
+            self._pending_dacs.clear()
+
     def _on_write(self, now: float, start: int, address: int, values: list, regs: list) -> None:
         # Store first so the effects below see the new values (pymodbus stores them again).
         regs[address - start:address - start + len(values)] = values
+        self.writes.append((address, tuple(values)))
+        if self.watchdog.touches(address, len(values)):
+            def read(name: str) -> float:
+                reg = regmap.lookup(name)
+                i = reg.address - start
+                return _f32(regs, i) if reg.dtype == "FLOAT32" else _u32(regs, i)
+
+            with self._wd_lock:
+                self.watchdog.written(now, address, len(values), read)
         key = (address, len(values))
         plan = self._write_plans.get(key)
         if plan is None:
@@ -399,6 +497,12 @@ class T7ModbusEmulator:
 
     def _trace_packet(self, sending: bool, data: bytes) -> bytes:
         if not sending:
+            # A request arrived: a timer that ran out before it acts first, then (normal mode)
+            # the request clears it.
+            now = time.monotonic()
+            self._poll_watchdog(now)
+            with self._wd_lock:
+                self.watchdog.received(now)
             return data
         mode = self.faults.mode
         if mode == "silent":

@@ -1,0 +1,90 @@
+"""Plausibility of inputs after their device read: out of physical range, frozen, stale.
+
+The drivers already mark what the device says is wrong (an open thermocouple's -9999, a
+4-20 mA loop outside NAMUR NE 43, NaN, a device that does not answer). These checks catch what a
+device cannot see: a reading that is physically impossible, a value that no longer moves (a
+hung register, a frozen transmitter), a sample that has not been refreshed. Each sets the
+point's quality to BAD and records why in ``fault`` (published next to the value).
+
+Pure and allocation-free per cycle: plain lists, indexed by the task's IOImage inputs.
+"""
+
+from __future__ import annotations
+
+import math
+
+from kilnd.config.safety import InputChecks
+from kilnd.io.image import IOImage
+from kilnd.quality import Quality
+
+GOOD, UNCERTAIN, BAD = int(Quality.GOOD), int(Quality.UNCERTAIN), int(Quality.BAD)
+
+# The range each thermocouple type covers (degC, NIST ITS-90 tables; C per ASTM E988).
+TC_RANGE = {"B": (0.0, 1820.0), "C": (0.0, 2320.0), "E": (-270.0, 1000.0), "J": (-210.0, 1200.0),
+            "K": (-270.0, 1372.0), "N": (-270.0, 1300.0), "R": (-50.0, 1768.0), "S": (-50.0, 1768.0),
+            "T": (-270.0, 400.0)}
+
+# Why a point is not good; None when it is good or uncertain for the driver's own reason.
+DEVICE, OUT_OF_RANGE, FROZEN, STALE = "device", "out_of_range", "frozen", "stale"
+
+
+class InputValidator:
+    def __init__(self, image: IOImage, checks: InputChecks, period: float, frozen_s: float | None = None,
+                 digital_devices: frozenset[str] = frozenset()) -> None:
+        """``digital_devices``: devices that send values over a serial line (an Alicat MFC), already
+        rounded: a steady flow may repeat exactly, so they are exempt from the frozen check."""
+        self.image = image
+        n = len(image.inputs)
+        self.low = [-math.inf] * n
+        self.high = [math.inf] * n
+        self.frozen_s = [0.0] * n  # 0: not checked
+        frozen = checks.frozen_s if frozen_s is None else frozen_s
+        for i, p in enumerate(image.inputs):
+            if p.kind == "thermocouple":
+                lo, hi = (TC_RANGE.get(p.params.get("tc", ""), (-math.inf, math.inf)) if checks.tc_type_range
+                          else (-math.inf, math.inf))
+                self.low[i] = max(lo, checks.thermocouple.low)
+                self.high[i] = min(hi, checks.thermocouple.high)
+                self.frozen_s[i] = frozen
+            elif p.kind == "current_4_20":
+                self.frozen_s[i] = frozen  # range: NAMUR NE 43 in the scaling
+            if p.device in digital_devices:
+                self.frozen_s[i] = 0.0
+            elif p.kind == "analog" and p.signal == "drive/armature_current":
+                self.low[i], self.high[i] = checks.armature_current.low, checks.armature_current.high
+                self.frozen_s[i] = frozen
+        self.stale_after = checks.stale_periods * period
+        self._last = [math.nan] * n
+        self._since = [math.inf] * n  # when the value last changed
+        self.fault: list[str | None] = [None] * n
+
+    def apply(self, t: float) -> None:
+        img = self.image
+        value, quality, stamp = img.value, img.quality, img.stamp
+        last, since, fault = self._last, self._since, self.fault
+        for i in range(len(value)):
+            q = quality[i]
+            v = value[i]
+            if q == BAD:
+                fault[i] = DEVICE
+                since[i] = math.inf  # a fault breaks a frozen run
+                continue
+            if t - stamp[i] > self.stale_after:
+                quality[i] = BAD
+                fault[i] = STALE
+                continue
+            if not self.low[i] <= v <= self.high[i]:  # NaN too
+                quality[i] = BAD
+                fault[i] = OUT_OF_RANGE
+                since[i] = math.inf
+                continue
+            f = self.frozen_s[i]
+            if f > 0.0:
+                if v != last[i] or since[i] == math.inf:
+                    last[i] = v
+                    since[i] = t
+                elif t - since[i] >= f:
+                    quality[i] = BAD
+                    fault[i] = FROZEN
+                    continue
+            fault[i] = None

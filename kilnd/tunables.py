@@ -1,0 +1,66 @@
+"""What an operator may retune at run time (``cmd/tune``), with the check each value must pass.
+
+Each tunable is owned by one task, which applies it at a cycle boundary. Observer gains are
+checked for stability at 1.5x the task's period, as at config load
+(:func:`kilnd.config.checks.gain_problem`); RISE gains are tunable only where the RISE observer
+runs (``thermal.method`` / ``drive.torque_method`` = "rise").
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+from kilnd.config.checks import DT_MARGIN, gain_problem
+from kilnd.config.root import KilndConfig
+
+__all__ = ["Tunable", "tunables"]
+
+
+@dataclass(frozen=True, slots=True)
+class Tunable:
+    name: str
+    task: str  # "drive" or "thermal": the task that applies it
+    unit: str
+    check: Callable[[float], str | None]
+
+
+def _between(lo: float, hi: float, unit: str) -> Callable[[float], str | None]:
+    def check(v: float) -> str | None:
+        if not (math.isfinite(v) and lo <= v <= hi):
+            return f"value: {v} out of bounds {lo:g} .. {hi:g} {unit}".rstrip()
+        return None
+    return check
+
+
+def _k1(dt: float, tau: float) -> Callable[[float], str | None]:
+    def check(v: float) -> str | None:
+        if not v > -1.0:
+            return f"value: k1 = {v} must be > -1"
+        msg = gain_problem(dt, v, tau)
+        return None if msg is None else f"value: {msg}"
+    return check
+
+
+def tunables(cfg: KilndConfig) -> dict[str, Tunable]:
+    d, th = cfg.drive, cfg.thermal
+    dt_drive = DT_MARGIN / cfg.loop.drive.rate_hz
+    dt_thermal = DT_MARGIN / cfg.loop.thermal.rate_hz
+    out = [
+        Tunable("drive.speed_ramp_rpm_per_s", "drive", "rpm/s", _between(0.01, 5.0, "rpm/s")),
+        Tunable("drive.safe_state.creep_rpm", "drive", "rpm", _between(0.01, 2.0, "rpm")),
+        Tunable("thermal.max_hold_s", "thermal", "s", _between(0.0, 86400.0, "s")),
+        Tunable("alarms.bzt_high.limit", "thermal", "degC", _between(0.0, 2000.0, "degC")),
+        Tunable("alarms.shell_high.limit", "thermal", "degC", _between(0.0, 1000.0, "degC")),
+        Tunable("alarms.drive_overload.limit", "drive", "", _between(0.1, 5.0, "x rated torque")),
+    ]
+    if d.torque_method == "rise":
+        out += [Tunable("drive.torque_observer.k1", "drive", "", _k1(dt_drive, d.torque_observer.tau_s)),
+                Tunable("drive.torque_observer.k2", "drive", "", _between(0.0, 1e6, ""))]
+    if th.method == "rise":
+        for obs in ("t1_observer", "q_observer"):
+            g = getattr(th, obs)
+            out += [Tunable(f"thermal.{obs}.k1", "thermal", "", _k1(dt_thermal, g.tau_s)),
+                    Tunable(f"thermal.{obs}.k2", "thermal", "", _between(0.0, 1e6, ""))]
+    return {t.name: t for t in out}

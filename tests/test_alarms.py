@@ -1,0 +1,96 @@
+"""Alarm states (ISA-18.2): on-delay, deadband, latching, acknowledge; property-based where the
+rule is general."""
+
+from __future__ import annotations
+
+import math
+
+from hypothesis import given
+from hypothesis import strategies as st
+
+from kilnd.alarms import ACKED, NORMAL, RTN_UNACK, UNACK, Alarm, AlarmBoard
+
+
+def high(**kw):
+    return Alarm("bzt_high", "BZT high", "degC", **{"limit": 100.0, "deadband": 5.0, "delay_s": 2.0, **kw})
+
+
+def test_on_delay_deadband_latch_and_ack():
+    a = high()
+    a.update_value(101.0, 0.0)
+    a.update_value(101.0, 1.9)
+    assert a.state == NORMAL and not a.active  # not yet 2 s
+    a.update_value(101.0, 2.0)
+    assert a.state == UNACK and a.active and a.since == 2.0
+    a.update_value(97.0, 3.0)  # inside the deadband: still active
+    assert a.active
+    a.update_value(94.9, 4.0)  # below limit - deadband: clears, but latched
+    assert a.state == RTN_UNACK and not a.active
+    assert a.ack() and a.state == NORMAL
+    assert not a.ack()  # nothing left to acknowledge
+
+
+def test_acked_while_active_returns_to_normal_when_it_clears():
+    a = high(delay_s=0.0)
+    a.update_value(150.0, 0.0)
+    assert a.ack() and a.state == ACKED
+    a.update_value(50.0, 1.0)
+    assert a.state == NORMAL
+
+
+def test_a_dip_restarts_the_on_delay_and_nan_changes_nothing():
+    a = high()
+    a.update_value(101.0, 0.0)
+    a.update_value(90.0, 1.0)
+    a.update_value(101.0, 1.5)
+    a.update_value(101.0, 3.0)
+    assert not a.active  # 1.5 s since the condition came back
+    a.update_value(math.nan, 3.6)
+    a.update_value(101.0, 3.6)
+    assert a.active
+
+
+def test_unlatched_alarm_clears_without_ack():
+    a = Alarm("sensor/x", "x failed", latch=False, delay_s=0.0)
+    a.update_condition(True, 0.0)
+    assert a.state == UNACK
+    a.update_condition(False, 1.0)
+    assert a.state == NORMAL
+
+
+@given(st.lists(st.tuples(st.floats(min_value=0, max_value=200, allow_nan=False), st.booleans()), max_size=60))
+def test_a_latched_alarm_never_returns_to_normal_unacknowledged(events):
+    """Once it has gone active, it reaches normal only through an ack."""
+    a = high(delay_s=0.0)
+    acked_since_active = True
+    for k, (v, ack) in enumerate(events):
+        was_active = a.active
+        a.update_value(v, float(k))
+        if a.active and not was_active:
+            acked_since_active = False
+        if ack and a.ack():
+            acked_since_active = True
+        if a.state == NORMAL:
+            assert acked_since_active or not a.active
+        assert a.state in (NORMAL, UNACK, ACKED, RTN_UNACK)
+        assert a.active == (a.state in (UNACK, ACKED))
+
+
+def test_board_publishes_changes_at_once_and_everything_at_the_republish_interval():
+    a, b = high(delay_s=0.0), Alarm("sensor/y", "y failed", latch=False)
+    board = AlarmBoard([a, b], republish_s=1.0)
+    seen = []
+    board.publish(0.0, lambda al: seen.append(al.name))
+    assert seen == ["bzt_high", "sensor/y"]
+    seen.clear()
+    board.publish(0.5, lambda al: seen.append(al.name))
+    assert seen == []
+    a.update_value(120.0, 0.6)
+    board.publish(0.6, lambda al: seen.append(al.name))
+    assert seen == ["bzt_high"]
+    seen.clear()
+    board.publish(1.0, lambda al: seen.append(al.name))
+    assert seen == ["bzt_high", "sensor/y"]
+    assert board.ack("all") == ["bzt_high"] and board.ack("nope") == []
+    j = a.to_json(1000.6, 1001.0)
+    assert j["state"] == ACKED and j["active"] and j["acked"] and j["value"] == 120.0 and j["since"] == 1000.6

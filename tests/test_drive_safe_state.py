@@ -1,0 +1,155 @@
+"""The drive's modes and safe state (kilnd.tasks.drive_modes) on the simulated kiln: a lost
+encoder or armature current, or repeated overruns, make a hot kiln creep and a cold one stop;
+operators can stop it, and leave the safe state only once the cause is gone."""
+
+from __future__ import annotations
+
+import threading
+import tomllib
+
+from test_tasks_faults import Breaking
+
+from kilnd.backends import load_backend
+from kilnd.bus.memory import MemoryPublisher
+from kilnd.commands import ModeCommand, SpeedCommand
+from kilnd.config import DEFAULT_CONFIG, parse_config
+from kilnd.loop.clock import VirtualClock
+from kilnd.loop.runner import TaskRunner
+from kilnd.tasks.drive import DriveTask, drive_points
+
+CREEP = 0.3
+
+
+def setup(broken=(), t_fail=1e9, temperature=None, **drive):
+    data = tomllib.loads(DEFAULT_CONFIG.read_text())
+    data["drive"].update(drive)
+    data["drive"]["safe_state"] = {"creep_rpm": CREEP, "hot_above_c": 150.0, "stale_s": 0.2}
+    cfg = parse_config(data)
+    d_in, d_out = drive_points(cfg)
+    backend = load_backend(cfg)
+    hw = Breaking(backend.hardware("drive", d_in, d_out), set(broken), t_fail)
+    pub = MemoryPublisher(keep_history=True)
+    task = DriveTask(cfg, hw, pub)
+    if temperature is not None:
+        task.kiln_temperature = lambda: temperature
+    return task, backend.drive.plant, Stepper(task)
+
+
+class Stepper:
+    """Runs one task on virtual time up to an absolute time, as often as a test likes."""
+
+    def __init__(self, task) -> None:
+        self.clock = VirtualClock()
+        self.runner = TaskRunner(task, self.clock)
+        self._never = threading.Event()
+        task.start(self.clock.now())
+        self.runner.begin(self.clock.now())
+
+    def run(self, until: float) -> None:
+        while self.runner.deadline <= until:
+            self.clock.sleep_until(self.runner.deadline, self._never)
+            self.runner.cycle()
+
+
+class Window(Breaking):
+    """Breaks the named points from t_fail until t_back."""
+
+    def __init__(self, hw, signals, t_fail, t_back):
+        super().__init__(hw, signals, t_fail)
+        self.t_back = t_back
+
+    def read(self, t, dt, image):
+        if t < self.t_back:
+            return super().read(t, dt, image)
+        self.hw.read(t, dt, image)
+
+
+def test_a_lost_encoder_coasts_the_kiln_and_a_hot_kiln_creeps_once_it_is_back():
+    task, plant, sched = setup(temperature=900.0)
+    task.hw = Window(task.hw.hw, {"drive/encoder_count"}, 8.0, 30.0)
+    sched.run(8.0)
+    assert abs(plant.kiln_rpm - 1.9) < 0.1
+    held = task.command
+    sched.run(8.15)
+    assert task.modes.safe_reason is None and task.command == held  # held within stale_s
+    sched.run(29.0)
+    # Blind, creep is not safe (a held current runs this kiln away, the model stalls it): the
+    # drive coasts, and says why.
+    assert task.modes.safe_reason == "encoder bad" and task.modes.mode == "stop"
+    assert task.command == 0.0 and plant.kiln_rpm < 0.05
+    assert task.q_speed == 2  # the model's speed is no measurement
+    sched.run(60.0)  # the encoder is back: bumpless re-lock, then closed-loop creep (hot kiln)
+    assert task.modes.mode == "creep" and abs(plant.kiln_rpm - CREEP) < 0.05
+    assert task.modes.safe_reason == "encoder bad"  # latched until an operator says otherwise
+
+
+def test_a_lost_encoder_on_a_cold_kiln_coasts_it():
+    task, plant, sched = setup({"drive/encoder_count"}, t_fail=5.0, temperature=40.0)
+    sched.run(25.0)
+    assert task.modes.mode == "stop" and task.coasting
+    assert task.command == 0.0 and abs(plant.kiln_rpm) < 0.1
+
+
+def test_unknown_kiln_temperature_counts_as_hot():
+    task, plant, sched = setup({"drive/armature_current"}, t_fail=5.0)  # no thermal task wired
+    sched.run(20.0)
+    assert task.modes.safe_reason == "armature current bad" and task.modes.mode == "creep"
+    assert abs(plant.kiln_rpm - CREEP) < 0.05  # the encoder still closes the loop
+
+
+def test_repeated_overruns_put_the_drive_in_its_safe_state():
+    task, plant, sched = setup(temperature=900.0)
+    sched.run(5.0)
+    task.consecutive_overruns = lambda: 50
+    sched.run(6.0)
+    assert task.modes.safe_reason == "50 consecutive overruns" and task.modes.mode == "creep"
+
+
+def test_the_safe_state_is_left_only_by_an_operator_once_the_cause_is_gone():
+    task, plant, sched = setup(temperature=900.0)
+    sched.run(3.0)
+    task.consecutive_overruns = lambda: 60
+    sched.run(4.0)
+    assert task.modes.refuse_mode("auto") is not None  # cause still present
+    assert task.modes.refuse_speed() is not None
+    assert task.modes.refuse_mode("stop") is None  # an explicit stop is always possible
+    task.consecutive_overruns = lambda: 0
+    sched.run(5.0)
+    assert task.modes.safe_reason is not None  # latched
+    task._apply(ModeCommand(id="m1", mode="auto"))
+    assert task.modes.safe_reason is None and task.modes.mode == "auto"
+
+
+def test_an_operator_stop_on_a_hot_kiln_in_safe_state_is_obeyed():
+    task, plant, sched = setup({"drive/armature_current"}, t_fail=3.0, temperature=900.0)
+    sched.run(8.0)
+    assert task.modes.mode == "creep"
+    task._apply(ModeCommand(id="s", mode="stop"))
+    sched.run(20.0)
+    assert task.modes.mode == "stop" and abs(plant.kiln_rpm) < 0.05
+
+
+def test_modes_stop_then_manual_is_bumpless_and_creep_refuses_setpoints():
+    task, plant, sched = setup(temperature=900.0)
+    sched.run(6.0)
+    task._apply(ModeCommand(id="a", mode="stop"))
+    sched.run(14.0)  # 1.9 rpm at 0.5 rpm/s: ~4 s to zero, then held at standstill
+    assert task.speed_ref == 0.0 and abs(plant.kiln_rpm) < 0.05
+    sched.run(40.0)
+    assert abs(plant.kiln_rpm) < 0.05  # held: the eccentric load does not roll it back
+    task._apply(ModeCommand(id="b", mode="manual"))
+    assert task.setpoint_rpm == 0.0  # manual starts from where the drive is
+    task._apply(SpeedCommand(id="c", speed_rpm=1.0))
+    sched.run(48.0)
+    assert abs(plant.kiln_rpm - 1.0) < 0.05
+    task._apply(ModeCommand(id="d", mode="creep"))
+    assert task.modes.refuse_speed() is not None
+    sched.run(54.0)
+    assert abs(plant.kiln_rpm - CREEP) < 0.05
+
+
+def test_a_speed_setpoint_in_auto_switches_to_manual():
+    task, plant, sched = setup(temperature=900.0)
+    sched.run(3.0)
+    task._apply(SpeedCommand(id="x", speed_rpm=2.2))
+    assert task.modes.mode == "manual" and task.setpoint_rpm == 2.2
