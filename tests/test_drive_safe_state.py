@@ -153,3 +153,9 @@ def test_a_speed_setpoint_in_auto_switches_to_manual():
     sched.run(3.0)
     task._apply(SpeedCommand(id="x", speed_rpm=2.2))
     assert task.modes.mode == "manual" and task.setpoint_rpm == 2.2
+
+
+def test_an_encoder_not_yet_connected_at_start_is_not_a_lost_encoder():
+    task, plant, sched = setup({"drive/encoder_count"}, t_fail=0.0, temperature=900.0)
+    sched.run(3.0)
+    assert task.modes.safe_reason is None and task.modes.mode == "auto"

@@ -154,7 +154,7 @@ def test_config_fields():
     assert Device(model="labjack-t7", watchdog_timeout_s=None).watchdog_s == 0
     base = {"model": "labjack-t7"}
     for bad, msg in (({"watchdog_timeout_s": 2.5}, "integer"), ({"watchdog_timeout_s": -1}, "greater"),
-                     ({"model": "ni-9203", "watchdog_timeout_s": 2}, "LabJack T7 setting")):
+                     ({"model": "ni-9203", "watchdog_timeout_s": 5}, "LabJack T7 setting")):
         with pytest.raises(ValueError, match=msg):
             Device(**{**base, **bad})
     import tomllib

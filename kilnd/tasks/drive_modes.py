@@ -33,10 +33,18 @@ class DriveModes:
         self._encoder_bad_since: float | None = None
         self._current_bad_since: float | None = None
         self._cause: str | None = None  # the cause now, latched or not
+        self._encoder_seen = False
+        self._current_seen = False
 
     # -- per cycle ------------------------------------------------------------------------
     def observe(self, t: float, encoder_bad: bool, current_bad: bool, overruns: int, hot: bool) -> None:
         s = self.cfg
+        # An input counts as lost only once it has been good: a device still connecting at
+        # start-up is not a failure of a running drive (which has not started without it).
+        self._encoder_seen |= not encoder_bad
+        self._current_seen |= not current_bad
+        encoder_bad &= self._encoder_seen
+        current_bad &= self._current_seen
         self._encoder_bad_since = (self._encoder_bad_since if self._encoder_bad_since is not None else t) if encoder_bad else None
         self._current_bad_since = (self._current_bad_since if self._current_bad_since is not None else t) if current_bad else None
         cause = None
