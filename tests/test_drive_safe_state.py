@@ -100,15 +100,18 @@ def test_unknown_kiln_temperature_counts_as_hot():
 def test_repeated_overruns_put_the_drive_in_its_safe_state():
     task, plant, sched = setup(temperature=900.0)
     sched.run(5.0)
-    task.consecutive_overruns = lambda: 50
+    task.consecutive_overruns = lambda: 999  # one more than a second's worth at 1 kHz is not enough
     sched.run(6.0)
-    assert task.modes.safe_reason == "50 consecutive overruns" and task.modes.mode == "creep"
+    assert task.modes.safe_reason is None
+    task.consecutive_overruns = lambda: 1000
+    sched.run(7.0)
+    assert task.modes.safe_reason == "overrunning for 1.00 s" and task.modes.mode == "creep"
 
 
 def test_the_safe_state_is_left_only_by_an_operator_once_the_cause_is_gone():
     task, plant, sched = setup(temperature=900.0)
     sched.run(3.0)
-    task.consecutive_overruns = lambda: 60
+    task.consecutive_overruns = lambda: 2000
     sched.run(4.0)
     assert task.modes.refuse_mode("auto") is not None  # cause still present
     assert task.modes.refuse_speed() is not None

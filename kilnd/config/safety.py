@@ -80,7 +80,8 @@ class SafeState(Strict):
     """What the drive does when it can no longer be trusted to follow its reference.
 
     Triggers: the encoder or the armature current BAD for longer than ``stale_s``, or
-    ``max_consecutive_overruns`` overruns in a row of the drive task. Then, while the kiln is
+    the drive task overrunning every cycle for ``max_overrun_s`` (a sustained overload, not one
+    stall of the machine, which costs one overrun however long it is). Then, while the kiln is
     hot (its hottest temperature above ``hot_above_c``, or unknown), the drive creeps at
     ``creep_rpm`` -- a stopped hot kiln bends its shell -- and it stops only when cold or on an
     explicit operator stop. Without a speed measurement the creep is open loop: the current
@@ -91,7 +92,7 @@ class SafeState(Strict):
     creep_rpm: Annotated[float, Field(gt=0, le=2)] = 0.3
     hot_above_c: Finite = 150.0
     stale_s: Annotated[float, Field(gt=0)] = 0.2
-    max_consecutive_overruns: Annotated[int, Field(ge=1)] = 50
+    max_overrun_s: Annotated[float, Field(gt=0)] = 1.0
     # What SIGTERM writes before exit: "coast" (zero current; the T7 watchdog does the same if
     # the daemon dies) or "creep" (the open-loop creep current; needs a drive that may run
     # unsupervised -- with the daemon gone nothing watches the speed).

@@ -197,7 +197,7 @@ class DriveTask:
             self._t0 = t
         modes = self.modes
         hot = kiln_is_hot(self.kiln_temperature(), self.hot_above_c)
-        modes.observe(t, q_enc == BAD, q_cur == BAD, self.consecutive_overruns(), hot)
+        modes.observe(t, q_enc == BAD, q_cur == BAD, self.consecutive_overruns() * self.period, hot)
         self._update_target(t)
         self.q_speed = q_enc
         self.q_torque = q_enc if q_enc > q_cur else q_cur

@@ -6,7 +6,7 @@ Modes: auto (the configured speed program), manual (the operator's setpoint), cr
 eccentric kiln left without torque rolls back).
 
 The safe state is entered when the encoder or the armature current has been BAD for
-``safe_state.stale_s``, or after ``max_consecutive_overruns`` overruns in a row. It latches with
+``safe_state.stale_s``, or when the drive task has overrun every cycle for ``max_overrun_s``. It latches with
 its reason. While it holds, the drive creeps if the kiln is hot (or its temperature unknown) and
 stops if it is cold; an operator may still command stop or creep. It is left only by an
 operator's auto or manual once the cause is gone. Creep needs the encoder: without it the drive
@@ -37,7 +37,8 @@ class DriveModes:
         self._current_seen = False
 
     # -- per cycle ------------------------------------------------------------------------
-    def observe(self, t: float, encoder_bad: bool, current_bad: bool, overruns: int, hot: bool) -> None:
+    def observe(self, t: float, encoder_bad: bool, current_bad: bool, overrun_s: float, hot: bool) -> None:
+        """``overrun_s``: how long the task has overrun every cycle (consecutive overruns x period)."""
         s = self.cfg
         # An input counts as lost only once it has been good: a device still connecting at
         # start-up is not a failure of a running drive (which has not started without it).
@@ -52,8 +53,8 @@ class DriveModes:
             cause = "encoder bad"
         elif self._current_bad_since is not None and t - self._current_bad_since >= s.stale_s:
             cause = "armature current bad"
-        elif overruns >= s.max_consecutive_overruns:
-            cause = f"{overruns} consecutive overruns"
+        elif overrun_s >= s.max_overrun_s:
+            cause = f"overrunning for {overrun_s:.2f} s"
         self._cause = cause
         if cause is not None and self.safe_reason is None:
             self.safe_reason = cause

@@ -1,0 +1,75 @@
+"""Recordings (kilnd's CSV format, :func:`kilnd.recording.read_recording`) into the trend buffers.
+
+A dashboard started after the daemon (or after a restart) shows the hours before it from the
+file ``kilnd record`` writes; with no daemon at all it shows a recording as it was. Only what
+the trend tiers hold is kept (the last 2 hours by default), so once loaded a day-long file costs
+no more memory than a live session (reading it takes what ``read_recording`` needs, once).
+
+A recording has no units (the CSV header names signals only), so the units of kilnd's own
+signals are taken from the key's last part (``t1_hat`` -> degC); a live sample's unit replaces
+it as soon as one arrives.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+from typing import Mapping
+
+from kilnd.dashboard.state import DashboardState
+from kilnd.recording import Recording, RecordingError, read_recording
+
+__all__ = ["load_history", "unit_hint", "RecordingError"]
+
+# The units of kilnd's signals (README "Bus keys"); the first match wins.
+_UNITS = (
+    (re.compile(r"(^|/)t[1-4](_hat)?$|/temperature$"), "degC"),
+    (re.compile(r"(^|/)(q|q_hat|heat_rate)$"), "W"),
+    (re.compile(r"(^|/)(r[12]_hat)$"), "K/W"),
+    (re.compile(r"(^|/)(c[12]_hat)$"), "J/K"),
+    (re.compile(r"(^|/)(fuel_flow|air_flow)$"), "SLPM"),
+    (re.compile(r"drive/(speed|speed_ref)$"), "rpm"),
+    (re.compile(r"drive/motor_speed$"), "rad/s"),
+    (re.compile(r"drive/(armature_current|current_ref)$"), "A"),
+    (re.compile(r"drive/command$"), "V"),
+    (re.compile(r"drive/(kiln_)?torque(_hat)?$"), "N*m"),
+)
+
+
+def unit_hint(name: str) -> str:
+    for pattern, unit in _UNITS:
+        if pattern.search(name):
+            return unit
+    return ""
+
+
+def _load_one(state: DashboardState, rec: Recording) -> int:
+    n = 0
+    for name in rec.signals:
+        if name.startswith(("alarms/", "status/")):
+            # `kilnd record` keeps an alarm's "value" like a signal's; as a trend it would only
+            # duplicate the signal it watches, and the page shows live alarms from the bus
+            continue
+        t, v, q = rec.samples(name)
+        if t.size:
+            state.preload(name, t, v, q, unit_hint(name))
+            n += 1
+    return n
+
+
+def load_history(state: DashboardState, paths: list[str],
+                 column_map: Mapping[str, str] | None = None) -> list[dict]:
+    """Read every recording (RecordingError on the first bad one) and preload them oldest
+    first, so the trend buffers stay in time order. Returns what was loaded, per file."""
+    recs = [read_recording(p, column_map) for p in paths]
+    recs.sort(key=lambda r: float(r.t[0]) if len(r) else float("inf"))
+    loaded = []
+    for rec in recs:
+        n = _load_one(state, rec)
+        info = {"path": str(Path(rec.path).name), "signals": n, "rows": len(rec),
+                "t0": float(rec.t[0]) if len(rec) else None,
+                "t1": float(rec.t[-1]) if len(rec) else None}
+        loaded.append(info)
+    with state.lock:
+        state.history = loaded
+    return loaded

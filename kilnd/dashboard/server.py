@@ -1,0 +1,273 @@
+"""``kilnd dashboard``: serve a live web page of a kilnd daemon's bus.
+
+    kilnd dashboard [--listen HOST:PORT] [--connect EP ...] [--prefix P] [--history RECORDING ...]
+                    [--column-map FILE.toml] [--mode peer|client] [--scout] [--zenoh-config FILE]
+                    [--read-only]
+
+It joins the Zenoh network like ``kilnd tail`` (connects to ``tcp/127.0.0.1:7447``, where a
+local daemon listens, unless given ``--connect``), so the daemon may run on another machine.
+It listens on 127.0.0.1:8050 by default: only this machine's browsers reach it. Another
+``--listen`` host (``0.0.0.0:8050``) exposes the page, and its alarm acknowledge, to the
+network; ``--read-only`` refuses acknowledges.
+
+Threads: zenoh's callbacks queue raw samples (:mod:`.bridge`); one push thread drains them
+every 0.25 s into the state, and broadcasts what changed to the browsers' bounded queues
+(:mod:`.hub`); one HTTP thread per connection (:mod:`.web`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+import time
+from typing import TYPE_CHECKING, Any
+
+from kilnd.tail import DEFAULT_CONNECT
+
+if TYPE_CHECKING:
+    from kilnd.dashboard.state import DashboardState
+
+__all__ = ["Dashboard", "main", "build_parser", "parse_listen", "DEFAULT_LISTEN"]
+
+log = logging.getLogger("kilnd.dashboard")
+
+DEFAULT_LISTEN = "127.0.0.1:8050"
+DEFAULT_PREFIX = "kiln/lab"
+PUSH_INTERVAL_S = 0.25
+BUS_POLL_S = 1.0
+EXIT_USAGE = 2
+
+
+class Dashboard:
+    """The running dashboard: state, bus bridge, browser hub, HTTP server and push thread."""
+
+    def __init__(self, session: Any, state: "DashboardState", listen: tuple[str, int] = ("127.0.0.1", 8050),
+                 *, read_only: bool = False, push_interval_s: float = PUSH_INTERVAL_S,
+                 send_timeout_s: float = 10.0) -> None:
+        from kilnd.dashboard.bridge import Bridge
+        from kilnd.dashboard.hub import Hub
+        from kilnd.dashboard.web import DashboardHTTPServer, load_static
+
+        prefix = state.prefix
+        self.prefix = prefix
+        self.read_only = read_only
+        self.push_interval_s = push_interval_s
+        self.send_timeout_s = send_timeout_s
+        self.state = state  # may hold preloaded history already
+        self.hub = Hub()
+        self.bridge = Bridge(session, prefix, self.state)
+        self.static = load_static()
+        self.http = DashboardHTTPServer(listen, self)  # OSError: address in use, bad host
+        self._stop = threading.Event()
+        self._served = threading.Event()  # serve_forever() was entered
+        self._pusher = threading.Thread(target=self._push_loop, name="dashboard-push", daemon=True)
+
+    @property
+    def url(self) -> str:
+        host, port = self.http.server_address[:2]
+        host = f"[{host}]" if ":" in host else host
+        return f"http://{host}:{port}/"
+
+    def start(self) -> None:
+        """Subscribe and start pushing (serving is :meth:`serve_forever`'s)."""
+        self.bridge.start()
+        self._pusher.start()
+
+    def _push_loop(self) -> None:
+        from kilnd.dashboard.web import sse_message
+
+        next_poll = 0.0
+        deadline = time.monotonic()
+        while not self._stop.is_set():
+            try:
+                batch = self.bridge.drain()
+                if batch:
+                    self.state.ingest(batch)
+                now = time.monotonic()
+                if now >= next_poll:
+                    self.bridge.poll()
+                    next_poll = now + BUS_POLL_S
+                msg = self.state.take_update()
+                if msg is not None:
+                    self.hub.broadcast(sse_message(msg))
+            except Exception:  # a bug here must not silently freeze every browser
+                log.exception("dashboard push failed")
+            # a fixed grid, so that a slow ingest does not stretch the interval
+            deadline += self.push_interval_s
+            delay = deadline - time.monotonic()
+            if delay < 0:
+                deadline = time.monotonic()
+                delay = 0.0
+            self._stop.wait(delay)
+
+    def serve_forever(self) -> None:
+        self._served.set()
+        self.http.serve_forever(poll_interval=0.25)
+
+    def serve_in_thread(self) -> threading.Thread:
+        """Serve from a background thread (tests; embedding); :meth:`close` stops it."""
+        t = threading.Thread(target=self.serve_forever, name="dashboard-http", daemon=True)
+        t.start()
+        self._served.wait(5.0)
+        return t
+
+    def close(self) -> None:
+        self._stop.set()
+        self.hub.close()  # wakes every /events thread, which then returns
+        if self._served.is_set():
+            # returns at once when serve_forever already ended (e.g. by Ctrl-C); without a
+            # serve_forever ever entered it would wait forever, hence the flag
+            self.http.shutdown()
+        self.http.server_close()
+        self.bridge.close()
+        if self._pusher.is_alive():
+            self._pusher.join(2.0)
+
+
+# ---------------------------------------------------------------------------------------------
+# command line
+# ---------------------------------------------------------------------------------------------
+def parse_listen(text: str) -> tuple[str, int]:
+    """``HOST:PORT``, ``[V6]:PORT`` or ``PORT`` (on 127.0.0.1) -> (host, port)."""
+    s = text.strip()
+    if s.isdigit():
+        host, port_s = "127.0.0.1", s
+    elif s.startswith("["):
+        host, sep, port_s = s[1:].partition("]:")
+        if not sep:
+            raise argparse.ArgumentTypeError(f"{text!r}: an IPv6 address is written [ADDR]:PORT")
+    else:
+        host, sep, port_s = s.rpartition(":")
+        if not sep or not host:
+            raise argparse.ArgumentTypeError(f"{text!r} is not HOST:PORT (e.g. 127.0.0.1:8050)")
+        if ":" in host:
+            raise argparse.ArgumentTypeError(f"{text!r}: write an IPv6 address as [ADDR]:PORT")
+    if not port_s.isdigit() or not 0 <= int(port_s) <= 65535:
+        raise argparse.ArgumentTypeError(f"{text!r}: the port must be 0..65535")
+    return host, int(port_s)
+
+
+def build_parser(prog: str = "kilnd dashboard") -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=prog, description="Serve a live web dashboard of a kilnd daemon's bus.")
+    p.add_argument("--listen", "-l", type=parse_listen, default=parse_listen(DEFAULT_LISTEN), metavar="HOST:PORT",
+                   help=f"where the web page is served (default {DEFAULT_LISTEN}: this machine only; "
+                        "another host, e.g. 0.0.0.0:8050, exposes the page and its alarm acknowledge "
+                        "to the network)")
+    p.add_argument("--connect", "-e", action="append", default=[], metavar="EP",
+                   help="zenoh endpoint of the daemon, e.g. tcp/192.168.1.10:7447 (repeatable; "
+                        f"default {DEFAULT_CONNECT}, where a local kilnd listens)")
+    p.add_argument("--prefix", default=DEFAULT_PREFIX, metavar="P",
+                   help=f"the daemon's key prefix ([zenoh] prefix; default {DEFAULT_PREFIX})")
+    p.add_argument("--history", nargs="+", default=[], metavar="RECORDING",
+                   help="kilnd recordings (CSV, as `kilnd record` writes) to preload the trends with")
+    p.add_argument("--column-map", metavar="FILE.toml",
+                   help="column map for recordings with other column names (as for kilnd replay)")
+    p.add_argument("--mode", choices=("peer", "client"), default=None, help="zenoh mode (default peer)")
+    p.add_argument("--scout", action="store_true",
+                   help="also find the daemon by multicast scouting (off by default)")
+    p.add_argument("--zenoh-config", "-c", metavar="FILE",
+                   help="zenoh JSON5 config file (TLS, access control); options above override")
+    p.add_argument("--read-only", action="store_true",
+                   help="refuse alarm acknowledges: the page only shows")
+    return p
+
+
+def _settings(args: argparse.Namespace, err: Any) -> Any:
+    from kilnd.bus.settings import ZenohSettings
+
+    fields: dict[str, Any] = {"prefix": args.prefix.strip("/")}
+    if args.mode:
+        fields["mode"] = args.mode
+    if args.connect:
+        fields["connect"] = args.connect
+    elif not args.zenoh_config:
+        fields["connect"] = [DEFAULT_CONNECT]
+    if not args.scout:
+        fields["multicast_scouting"] = False
+    if args.zenoh_config:
+        fields["config_file"] = args.zenoh_config
+    try:
+        return ZenohSettings(**fields)
+    except ValueError as exc:  # pydantic.ValidationError is a ValueError
+        first = exc.errors()[0] if hasattr(exc, "errors") else None
+        field = str(first["loc"][0]) if first and first["loc"] else ""
+        flag = {"connect": "--connect", "mode": "--mode", "prefix": "--prefix",
+                "config_file": "--zenoh-config"}.get(field, field)
+        err.write(f"kilnd dashboard: error: {flag}: {first['msg'] if first else exc}\n")
+        return None
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    err, out = sys.stderr, sys.stdout
+
+    from kilnd.bus.session import BusError, open_session
+    from kilnd.dashboard.history import RecordingError, load_history
+    from kilnd.dashboard.state import DashboardState
+    from kilnd.logs import setup_logging
+    from kilnd.recording import load_column_map
+
+    settings = _settings(args, err)
+    if settings is None:
+        return EXIT_USAGE
+    prefix = settings.prefix
+    if not logging.getLogger().handlers:  # `kilnd dashboard` has set it up already
+        setup_logging("INFO")
+
+    state = DashboardState(prefix)
+    try:
+        # Read before joining the bus: a bad file is a quick, clear error, not a half-started page.
+        cmap = load_column_map(args.column_map) if args.column_map else None
+        loaded = load_history(state, args.history, cmap) if args.history else []
+    except RecordingError as exc:
+        err.write(f"kilnd dashboard: error: {exc}\n")
+        return EXIT_USAGE
+
+    try:
+        session = open_session(settings)
+    except BusError as exc:
+        err.write(f"kilnd dashboard: error: {exc}\n")
+        return EXIT_USAGE
+    try:
+        try:
+            dash = Dashboard(session, state, args.listen, read_only=args.read_only)
+        except OSError as exc:
+            host, port = args.listen
+            err.write(f"kilnd dashboard: error: cannot listen on {host}:{port}: "
+                      f"{exc.strerror or exc}\n")
+            return EXIT_USAGE
+        for info in loaded:
+            log.info("history %s: %d signals, %d rows", info["path"], info["signals"], info["rows"])
+        dash.start()
+        where = ", ".join(settings.connect) or (f"config {args.zenoh_config}" if args.zenoh_config else "scouting")
+        out.write(f"kilnd dashboard: {dash.url}  (bus {where}, prefix {prefix}"
+                  f"{', read-only' if args.read_only else ''})\n")
+        out.flush()
+        if not dash.http.loopback_only:
+            what = ("the page is" if args.read_only else "the page and its alarm acknowledge are")
+            err.write(f"kilnd dashboard: warning: listening on {args.listen[0]}: {what} reachable "
+                      "from the network without authentication (put it behind a reverse proxy "
+                      f"with TLS and login{'' if args.read_only else ', or use --read-only'})\n")
+            err.flush()
+
+        def _term(signum: int, frame: Any) -> None:
+            raise KeyboardInterrupt
+
+        old = signal.signal(signal.SIGTERM, _term)
+        try:
+            dash.serve_forever()
+        except KeyboardInterrupt:
+            pass
+        finally:
+            signal.signal(signal.SIGTERM, old)
+            dash.close()
+    finally:
+        session.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
