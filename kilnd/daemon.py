@@ -74,7 +74,7 @@ class Daemon:
             from kilnd.bus.commands import CommandIntake  # the only zenoh import, and only with a bus
 
             self.intake = CommandIntake(session, cfg.zenoh.prefix, limits, time.monotonic, queue=self.commands,
-                                        route=self._route, gate=self._gate)
+                                        route=self._route, gate=self._gate, on_queued=self._queued)
 
     def _route(self, cmd: object) -> tuple:
         """The queues of the tasks that apply ``cmd``."""
@@ -98,11 +98,12 @@ class Daemon:
             fresh = pending is not None and now - pending[1] < 10.0 * self.drive.period + 0.5
             return modes.refuse_speed(pending[0] if fresh else None)
         if isinstance(cmd, ModeCommand):
-            why = modes.refuse_mode(cmd.mode)
-            if why is None:
-                self._pending_mode = (cmd.mode, now)
-            return why
+            return modes.refuse_mode(cmd.mode)
         return None
+
+    def _queued(self, cmd: object) -> None:
+        if isinstance(cmd, ModeCommand):
+            self._pending_mode = (cmd.mode, time.monotonic())
 
     def _publish_stats(self, task: str, report: dict) -> None:
         """Loop statistics and device health, from the task's own thread at the stats interval."""

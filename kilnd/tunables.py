@@ -50,11 +50,15 @@ def tunables(cfg: KilndConfig) -> dict[str, Tunable]:
     out = [
         Tunable("drive.speed_ramp_rpm_per_s", "drive", "rpm/s", _between(0.01, 5.0, "rpm/s")),
         Tunable("drive.safe_state.creep_rpm", "drive", "rpm", _between(0.01, 2.0, "rpm")),
-        Tunable("thermal.max_hold_s", "thermal", "s", _between(0.0, 86400.0, "s")),
-        Tunable("alarms.bzt_high.limit", "thermal", "degC", _between(0.0, 2000.0, "degC")),
-        Tunable("alarms.shell_high.limit", "thermal", "degC", _between(0.0, 1000.0, "degC")),
-        Tunable("alarms.drive_overload.limit", "drive", "", _between(0.1, 5.0, "x rated torque")),
+        Tunable("thermal.max_hold_s", "thermal", "s", _between(1.0, 86400.0, "s")),
     ]
+    a = cfg.alarms  # a disabled alarm has no limit to tune
+    if a.bzt_high.enabled:
+        out.append(Tunable("alarms.bzt_high.limit", "thermal", "degC", _between(0.0, 2000.0, "degC")))
+    if a.shell_high.enabled:
+        out.append(Tunable("alarms.shell_high.limit", "thermal", "degC", _between(0.0, 1000.0, "degC")))
+    if a.drive_overload.enabled:
+        out.append(Tunable("alarms.drive_overload.limit", "drive", "", _between(0.1, 5.0, "x rated torque")))
     if d.torque_method == "rise":
         out += [Tunable("drive.torque_observer.k1", "drive", "", _k1(dt_drive, d.torque_observer.tau_s)),
                 Tunable("drive.torque_observer.k2", "drive", "", _between(0.0, 1e6, ""))]

@@ -71,7 +71,7 @@ def test_a_latched_alarm_never_returns_to_normal_unacknowledged(events):
         if ack and a.ack():
             acked_since_active = True
         if a.state == NORMAL:
-            assert acked_since_active or not a.active
+            assert acked_since_active
         assert a.state in (NORMAL, UNACK, ACKED, RTN_UNACK)
         assert a.active == (a.state in (UNACK, ACKED))
 

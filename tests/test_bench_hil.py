@@ -134,7 +134,8 @@ def test_every_signal_flows_over_the_wire_and_the_drive_follows_a_step(bench):
             return len(recent) > 10 and abs(sum(recent) / len(recent) - target) < 0.02 * target and \
                 all(abs(v - target) < 0.1 * target for v in recent)
 
-        assert wait_until(lambda: speed_settled(2.0), 40.0), history.get(f"{prefix}/drive/speed", [])[-5:]
+        assert wait_until(lambda: speed_settled(2.0), 40.0), (history.get(f"{prefix}/drive/speed", [])[-5:],
+                                                               latest.get(f"{prefix}/status/drive"), daemon.log[-15:])
         assert latest[f"{prefix}/drive/speed_ref"]["value"] == pytest.approx(2.0)
 
         # Unplug the T7: its signals go bad, the NI's stay good, the loop keeps running.

@@ -219,9 +219,15 @@ def test_the_ack_endpoint_forwards_only_same_origin_json(dashboard_on, key_prefi
     qable = pub_session.declare_queryable(f"{key_prefix}/cmd/alarm/ack", answer)
     try:
         js = {"Content-Type": "application/json"}
-        status, r = _http(base + "api/ack", b'{"alarm": "bzt_high"}', js)
+        # The queryable takes a moment to reach the dashboard's session: ask until it answers.
+        deadline = time.monotonic() + 15.0
+        while True:
+            status, r = _http(base + "api/ack", b'{"alarm": "bzt_high"}', js)
+            if status == 200 or time.monotonic() > deadline:
+                break
         assert status == 200 and r["ok"] and r["reply"]["accepted"] is True, r
-        assert seen == [{"id": r["id"], "alarm": "bzt_high"}]
+        assert seen[-1] == {"id": r["id"], "alarm": "bzt_high"}
+        n0 = len(seen)
         host = base.split("/")[2]
         status, r = _http(base + "api/ack", b'{"alarm": "all"}', {**js, "Origin": f"http://{host}"})
         assert status == 200 and seen[-1]["alarm"] == "all"
@@ -236,7 +242,7 @@ def test_the_ack_endpoint_forwards_only_same_origin_json(dashboard_on, key_prefi
         assert _http(base + "api/ack", b'{"alarm": ', js)[0] == 400
         status, r = _http(base + "api/ack", b'{"name": "x"}', js)
         assert status == 400 and "alarm" in r["error"]
-        assert len(seen) == 2
+        assert len(seen) == n0 + 1  # only the same-origin "all" reached the bus
     finally:
         qable.undeclare()
     # nobody answers: a clear error, not a hang

@@ -23,7 +23,7 @@ CREEP = 0.3
 def setup(broken=(), t_fail=1e9, temperature=None, **drive):
     data = tomllib.loads(DEFAULT_CONFIG.read_text())
     data["drive"].update(drive)
-    data["drive"]["safe_state"] = {"creep_rpm": CREEP, "hot_above_c": 150.0, "stale_s": 0.2}
+    data["drive"]["safe_state"] = {"creep_rpm": CREEP, "hot_above_c": 150.0, "stale_s": 0.2, "max_overrun_s": 1.0}
     cfg = parse_config(data)
     d_in, d_out = drive_points(cfg)
     backend = load_backend(cfg)
@@ -97,15 +97,14 @@ def test_unknown_kiln_temperature_counts_as_hot():
     assert abs(plant.kiln_rpm - CREEP) < 0.05  # the encoder still closes the loop
 
 
-def test_repeated_overruns_put_the_drive_in_its_safe_state():
+def test_a_second_of_overruns_puts_the_drive_in_its_safe_state():
     task, plant, sched = setup(temperature=900.0)
     sched.run(5.0)
-    task.consecutive_overruns = lambda: 999  # one more than a second's worth at 1 kHz is not enough
-    sched.run(6.0)
+    task.consecutive_overruns = lambda: 1  # overrunning from here on (wall time counts)
+    sched.run(5.9)
     assert task.modes.safe_reason is None
-    task.consecutive_overruns = lambda: 1000
-    sched.run(7.0)
-    assert task.modes.safe_reason == "overrunning for 1.00 s" and task.modes.mode == "creep"
+    sched.run(6.1)
+    assert task.modes.safe_reason == "overrunning" and task.modes.mode == "creep"
 
 
 def test_the_safe_state_is_left_only_by_an_operator_once_the_cause_is_gone():
@@ -162,3 +161,88 @@ def test_an_encoder_not_yet_connected_at_start_is_not_a_lost_encoder():
     task, plant, sched = setup({"drive/encoder_count"}, t_fail=0.0, temperature=900.0)
     sched.run(3.0)
     assert task.modes.safe_reason is None and task.modes.mode == "auto"
+
+
+class Flicker(Breaking):
+    """The encoder reads BAD one cycle in every ``every`` from t_fail on."""
+
+    def __init__(self, hw, every, t_fail):
+        super().__init__(hw, {"drive/encoder_count"}, t_fail)
+        self.every, self.k = every, 0
+
+    def read(self, t, dt, image):
+        self.hw.read(t, dt, image)
+        self.k += 1
+        if t >= self.t_fail and self.k % self.every == 0:
+            for i, p in enumerate(image.inputs):
+                if p.signal in self.signals:
+                    image.quality[i] = 2
+                    image.value[i] = float("nan")
+
+
+def test_an_encoder_that_drops_single_samples_is_ridden_through():
+    task, plant, sched = setup(temperature=900.0)
+    task.hw = Flicker(task.hw.hw, every=30, t_fail=3.0)
+    sched.run(20.0)
+    assert abs(plant.kiln_rpm - 1.9) < 0.1  # no runaway, no re-lock every gap
+    assert task.modes.safe_reason is None and task._started
+
+
+def test_an_operator_stop_survives_a_later_fault():
+    task, plant, sched = setup(temperature=900.0)
+    sched.run(3.0)
+    task._apply(ModeCommand(id="s", mode="stop"))
+    sched.run(12.0)
+    task.consecutive_overruns = lambda: 1
+    sched.run(14.0)
+    assert task.modes.safe_reason == "overrunning" and task.modes.mode == "stop"
+    assert abs(plant.kiln_rpm) < 0.05
+
+
+def test_an_operator_creep_on_a_cold_kiln_in_safe_state_is_kept():
+    task, plant, sched = setup({"drive/armature_current"}, t_fail=3.0, temperature=40.0)
+    sched.run(6.0)
+    assert task.modes.mode == "stop"
+    task._apply(ModeCommand(id="c", mode="creep"))
+    sched.run(16.0)
+    assert task.modes.mode == "creep" and abs(plant.kiln_rpm - CREEP) < 0.05
+
+
+def test_hot_and_cold_have_hysteresis():
+    task, plant, sched = setup({"drive/armature_current"}, t_fail=3.0, temperature=160.0)
+    sched.run(5.0)
+    assert task.modes.mode == "creep"
+    task.kiln_temperature = lambda: 140.0  # below 150, but not 20 below: still hot
+    sched.run(6.0)
+    assert task.modes.mode == "creep"
+    task.kiln_temperature = lambda: 125.0
+    sched.run(7.0)
+    assert task.modes.mode == "stop"
+
+
+def test_a_sensor_never_good_counts_as_lost_after_the_start_up_grace():
+    task, plant, sched = setup({"drive/armature_current"}, t_fail=0.0, temperature=900.0)
+    sched.run(9.0)
+    assert task.modes.safe_reason is None
+    sched.run(11.0)
+    assert task.modes.safe_reason == "armature current bad"
+
+
+def test_retuning_the_torque_gain_does_not_jump_the_estimate():
+    from kilnd.commands import TuneCommand
+
+    task, plant, sched = setup(temperature=900.0)
+    sched.run(5.0)
+    before = task.torque_hat
+    task._apply(TuneCommand(id="k", name="drive.torque_observer.k1", value=120.0))
+    sched.run(5.002)
+    assert abs(task.torque_hat - before) < 0.05 * abs(before) + 0.01
+
+
+def test_overrunning_from_the_first_cycle_is_timed_from_the_first_cycle():
+    task, plant, sched = setup(temperature=900.0)
+    task.consecutive_overruns = lambda: 1
+    sched.run(0.5)
+    assert task.modes.safe_reason is None
+    sched.run(1.2)
+    assert task.modes.safe_reason == "overrunning"

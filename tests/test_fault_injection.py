@@ -66,6 +66,7 @@ def test_sensor_faults_degrade_only_their_signals_and_raise_alarms(tmp_path, key
         elapsed = time.monotonic() - t0
         rate = latest[f"{p}/status/loop/drive"]["period_s"]
         assert _cycles(latest, p) - cycles0 >= 0.8 * (elapsed - 1.5) / rate
+        assert latest[f"{p}/status/loop/drive"]["errors"] == 0
 
         # Cleared: qualities recover; the (unlatched) sensor alarm returns to normal.
         sim.send("sensor clear-all")
@@ -73,7 +74,7 @@ def test_sensor_faults_degrade_only_their_signals_and_raise_alarms(tmp_path, key
         assert wait_until(lambda: q("thermal/slice/3/t2") == "good" and q("pyrometer/1/temperature") == "good"
                           and q("thermal/slice/5/t3") == "good" and q("thermal/slice/2/t4") == "good", 10.0)
         assert wait_until(lambda: latest[alarm]["state"] == "normal", 5.0)
-        assert wait_until(lambda: q("thermal/slice/3/t1_hat") in ("good", "uncertain"), 5.0)
+        assert wait_until(lambda: q("thermal/slice/3/t1_hat") == "good", 5.0)
     finally:
         if sub is not None:
             sub.undeclare()

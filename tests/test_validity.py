@@ -1,4 +1,4 @@
-"""Input plausibility (kilnd.io.validity): out of range, frozen, stale -- each BAD with its reason,
+"""Input plausibility (kilnd.io.validity): out of range, frozen -- each BAD with its reason,
 and a recovery when the cause goes."""
 
 from __future__ import annotations
@@ -8,13 +8,13 @@ import math
 from kilnd.config.safety import InputChecks
 from kilnd.io.image import IOImage
 from kilnd.io.points import Point
-from kilnd.io.validity import FROZEN, OUT_OF_RANGE, STALE, InputValidator
+from kilnd.io.validity import FROZEN, OUT_OF_RANGE, InputValidator
 from kilnd.quality import Quality
 
 GOOD, BAD = int(Quality.GOOD), int(Quality.BAD)
 
 
-def make(checks=InputChecks(frozen_s=3.0, stale_periods=3), period=1.0):
+def make(checks=InputChecks(frozen_s=3.0), period=1.0):
     pts = [Point("thermal/slice/1/t2", "thermocouple", "t7", "AIN50", "degC", {"tc": "K"}),
            Point("drive/encoder_count", "encoder", "t7", "DIO0", "count", {})]
     img = IOImage(pts, [])
@@ -49,18 +49,22 @@ def test_a_bit_identical_value_is_frozen_after_frozen_s_and_recovers_when_it_mov
     assert img.quality[0] == GOOD and v.fault[0] is None
 
 
-def test_a_sample_not_refreshed_for_stale_periods_is_stale():
-    img, v = make()
-    read(img, 0.0, 800.0)
-    v.apply(0.0)
-    img.value[0] = 801.0  # a driver that left the old stamp: no new sample since t = 0
-    v.apply(3.5)
-    assert img.quality[0] == BAD and v.fault[0] == STALE
-
-
 def test_a_device_bad_reading_keeps_its_quality_and_says_device():
     img, v = make()
     read(img, 0.0, math.nan)
     img.quality[0] = BAD
     v.apply(0.0)
     assert img.quality[0] == BAD and v.fault[0] == "device"
+
+
+def test_a_fault_breaks_a_frozen_run():
+    img, v = make()
+    for t in range(2):
+        read(img, float(t), 812.25)
+        v.apply(float(t))
+    img.quality[0] = BAD  # a failed read in between
+    v.apply(2.0)
+    for t in (3.0, 4.0):
+        read(img, t, 812.25)
+        v.apply(t)
+    assert img.quality[0] == GOOD  # 1 s since the run restarted, not 4

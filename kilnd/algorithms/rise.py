@@ -89,6 +89,15 @@ class RiseCore:
         self._int_e[sel] = 0.0
         self._int_sgn[sel] = 0.0
 
+    def set_gains(self, k1=None, k2=None) -> None:
+        """New gains from the next step, without a jump in u_hat: u0 absorbs the change."""
+        a_new = self.a if k1 is None else _per_slice(k1, self.a.shape[0], "k1") + 1.0
+        k2_new = self.k2 if k2 is None else _per_slice(k2, self.k2.shape[0], "k2")
+        x = self.e - self._e0 + self._int_e * self.inv_tau
+        self._u0 += self.scale * ((self.a - a_new) * x + (self.k2 - k2_new) * self._int_sgn)
+        self.a = np.array(a_new, dtype=float)
+        self.k2 = np.array(k2_new, dtype=float)
+
     def update(self, e: np.ndarray, dt: float) -> np.ndarray:
         """Take the new model error e (N,), advance the integrals, recompute and return u_hat."""
         self.e[:] = e

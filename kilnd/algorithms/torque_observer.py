@@ -48,6 +48,14 @@ class LoadTorqueObserver:
         self._prev_omega: float | None = None
         self._prev_torque = 0.0
 
+    def set_gains(self, k1: float | None = None, k2: float | None = None) -> None:
+        """New gains from the next step, without a jump in the estimate: t0 absorbs the change."""
+        a_new = self.a if k1 is None else float(k1) + 1.0
+        k2_new = self.k2 if k2 is None else float(k2)
+        x = self.e + self._int_e * self.inv_tau
+        self._t0 -= self.j_eq * ((self.a - a_new) * x + (self.k2 - k2_new) * self._int_sgn)
+        self.a, self.k2 = a_new, k2_new
+
     def step(self, omega_meas: float, motor_torque: float, dt: float) -> float:
         """Advance by dt with the new samples; returns the load-torque estimate (N m)."""
         if self._prev_omega is None:

@@ -37,7 +37,8 @@ class CommandIntake:
     def __init__(self, session: zenoh.Session, prefix: str, limits: CommandLimits,
                  clock_now: Callable[[], float], queue: CommandQueue | None = None,
                  route: Callable[[object], Sequence[CommandQueue]] | None = None,
-                 gate: Callable[[object], str | None] | None = None) -> None:
+                 gate: Callable[[object], str | None] | None = None,
+                 on_queued: Callable[[object], None] | None = None) -> None:
         self.prefix = check_key(prefix, "prefix")
         self.limits = limits
         self.now = clock_now
@@ -45,6 +46,7 @@ class CommandIntake:
         self.limiter = RateLimiter(limits.rate_per_s, limits.burst)
         self.route = route if route is not None else (lambda cmd: (self.queue,))
         self.gate = gate
+        self.on_queued = on_queued
         self._root = f"{self.prefix}/{CMD_PREFIX}/"
         self._lock = threading.Lock()  # zenoh may call back from several threads at once
         self.accepted = 0
@@ -73,6 +75,8 @@ class CommandIntake:
                     queues = self.route(result)
                     if all(len(q) < q.maxlen for q in queues) and all(q.put(result) for q in queues):
                         cid, accepted, reason = result.id, True, "queued; applied at the next cycle"
+                        if self.on_queued is not None:
+                            self.on_queued(result)
                     else:
                         cid, accepted, reason = result.id, False, "command queue full"
                 if accepted:

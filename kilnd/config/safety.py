@@ -31,12 +31,9 @@ class InputChecks(Strict):
     ``frozen_s``: a good value that stays bit-identical this long is BAD ('frozen'): a real
     thermocouple or current reading always moves in its last bits, a hung register does not.
     0 turns the check off. The encoder is exempt (a stopped kiln's count does not move).
-    ``stale_periods``: a value whose last successful read is older than this many task periods
-    is BAD ('stale').
     """
 
     frozen_s: NonNegative = 30.0
-    stale_periods: Annotated[int, Field(ge=1)] = 3
     # degC; narrowed further to the range of each thermocouple's type (K: -270 .. 1372, ...)
     thermocouple: Range = Range(low=-50.0, high=2400.0)
     tc_type_range: bool = True
@@ -80,21 +77,18 @@ class SafeState(Strict):
     """What the drive does when it can no longer be trusted to follow its reference.
 
     Triggers: the encoder or the armature current BAD for longer than ``stale_s``, or
-    the drive task overrunning every cycle for ``max_overrun_s`` (a sustained overload, not one
+    the drive task overrunning every cycle for ``max_overrun_s`` of wall time (a sustained overload, not one
     stall of the machine, which costs one overrun however long it is). Then, while the kiln is
-    hot (its hottest temperature above ``hot_above_c``, or unknown), the drive creeps at
-    ``creep_rpm`` -- a stopped hot kiln bends its shell -- and it stops only when cold or on an
-    explicit operator stop. Without a speed measurement the creep is open loop: the current
-    that held the last estimated load at creep speed. The safe state is latched until an
-    operator sends a mode command once the cause is gone.
+    hot (its hottest temperature above ``hot_above_c``, or unknown; cold again only 20 degC
+    below it), the drive creeps at ``creep_rpm`` -- a stopped hot kiln bends its shell -- and it
+    stops when cold or on an explicit operator stop. Creep needs the encoder: without it the
+    drive coasts (see kilnd.tasks.drive_modes). A measured speed above 1.25 x
+    drive.speed_max_rpm (overspeed) is a cause too. The safe state is latched until an operator
+    sends auto or manual once the cause is gone. At shutdown the drive writes zero current.
     """
 
     creep_rpm: Annotated[float, Field(gt=0, le=2)] = 0.3
     hot_above_c: Finite = 150.0
     stale_s: Annotated[float, Field(gt=0)] = 0.2
     max_overrun_s: Annotated[float, Field(gt=0)] = 1.0
-    # What SIGTERM writes before exit: "coast" (zero current; the T7 watchdog does the same if
-    # the daemon dies) or "creep" (the open-loop creep current; needs a drive that may run
-    # unsupervised -- with the daemon gone nothing watches the speed).
-    on_shutdown: Literal["coast", "creep"] = "coast"
     initial_mode: Literal["auto", "manual", "creep", "stop"] = "auto"

@@ -1,10 +1,11 @@
-"""Plausibility of inputs after their device read: out of physical range, frozen, stale.
+"""Plausibility of inputs after their device read: out of physical range, frozen.
 
 The drivers already mark what the device says is wrong (an open thermocouple's -9999, a
 4-20 mA loop outside NAMUR NE 43, NaN, a device that does not answer). These checks catch what a
-device cannot see: a reading that is physically impossible, a value that no longer moves (a
-hung register, a frozen transmitter), a sample that has not been refreshed. Each sets the
-point's quality to BAD and records why in ``fault`` (published next to the value).
+device cannot see: a reading that is physically impossible, or a value that no longer moves (a hung
+register, a frozen transmitter). Each sets the point's quality to BAD and records why in
+``fault`` (published next to the value). A stale sample is the device layer's: every driver
+returns a fresh reading or fails its read (BAD, 'device') within its timeout.
 
 Pure and allocation-free per cycle: plain lists, indexed by the task's IOImage inputs.
 """
@@ -25,7 +26,7 @@ TC_RANGE = {"B": (0.0, 1820.0), "C": (0.0, 2320.0), "E": (-270.0, 1000.0), "J": 
             "T": (-270.0, 400.0)}
 
 # Why a point is not good; None when it is good or uncertain for the driver's own reason.
-DEVICE, OUT_OF_RANGE, FROZEN, STALE = "device", "out_of_range", "frozen", "stale"
+DEVICE, OUT_OF_RANGE, FROZEN = "device", "out_of_range", "frozen"
 
 
 class InputValidator:
@@ -53,14 +54,13 @@ class InputValidator:
             elif p.kind == "analog" and p.signal == "drive/armature_current":
                 self.low[i], self.high[i] = checks.armature_current.low, checks.armature_current.high
                 self.frozen_s[i] = frozen
-        self.stale_after = checks.stale_periods * period
         self._last = [math.nan] * n
         self._since = [math.inf] * n  # when the value last changed
         self.fault: list[str | None] = [None] * n
 
     def apply(self, t: float) -> None:
         img = self.image
-        value, quality, stamp = img.value, img.quality, img.stamp
+        value, quality = img.value, img.quality
         last, since, fault = self._last, self._since, self.fault
         for i in range(len(value)):
             q = quality[i]
@@ -68,10 +68,6 @@ class InputValidator:
             if q == BAD:
                 fault[i] = DEVICE
                 since[i] = math.inf  # a fault breaks a frozen run
-                continue
-            if t - stamp[i] > self.stale_after:
-                quality[i] = BAD
-                fault[i] = STALE
                 continue
             if not self.low[i] <= v <= self.high[i]:  # NaN too
                 quality[i] = BAD

@@ -11,6 +11,7 @@ config validation only allows that when the task rate is at least 10x the curren
 
 from __future__ import annotations
 
+import logging
 import math
 
 from kilnd.algorithms.kalman import DriveKalman
@@ -28,9 +29,10 @@ from kilnd.io.validity import InputValidator
 from kilnd.profile import Profile
 from kilnd.quality import LABELS, Quality
 from kilnd.tasks.alarm_sets import AlarmOutput, drive_alarms
-from kilnd.tasks.drive_modes import AUTO, CREEP, MANUAL, STOP, DriveModes, kiln_is_hot
+from kilnd.tasks.drive_modes import AUTO, CREEP, MANUAL, DriveModes
 from kilnd.tasks.outputs import Publisher
 
+log = logging.getLogger(__name__)
 GOOD, UNCERTAIN, BAD = int(Quality.GOOD), int(Quality.UNCERTAIN), int(Quality.BAD)
 RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
 
@@ -93,8 +95,10 @@ class DriveTask:
         self.program_rpm = d.speed_ref_rpm  # auto mode without a profile
         self.setpoint_rpm = d.speed_ref_rpm  # manual mode: the operator's
         self.modes = DriveModes(d.safe_state)
-        self.hot_above_c = d.safe_state.hot_above_c
-        self.on_shutdown = d.safe_state.on_shutdown
+        # A gap in the encoder this short is ridden through (the estimator takes the count
+        # across it); a longer one, after which the safe state has taken over, re-locks.
+        self.encoder_gap_s = d.safe_state.stale_s
+        self.overspeed = 1.25 * d.speed_max_rpm / RPM_PER_RAD_S * d.gear_ratio  # motor rad/s
         self.rated_torque = d.rated_torque_nm
         self.i_max = d.current_limit_a
         self.b_visc = d.motor.b
@@ -103,7 +107,10 @@ class DriveTask:
         # drive task's consecutive overruns. Unknown temperature counts as hot.
         self.kiln_temperature = lambda: math.nan
         self.consecutive_overruns = lambda: 0
-        self.i_creep = 0.0  # open-loop creep current, from the last load estimate
+        self._t_enc: float | None = None  # when the speed estimator last took a count
+        self._enc_gap_since: float | None = None
+        self._on_time: float | None = None  # the last cycle that was not an overrun
+        self._safe_logged: str | None = None
         self.coasting = False  # blind safe state: no current
         self.alarms = AlarmBoard(drive_alarms(cfg, inputs), cfg.alarms.republish_s)
         self._overload = self.alarms.alarms.get("drive_overload")
@@ -170,8 +177,6 @@ class DriveTask:
     def stop(self) -> None:
         if self.daemon_current_loop:
             self.safe_command = self.ctrl.ke * self.omega
-        elif self.on_shutdown == "creep" and kiln_is_hot(self.kiln_temperature(), self.hot_above_c):
-            self.safe_command = self._creep_current()
         self.image.out[self._o_command] = self.command = self.safe_command
         try:
             self.hw.write(self._t_last, 0.0, self.image)
@@ -196,24 +201,41 @@ class DriveTask:
         if self._t0 is None:
             self._t0 = t
         modes = self.modes
-        hot = kiln_is_hot(self.kiln_temperature(), self.hot_above_c)
-        modes.observe(t, q_enc == BAD, q_cur == BAD, self.consecutive_overruns() * self.period, hot)
+        if self._on_time is None or self.consecutive_overruns() == 0:
+            self._on_time = t
+        overspeed = self._started and abs(self.omega) > self.overspeed
+        modes.observe(t, q_enc == BAD, q_cur == BAD, t - self._on_time, self.kiln_temperature(), overspeed)
+        if modes.safe_reason is not self._safe_logged:
+            self._safe_logged = modes.safe_reason  # a rare event: the log queue takes it
+            if modes.safe_reason is not None:
+                log.warning("drive: safe state (%s): %s, kiln %s", modes.safe_reason, modes.mode,
+                            "hot" if modes.hot else "cold")
+            else:
+                log.info("drive: safe state left, mode %s", modes.mode)
         self._update_target(t)
         self.q_speed = q_enc
         self.q_torque = q_enc if q_enc > q_cur else q_cur
         self._update_alarms(t)
         if q_enc == BAD:
-            # Without speed feedback: hold the last command until the safe state takes over
-            # (after safe_state.stale_s), then coast. When the encoder
-            # comes back its count may have restarted (a rebooted T7): lock onto it anew.
-            self._lock_until = None
+            # Without speed feedback: hold the last command; once the safe state takes over
+            # (after safe_state.stale_s), coast.
+            if self._enc_gap_since is None:
+                self._enc_gap_since = t
             if modes.safe_reason is not None and self._started:
                 self._blind(dt, q_cur)
             return
+        if self._enc_gap_since is not None:
+            # Back after a long gap, the count may have restarted (a rebooted T7) and the kiln
+            # has coasted: lock onto it anew. A short gap is ridden through.
+            if t - self._enc_gap_since >= self.encoder_gap_s or self.coasting:
+                self._lock_until = None
+            self._enc_gap_since = None
         self.coasting = False
-        if not self._locked(t, int(count), dt):
+        dt_enc = dt if self._t_enc is None else t - self._t_enc
+        self._t_enc = t
+        if not self._locked(t, int(count), dt_enc):
             return
-        self.omega = self.speed_est.step(int(count), dt)
+        self.omega = self.speed_est.step(int(count), dt_enc)
         # Ramp-limit the reference so a setpoint step does not ask for start-up torque.
         step = self.ramp * dt
         err = self.speed_target - self.speed_ref
@@ -256,15 +278,6 @@ class DriveTask:
         w_next = w + dt * (self.kt * i - self.torque_hat - self.b_visc * w) / self.j_eq
         self.omega = 0.0 if w_next * w <= 0.0 else w_next  # friction stops it, it does not reverse it
         self.speed_ref = 0.0
-
-    def _creep_current(self) -> float:
-        """Open-loop creep: the current that holds the last load estimate (plus viscous friction)
-        at creep speed, within the current limit. Without an encoder it is the best guess there is."""
-        w = self.modes.creep_rpm / RPM_PER_RAD_S * self.gear
-        i = (self.torque_hat + self.b_visc * w) / self.kt
-        if not math.isfinite(i):
-            return 0.0
-        return max(-self.i_max, min(self.i_max, i))
 
     def _update_alarms(self, t: float) -> None:
         if self._overload is not None and self.q_torque != BAD and self._started:
@@ -320,7 +333,11 @@ class DriveTask:
         put(h[0], self.omega * rpm, q_speed, wall)
         put(h[1], self.speed_ref * rpm, "good", wall)
         put(h[2], self.omega, q_speed, wall)
-        put(h[3], self.i_meas, LABELS[self.q_current], wall)
+        why = self.validator.fault[self._i_current]
+        if why is None:
+            put(h[3], self.i_meas, LABELS[self.q_current], wall)
+        else:
+            put(h[3], self.i_meas, LABELS[self.q_current], wall, fault=why)
         put(h[4], self.i_ref, q_speed, wall)
         put(h[5], volts, LABELS[self.image.out_quality[self._o_command]], wall)
         if self.torque_std:
@@ -352,10 +369,11 @@ class DriveTask:
                 if modes.mode == AUTO:
                     modes.set_mode(MANUAL)
         elif isinstance(cmd, ModeCommand):
-            if cmd.mode == MANUAL and modes.mode != MANUAL:
+            was = modes.mode
+            why = modes.set_mode(cmd.mode)
+            if why is None and cmd.mode == MANUAL and was != MANUAL:
                 # Bumpless: manual starts from the reference the drive is following now.
                 self.setpoint_rpm = max(0.0, self.speed_ref * RPM_PER_RAD_S / self.gear)
-            why = modes.set_mode(cmd.mode)
         elif isinstance(cmd, AlarmAck):
             self.alarms.ack(cmd.alarm)  # the intake sends "all" to the thermal task too
         elif isinstance(cmd, TuneCommand):
@@ -372,20 +390,17 @@ class DriveTask:
             self.modes.creep_rpm = value
         elif name == "alarms.drive_overload.limit" and self._overload is not None:
             self._overload.limit = value
-        elif name == "drive.torque_observer.k1" and hasattr(self.torque_obs, "a"):
-            self.torque_obs.a = value + 1.0
-        elif name == "drive.torque_observer.k2" and hasattr(self.torque_obs, "k2"):
-            self.torque_obs.k2 = value
+        elif name == "drive.torque_observer.k1" and hasattr(self.torque_obs, "set_gains"):
+            self.torque_obs.set_gains(k1=value)
+        elif name == "drive.torque_observer.k2" and hasattr(self.torque_obs, "set_gains"):
+            self.torque_obs.set_gains(k2=value)
         else:
             return f"{name} is not a drive tunable"
         return None
 
-    def owns_tunable(self, name: str) -> bool:
-        return name.startswith("drive.") or name == "alarms.drive_overload.limit"
-
     def drive_status(self, wall: float) -> dict:
         m = self.modes
-        return {"mode": m.mode, "safe_state": m.safe_reason, "operator_stop": m.operator_stop,
+        return {"mode": m.mode, "safe_state": m.safe_reason, "operator_choice": m.operator_choice, "hot": m.hot,
                 "coasting": self.coasting, "speed_target_rpm": self.speed_target * RPM_PER_RAD_S / self.gear,
                 "setpoint_rpm": self.setpoint_rpm, "ts": wall}
 

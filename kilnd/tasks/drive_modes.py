@@ -22,14 +22,22 @@ from kilnd.config.safety import SafeState
 AUTO, MANUAL, CREEP, STOP = "auto", "manual", "creep", "stop"
 
 
+ENCODER_BAD, CURRENT_BAD, OVERRUN, OVERSPEED = "encoder bad", "armature current bad", "overrunning", "overspeed"
+HOT_HYSTERESIS_C = 20.0  # cold only this far below hot_above_c: no creep/stop chatter
+
+
 class DriveModes:
-    def __init__(self, safe: SafeState) -> None:
+    def __init__(self, safe: SafeState, startup_grace_s: float = 10.0) -> None:
         self.cfg = safe
         self.creep_rpm = safe.creep_rpm
         self.mode = safe.initial_mode
         self.safe_reason: str | None = None
-        self.operator_stop = False  # an explicit stop, which a hot kiln's safe state obeys
+        # The operator's creep or stop, which the safe state obeys (except creep when blind).
+        self.operator_choice: str | None = None
         self.changed = True
+        self.hot = True  # until a temperature says otherwise
+        self.startup_grace_s = startup_grace_s
+        self._t_first: float | None = None
         self._encoder_bad_since: float | None = None
         self._current_bad_since: float | None = None
         self._cause: str | None = None  # the cause now, latched or not
@@ -37,35 +45,46 @@ class DriveModes:
         self._current_seen = False
 
     # -- per cycle ------------------------------------------------------------------------
-    def observe(self, t: float, encoder_bad: bool, current_bad: bool, overrun_s: float, hot: bool) -> None:
-        """``overrun_s``: how long the task has overrun every cycle (consecutive overruns x period)."""
+    def observe(self, t: float, encoder_bad: bool, current_bad: bool, overrun_s: float,
+                temperature_c: float, overspeed: bool = False) -> None:
+        """``overrun_s``: how long the task has overrun every cycle (since its last on-time
+        cycle); ``temperature_c``: the kiln's hottest temperature, NaN if unknown."""
         s = self.cfg
-        # An input counts as lost only once it has been good: a device still connecting at
-        # start-up is not a failure of a running drive (which has not started without it).
-        self._encoder_seen |= not encoder_bad
-        self._current_seen |= not current_bad
+        if self._t_first is None:
+            self._t_first = t
+        self.hot = kiln_is_hot(temperature_c, s.hot_above_c, self.hot)
+        # An input counts as lost only once it has been good, or after the start-up grace: a
+        # device still connecting at start-up is not a failure of a running drive.
+        grace_over = t - self._t_first >= self.startup_grace_s
+        self._encoder_seen |= (not encoder_bad) or grace_over
+        self._current_seen |= (not current_bad) or grace_over
         encoder_bad &= self._encoder_seen
         current_bad &= self._current_seen
         self._encoder_bad_since = (self._encoder_bad_since if self._encoder_bad_since is not None else t) if encoder_bad else None
         self._current_bad_since = (self._current_bad_since if self._current_bad_since is not None else t) if current_bad else None
         cause = None
         if self._encoder_bad_since is not None and t - self._encoder_bad_since >= s.stale_s:
-            cause = "encoder bad"
+            cause = ENCODER_BAD
         elif self._current_bad_since is not None and t - self._current_bad_since >= s.stale_s:
-            cause = "armature current bad"
+            cause = CURRENT_BAD
         elif overrun_s >= s.max_overrun_s:
-            cause = f"overrunning for {overrun_s:.2f} s"
+            cause = OVERRUN
+        elif overspeed:
+            cause = OVERSPEED
         self._cause = cause
         if cause is not None and self.safe_reason is None:
             self.safe_reason = cause
-            self.operator_stop = False
             self.changed = True
-        if self.safe_reason is not None and not self.operator_stop:
+        if self.safe_reason is not None:
             # Creep needs a speed measurement: blind, neither a held current (the lab kiln's
             # friction falls with speed: it runs away) nor the drive model (its eccentric load
             # stalls it) is safe, so a kiln without its encoder coasts to rest, hot or not.
-            blind = self._encoder_bad_since is not None
-            want = CREEP if hot and not blind else STOP
+            if self._encoder_bad_since is not None:
+                want = STOP
+            elif self.operator_choice is not None:
+                want = self.operator_choice
+            else:
+                want = CREEP if self.hot else STOP
             if want != self.mode:
                 self.mode = want
                 self.changed = True
@@ -73,9 +92,10 @@ class DriveModes:
     # -- operator -------------------------------------------------------------------------
     def refuse_mode(self, mode: str) -> str | None:
         """Why ``mode`` cannot be entered now, or None."""
-        if self.safe_reason is not None and mode in (AUTO, MANUAL) and self._cause is not None:
-            return (f"the drive is in its safe state ({self.safe_reason}) and the cause is still "
-                    f"present ({self._cause}); only creep or stop are possible")
+        reason, cause = self.safe_reason, self._cause
+        if reason is not None and cause is not None and mode in (AUTO, MANUAL):
+            return (f"the drive is in its safe state ({reason}) and the cause is still "
+                    f"present ({cause}); only creep or stop are possible")
         return None
 
     def set_mode(self, mode: str) -> str | None:
@@ -84,11 +104,16 @@ class DriveModes:
             return why
         if mode in (AUTO, MANUAL):
             self.safe_reason = None
-        self.operator_stop = mode == STOP
-        if mode != self.mode:
-            self.mode = mode
+            self.operator_choice = None
+        else:
+            self.operator_choice = mode
+        self.mode = mode
         self.changed = True
         return None
+
+    @property
+    def operator_stop(self) -> bool:
+        return self.operator_choice == STOP
 
     def refuse_speed(self, pending_mode: str | None = None) -> str | None:
         """A speed setpoint is taken in auto (it switches to manual) and manual only.
@@ -104,6 +129,11 @@ class DriveModes:
         return None
 
 
-def kiln_is_hot(temperature_c: float, hot_above_c: float) -> bool:
-    """Unknown (NaN) counts as hot: creeping a cold kiln costs little, stopping a hot one bends it."""
-    return not (math.isfinite(temperature_c) and temperature_c <= hot_above_c)
+def kiln_is_hot(temperature_c: float, hot_above_c: float, was_hot: bool = True) -> bool:
+    """Hot above ``hot_above_c``, cold below it minus HOT_HYSTERESIS_C, as before in between.
+    Unknown (NaN) counts as hot: creeping a cold kiln costs little, stopping a hot one bends it."""
+    if not math.isfinite(temperature_c) or temperature_c > hot_above_c:
+        return True
+    if temperature_c < hot_above_c - HOT_HYSTERESIS_C:
+        return False
+    return was_hot

@@ -193,6 +193,11 @@ class ThermalTask:
                 self._shell.update_value(float(np.max(value[self._shell_idx][good])), t)
 
     def _hottest(self, value: np.ndarray, quality: np.ndarray) -> None:
+        """The hottest good reading or estimate; NaN (unknown, which the drive takes as hot)
+        once a running slice's estimate is bad: the hottest slice may be the one lost."""
+        if (self._running & (self.q_virtual == BAD)).any():
+            self.hottest_c = math.nan
+            return
         tc = self._tc_idx
         cands = [value[tc][quality[tc] != BAD]]
         if self._running.any():
@@ -224,10 +229,7 @@ class ThermalTask:
         elif name.startswith("thermal.") and name.endswith((".k1", ".k2")) and hasattr(self.obs, "t1"):
             obs, gain = name.split(".")[1:]
             core = (self.obs.t1 if obs == "t1_observer" else self.obs.q)._core
-            if gain == "k1":
-                core.a[:] = value + 1.0
-            else:
-                core.k2[:] = value
+            core.set_gains(**{gain: value})
         else:
             return f"{name} is not a thermal tunable"
         return None
