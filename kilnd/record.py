@@ -38,7 +38,8 @@ from typing import Any, Callable
 
 from kilnd.bus.encoding import QUALITIES, decode
 from kilnd.recording import STD_SUFFIX, RecordingWriter
-from kilnd.tail import DEFAULT_CONNECT, DEFAULT_KEYEXPR, positive_float
+from kilnd.bus.settings import DEFAULT_CONNECT
+from kilnd.tail import DEFAULT_KEYEXPR, positive_float
 
 __all__ = ["ROOTS", "SampleSink", "build_parser", "main", "split_key"]
 
@@ -175,31 +176,13 @@ def build_parser(prog: str = "kilnd record") -> argparse.ArgumentParser:
 
 
 def _settings(args: argparse.Namespace, err) -> Any:
-    from kilnd.bus.settings import ZenohSettings
+    from kilnd.bus.settings import ClientSettingsError, client_settings
 
-    fields: dict[str, Any] = {}
-    if args.mode:
-        fields["mode"] = args.mode
-    if args.connect:
-        fields["connect"] = args.connect
-    elif not args.zenoh_config and not args.listen:
-        fields["connect"] = [DEFAULT_CONNECT]
-    if args.listen:
-        fields["listen"] = args.listen
-    if not args.scout:
-        fields["multicast_scouting"] = False
-    if args.zenoh_config:
-        fields["config_file"] = args.zenoh_config
-    if args.prefix is not None:
-        fields["prefix"] = args.prefix.strip("/")
     try:
-        return ZenohSettings(**fields)
-    except ValueError as exc:  # pydantic.ValidationError is a ValueError
-        first = exc.errors()[0] if hasattr(exc, "errors") else None
-        field = str(first["loc"][0]) if first and first["loc"] else ""
-        flag = {"connect": "--connect", "listen": "--listen", "mode": "--mode", "prefix": "--prefix",
-                "config_file": "--zenoh-config"}.get(field, field)
-        err.write(f"kilnd record: error: {flag}: {first['msg'] if first else exc}\n")
+        return client_settings(mode=args.mode, connect=args.connect, listen=args.listen, scout=args.scout,
+                               config_file=args.zenoh_config, prefix=args.prefix)
+    except ClientSettingsError as exc:
+        err.write(f"kilnd record: error: {exc}\n")
         return None
 
 

@@ -37,11 +37,11 @@ import time
 from typing import Any, Callable, TextIO
 
 from kilnd.bus.encoding import decode
+from kilnd.bus.settings import DEFAULT_CONNECT
 
 __all__ = ["main", "build_parser"]
 
 DEFAULT_KEYEXPR = "kiln/**"
-DEFAULT_CONNECT = "tcp/127.0.0.1:7447"  # where config/lab-kiln.toml makes the daemon listen
 REFRESH_S = 0.25  # table redraw period (~4 Hz)
 _RATE_WINDOW = 16  # arrival times kept per key for the update rate
 _LINE_BACKLOG = 100_000  # samples buffered for the printer before the oldest are dropped
@@ -363,7 +363,7 @@ def main(argv: list[str] | None = None) -> int:
     import zenoh
 
     from kilnd.bus.session import BusError, open_session
-    from kilnd.bus.settings import ZenohSettings
+    from kilnd.bus.settings import ClientSettingsError, client_settings
 
     global _DELETE
     _DELETE = zenoh.SampleKind.DELETE
@@ -376,24 +376,11 @@ def main(argv: list[str] | None = None) -> int:
         err.write(f"kilnd tail: error: bad key expression {args.keyexpr!r}: {_zmsg(exc)}\n")
         return 2
 
-    fields: dict[str, Any] = {}
-    if args.mode:
-        fields["mode"] = args.mode
-    if args.connect:
-        fields["connect"] = args.connect
-    elif not args.zenoh_config:
-        fields["connect"] = [DEFAULT_CONNECT]
-    if not args.scout:
-        fields["multicast_scouting"] = False
-    if args.zenoh_config:
-        fields["config_file"] = args.zenoh_config
     try:
-        settings = ZenohSettings(**fields)
-    except ValueError as exc:  # pydantic.ValidationError is a ValueError
-        first = exc.errors()[0] if hasattr(exc, "errors") else None
-        field = str(first["loc"][0]) if first and first["loc"] else ""
-        flag = {"connect": "--connect", "mode": "--mode", "config_file": "--zenoh-config"}.get(field, field)
-        err.write(f"kilnd tail: error: {flag}: {first['msg'] if first else exc}\n")
+        settings = client_settings(mode=args.mode, connect=args.connect, scout=args.scout,
+                                   config_file=args.zenoh_config)
+    except ClientSettingsError as exc:
+        err.write(f"kilnd tail: error: {exc}\n")
         return 2
 
     tty = out.stream.isatty() if hasattr(out.stream, "isatty") else False

@@ -168,6 +168,19 @@ async def _poll(predicate, timeout: float, period: float = 0.2) -> bool:
         await asyncio.sleep(period)
 
 
+async def _child(node, path: list[str], timeout: float = 30.0):
+    """``node.get_child(path)`` once the gateway has created it (nodes appear with the first
+    sample of their signal)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            return await node.get_child(path)
+        except ua.UaError:
+            if time.monotonic() > deadline:
+                raise
+            await asyncio.sleep(0.2)
+
+
 async def _write(c: Client, nid: ua.NodeId, variant: ua.Variant) -> int:
     """The StatusCode of one Write, as the server answered it."""
     params = ua.WriteParameters()
@@ -233,8 +246,8 @@ def test_browse_and_read_every_slice(env):
     async def main():
         c = await _connect(env, VIEWER, VIEWER_PW)
         try:
-            kiln = await c.nodes.objects.get_child([f"{env.ns}:Kiln({env.prefix})"])
-            thermal = await kiln.get_child([f"{env.ns}:Thermal"])
+            kiln = await _child(c.nodes.objects, [f"{env.ns}:Kiln({env.prefix})"])
+            thermal = await _child(kiln, [f"{env.ns}:Thermal"])
 
             async def all_slices():
                 names = {(await n.read_browse_name()).Name for n in await thermal.get_children()}
@@ -243,7 +256,7 @@ def test_browse_and_read_every_slice(env):
             assert await _poll(all_slices, 30.0)
             now = datetime.now(timezone.utc)
             for i in range(1, SLICES + 1):
-                node = await thermal.get_child([f"{env.ns}:Slice{i:02d}", f"{env.ns}:T1_hat"])
+                node = await _child(thermal, [f"{env.ns}:Slice{i:02d}", f"{env.ns}:T1_hat"])
                 assert node.nodeid == env.nid(f"thermal/slice/{i}/t1_hat")
 
                 async def good():

@@ -13,7 +13,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, field_validator
 
-__all__ = ["ZenohSettings", "check_key", "check_endpoint"]
+__all__ = ["ZenohSettings", "check_key", "check_endpoint", "client_settings", "ClientSettingsError", "DEFAULT_CONNECT"]
 
 # Zenoh key expressions: '/'-separated non-empty chunks; '#' and '?' are forbidden, '*' and '$'
 # only appear in wildcards ('*', '**', '$*'). A publishing key must be concrete, so all four are
@@ -108,3 +108,45 @@ class ZenohSettings(BaseModel):
                     "'transport/link/tls/root_ca_certificate'"
                 )
         return v
+
+
+DEFAULT_CONNECT = "tcp/127.0.0.1:7447"  # where config/lab-kiln.toml makes the daemon listen
+
+_FLAGS = {"connect": "--connect", "listen": "--listen", "mode": "--mode", "prefix": "--prefix",
+          "config_file": "--zenoh-config"}
+
+
+class ClientSettingsError(ValueError):
+    """A bus option of a client tool is wrong; the message starts with the flag."""
+
+
+def client_settings(*, mode: str | None = None, connect: list[str] | None = None,
+                    listen: list[str] | None = None, scout: bool = False,
+                    config_file: str | None = None, prefix: str | None = None,
+                    default_connect: list[str] | None = None) -> ZenohSettings:
+    """The ZenohSettings of a bus client (tail, record, dashboard, opcua) from its command-line
+    options. Without ``--connect``, ``--listen`` or a zenoh config file it connects to
+    ``default_connect`` (default: :data:`DEFAULT_CONNECT`). Multicast scouting is off unless
+    asked for. Raises :class:`ClientSettingsError` naming the flag."""
+    fields: dict[str, Any] = {}
+    if mode:
+        fields["mode"] = mode
+    if connect:
+        fields["connect"] = connect
+    elif not config_file and not listen:
+        fields["connect"] = default_connect or [DEFAULT_CONNECT]
+    if listen:
+        fields["listen"] = listen
+    if not scout:
+        fields["multicast_scouting"] = False
+    if config_file:
+        fields["config_file"] = config_file
+    if prefix is not None:
+        fields["prefix"] = prefix.strip("/")
+    try:
+        return ZenohSettings(**fields)
+    except ValueError as exc:  # pydantic.ValidationError is a ValueError
+        errors = exc.errors() if hasattr(exc, "errors") else []
+        first = errors[0] if errors else None
+        field = str(first["loc"][0]) if first and first["loc"] else ""
+        raise ClientSettingsError(f"{_FLAGS.get(field, field)}: {first['msg'] if first else exc}") from None

@@ -25,7 +25,7 @@ import threading
 import time
 from typing import TYPE_CHECKING, Any
 
-from kilnd.tail import DEFAULT_CONNECT
+from kilnd.bus.settings import DEFAULT_CONNECT
 
 if TYPE_CHECKING:
     from kilnd.dashboard.state import DashboardState
@@ -176,27 +176,13 @@ def build_parser(prog: str = "kilnd dashboard") -> argparse.ArgumentParser:
 
 
 def _settings(args: argparse.Namespace, err: Any) -> Any:
-    from kilnd.bus.settings import ZenohSettings
+    from kilnd.bus.settings import ClientSettingsError, client_settings
 
-    fields: dict[str, Any] = {"prefix": args.prefix.strip("/")}
-    if args.mode:
-        fields["mode"] = args.mode
-    if args.connect:
-        fields["connect"] = args.connect
-    elif not args.zenoh_config:
-        fields["connect"] = [DEFAULT_CONNECT]
-    if not args.scout:
-        fields["multicast_scouting"] = False
-    if args.zenoh_config:
-        fields["config_file"] = args.zenoh_config
     try:
-        return ZenohSettings(**fields)
-    except ValueError as exc:  # pydantic.ValidationError is a ValueError
-        first = exc.errors()[0] if hasattr(exc, "errors") else None
-        field = str(first["loc"][0]) if first and first["loc"] else ""
-        flag = {"connect": "--connect", "mode": "--mode", "prefix": "--prefix",
-                "config_file": "--zenoh-config"}.get(field, field)
-        err.write(f"kilnd dashboard: error: {flag}: {first['msg'] if first else exc}\n")
+        return client_settings(mode=args.mode, connect=args.connect, scout=args.scout,
+                               config_file=args.zenoh_config, prefix=args.prefix)
+    except ClientSettingsError as exc:
+        err.write(f"kilnd dashboard: error: {exc}\n")
         return None
 
 

@@ -36,7 +36,8 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import urlparse
 
-from kilnd.tail import DEFAULT_CONNECT, DEFAULT_KEYEXPR, positive_float
+from kilnd.bus.settings import DEFAULT_CONNECT, ClientSettingsError, client_settings
+from kilnd.tail import DEFAULT_KEYEXPR, positive_float
 
 __all__ = ["main", "build_parser"]
 
@@ -159,7 +160,7 @@ def _loopback(ep: str) -> str:
 
 
 def _plan(args: argparse.Namespace) -> Plan:
-    from kilnd.bus.settings import ZenohSettings, check_key
+    from kilnd.bus.settings import check_key
     from kilnd.opcua.security import DEFAULT_POLICIES
 
     endpoint, host = _endpoint(args.endpoint)
@@ -182,26 +183,11 @@ def _plan(args: argparse.Namespace) -> Plan:
             check_key(prefix, "--prefix")
         except ValueError as exc:
             raise UsageError(str(exc)) from None
-    fields: dict[str, Any] = {}
-    if args.mode:
-        fields["mode"] = args.mode
-    if args.connect:
-        fields["connect"] = args.connect
-    elif config_connect:
-        fields["connect"] = config_connect
-    elif not args.zenoh_config:
-        fields["connect"] = [DEFAULT_CONNECT]
-    if not args.scout:
-        fields["multicast_scouting"] = False
-    if args.zenoh_config:
-        fields["config_file"] = args.zenoh_config
     try:
-        settings = ZenohSettings(**fields)
-    except ValueError as exc:
-        first = exc.errors()[0] if hasattr(exc, "errors") else None
-        field = str(first["loc"][0]) if first and first["loc"] else ""
-        flag = {"connect": "--connect", "mode": "--mode", "config_file": "--zenoh-config"}.get(field, field)
-        raise UsageError(f"{flag}: {first['msg'] if first else exc}") from None
+        settings = client_settings(mode=args.mode, connect=args.connect or config_connect or None,
+                                   scout=args.scout, config_file=args.zenoh_config)
+    except ClientSettingsError as exc:
+        raise UsageError(str(exc)) from None
     pki, users = _paths(args)
     return Plan(endpoint=endpoint, host=host, prefix=prefix,
                 keyexpr=f"{prefix}/**" if prefix else DEFAULT_KEYEXPR, settings=settings, pki=pki,
