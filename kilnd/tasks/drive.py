@@ -100,7 +100,6 @@ class DriveTask:
         self.encoder_gap_s = d.safe_state.stale_s
         self.overspeed = 1.25 * d.speed_max_rpm / RPM_PER_RAD_S * d.gear_ratio  # motor rad/s
         self.rated_torque = d.rated_torque_nm
-        self.i_max = d.current_limit_a
         self.b_visc = d.motor.b
         self.j_eq = d.j_eq
         # Wired by the daemon: the kiln's hottest temperature (the thermal task's), and the
