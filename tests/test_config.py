@@ -214,3 +214,16 @@ def test_labjack_t7_wiring_rules():
     errs = errors_of(data)
     assert any(e.startswith("drive.armature_current.channel: AIN4 is taken by the Mux80") for e in errs)
     assert any(e.startswith("drive.command: a T7 DAC gives 0-5 V") for e in errs)
+
+
+def test_sim_faults_must_name_an_input_of_the_config():
+    data = tomllib.loads(DEFAULT_CONFIG.read_text())
+    data["sim"]["faults"] = [{"signal": "thermal/slice/3/t2", "mode": "open"},
+                             {"signal": "thermal/slice/99/t2", "mode": "open"},
+                             {"device": "t7", "channel": "AIN200", "mode": "freeze"}]
+    with pytest.raises(ConfigError) as exc:
+        parse_config(data)
+    assert exc.value.errors == ["sim.faults[1].signal: no input 'thermal/slice/99/t2' in this config",
+                                "sim.faults[2].channel: t7:AIN200 is not an input of this config"]
+    data["sim"]["faults"] = data["sim"]["faults"][:1]
+    assert parse_config(data).sim.faults[0].mode == "open"

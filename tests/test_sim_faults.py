@@ -24,7 +24,7 @@ from drivers.labjack.t7 import T7Driver
 from drivers.modbus import framing
 from drivers.modbus.client import ModbusClient
 from drivers.ni.daqmx import Ni9203Driver
-from kilnd.backends import BackendError, load_backend
+from kilnd.backends import load_backend
 from kilnd.bus.memory import MemoryPublisher
 from kilnd.config import DEFAULT_CONFIG, ConfigError, load_config, parse_config
 from kilnd.config.base import Device
@@ -300,8 +300,9 @@ def test_config_faults_are_scheduled_and_checked():
                      ({"signal": "x", "mode": "open", "at_s": 5.0, "until_s": 1.0}, "must be after")]:
         with pytest.raises(ConfigError, match=rf"sim\.faults\[0\].*{msg}"):
             parse_config(lab_data(faults=[bad]))
-    with pytest.raises(BackendError, match=r"sim\.faults\[0\]: t7 has no simulated sensor on 'AIN9'"):
-        load_backend(parse_config(lab_data(faults=[{"device": "t7", "channel": "AIN9", "mode": "open"}])))
+    # A channel the config does not read is refused at load (check-config says so too).
+    with pytest.raises(ConfigError, match=r"sim\.faults\[0\]\.channel: t7:AIN9 is not an input"):
+        parse_config(lab_data(faults=[{"device": "t7", "channel": "AIN9", "mode": "open"}]))
 
 
 # -------------------------------------------------------------------- kilnd sim-hardware

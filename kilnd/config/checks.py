@@ -54,6 +54,24 @@ def _references(cfg) -> list[str]:
                 for name in missing]
     if cfg.backend.kind == "sim" and cfg.sim is None:
         out.append("sim: the 'sim' backend needs a [sim] table")
+    out += _sim_faults(cfg, used)
+    return out
+
+
+def _sim_faults(cfg, used: dict[tuple[str, str], str]) -> list[str]:
+    """[[sim.faults]] must name an input the config reads (by signal, or device and channel)."""
+    if cfg.sim is None or not cfg.sim.faults:
+        return []
+    from kilnd.tasks.drive import drive_points  # here: the tasks import the config models
+    from kilnd.tasks.thermal import thermal_points
+
+    signals = {p.signal for p in thermal_points(cfg) + drive_points(cfg)[0]}
+    out = []
+    for i, f in enumerate(cfg.sim.faults):
+        if f.signal is not None and f.signal not in signals:
+            out.append(f"sim.faults[{i}].signal: no input {f.signal!r} in this config")
+        elif f.signal is None and (f.device, f.channel) not in used:
+            out.append(f"sim.faults[{i}].channel: {f.device}:{f.channel} is not an input of this config")
     return out
 
 
