@@ -2,7 +2,9 @@
 and keeps a failing device from touching the loop.
 
 A driver that raises DeviceError (or fails to open) is taken out of the cycle: its points go BAD
-at once and a background thread reopens it with exponential backoff. While it is out, read()
+at once and a background thread reopens it: at once the first time (a lost reply or a timed-out
+transaction is usually over by then, and the drive's safe state must not trip on it), then with
+exponential backoff. While it is out, read()
 and write() skip it without waiting, so the task keeps its period and the other devices keep
 their signals. When the reopen succeeds the driver rejoins at the next cycle.
 """
@@ -39,6 +41,7 @@ class _Slot:
     status: str = "not opened"
     failures: int = 0
     reconnecting: bool = False
+    cause: str = ""  # why it was taken out, kept in the status while it is being reopened
 
 
 class DeviceHardware:
@@ -122,7 +125,7 @@ class DeviceHardware:
     def _fail(self, name: str, slot: _Slot, why: str) -> None:
         with self._lock:
             slot.up = False
-            slot.status = why
+            slot.status = slot.cause = why
             slot.failures += 1
             if slot.reconnecting or self._stop.is_set():
                 return
@@ -134,15 +137,16 @@ class DeviceHardware:
         th.start()
 
     def _reconnect(self, name: str, slot: _Slot) -> None:
-        delay, delay_max = self._backoff(name)
+        backoff, delay_max = self._backoff(name)
+        delay = 0.0  # the first reopen at once; then backoff, doubling up to delay_max
         while not self._stop.wait(delay):
             slot.driver.close()
             try:
                 slot.driver.open()
             except DeviceError as exc:
                 with self._lock:
-                    slot.status = f"reconnect failed: {exc}"
-                delay = min(2.0 * delay, delay_max)
+                    slot.status = f"{slot.cause}; reconnect failed: {exc}"
+                delay = backoff if delay == 0.0 else min(2.0 * delay, delay_max)
                 continue
             with self._lock:
                 slot.up, slot.status, slot.reconnecting = True, "ok", False

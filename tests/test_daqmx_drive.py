@@ -402,7 +402,8 @@ def test_daemon_closes_the_drive_loop_through_daqmx(tmp_path, key_prefix):
                 all(abs(p["value"] - target) < 0.1 * target for p in recent)
 
         assert wait_until(settled, 30.0), history.get(speed, [])[-5:]
-        assert latest[ref]["value"] == pytest.approx(1.9)  # lab-kiln's speed_ref_rpm
+        assert latest[ref]["value"] == pytest.approx(1.9), (latest.get(f"{key_prefix}/status/drive"),
+                                                            daemon.log[-15:])  # lab-kiln's speed_ref_rpm
         assert latest[f"{key_prefix}/drive/command"]["quality"] == "good"
         assert wait_until(lambda: latest.get(f"{key_prefix}/status/devices/drive", {}).get("ok") is True, 5.0)
 

@@ -85,7 +85,7 @@ def test_a_failing_device_goes_bad_alone_and_comes_back():
         hw.write(2.0, 1.0, img)
     assert time.perf_counter() - t0 < 0.05
     assert img.quality[1] == GOOD and img.out_quality == [BAD]
-    # Backoff 0.05 s doubling: reopen attempts at ~0.05, 0.15, 0.35 s; the third succeeds.
+    # Reopen at once, then backoff 0.05 s doubling: attempts at ~0, 0.05, 0.15 s; the third succeeds.
     assert wait_until(lambda: hw.health()["dev_a"] == "ok", 3.0)
     assert a.opens == 1 + 3
     hw.read(3.0, 1.0, img)
@@ -94,14 +94,14 @@ def test_a_failing_device_goes_bad_alone_and_comes_back():
 
 
 def test_a_device_that_cannot_open_at_start_is_retried_without_blocking_the_others():
-    hw, drivers, img = build()
-    # The factory ran in build(); make dev_b refuse its first open.
-    drivers["dev_b"].fail_opens = 1
+    hw, drivers, img = build(backoff=(0.5, 1.0))
+    # The factory ran in build(); make dev_b refuse its first open and the immediate reopen.
+    drivers["dev_b"].fail_opens = 2
     hw.open()
     hw.read(1.0, 1.0, img)
     assert img.quality == [GOOD, BAD, GOOD]
     assert "open failed" in hw.health()["dev_b"]
-    assert wait_until(lambda: hw.health()["dev_b"] == "ok", 2.0)
+    assert wait_until(lambda: hw.health()["dev_b"] == "ok", 3.0)
     hw.read(2.0, 1.0, img)
     assert img.quality == [GOOD] * 3
     hw.close()
@@ -115,3 +115,17 @@ def test_close_stops_the_reconnect_thread():
     time.sleep(0.12)
     hw.close()
     assert not [t for t in threading.enumerate() if t.name.startswith("kilnd-reopen")]
+
+
+def test_a_single_lost_reply_is_reopened_at_once():
+    """The first reopen does not wait for the backoff: one timed-out transaction costs the
+    points a few cycles, not backoff_s (which the drive's safe state would take for a loss)."""
+    hw, drivers, img = build(backoff=(5.0, 10.0))
+    hw.open()
+    drivers["dev_a"].fail_reads = 1
+    hw.read(1.0, 1.0, img)
+    assert img.quality[0] == BAD
+    assert wait_until(lambda: hw.health()["dev_a"] == "ok", 1.0)
+    hw.read(2.0, 1.0, img)
+    assert img.quality == [GOOD] * 3
+    hw.close()

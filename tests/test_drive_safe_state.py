@@ -246,3 +246,29 @@ def test_overrunning_from_the_first_cycle_is_timed_from_the_first_cycle():
     assert task.modes.safe_reason is None
     sched.run(1.2)
     assert task.modes.safe_reason == "overrunning"
+
+
+class Restarting(Breaking):
+    """The encoder is lost for one cycle at t_fail and comes back counting from zero (a device
+    reopened after a lost reply restarts its counter)."""
+
+    def __init__(self, hw, t_fail):
+        super().__init__(hw, {"drive/encoder_count"}, t_fail)
+        self.offset = None
+
+    def read(self, t, dt, image):
+        self.hw.read(t, dt, image)
+        i = [p.signal for p in image.inputs].index("drive/encoder_count")
+        if self.offset is None and t >= self.t_fail:
+            self.offset = image.value[i]
+            image.quality[i], image.value[i] = 2, float("nan")
+        elif self.offset is not None:
+            image.value[i] = float((int(image.value[i]) - int(self.offset)) & 0xFFFFFFFF)
+
+
+def test_an_encoder_that_restarts_its_count_after_a_short_gap_is_locked_onto_anew():
+    task, plant, sched = setup(temperature=900.0)
+    task.hw = Restarting(task.hw.hw, t_fail=5.0)
+    sched.run(15.0)
+    assert task.modes.safe_reason is None  # no overspeed from the count's jump
+    assert abs(plant.kiln_rpm - 1.9) < 0.1

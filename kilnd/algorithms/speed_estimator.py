@@ -51,6 +51,10 @@ class EncoderSpeedEstimator:
         self._w = float(omega) / self._rad_per_count  # counts/s
         self.error = 0.0
 
+    def counts_since_last(self, count: int) -> int:
+        """The wrapped difference of a raw count from the last one taken (nothing is changed)."""
+        return (int(count) - self._last + _HALF) % _WRAP - _HALF
+
     def step(self, count: int, dt: float) -> float:
         """Take the new raw count after dt seconds; returns the speed estimate in rad/s."""
         count = int(count)

@@ -89,6 +89,7 @@ class SafeState(Strict):
 
     creep_rpm: Annotated[float, Field(gt=0, le=2)] = 0.3
     hot_above_c: Finite = 150.0
-    stale_s: Annotated[float, Field(gt=0)] = 0.2
+    # Longer than a device's reopen after a lost reply (drivers.hardware reopens at once).
+    stale_s: Annotated[float, Field(gt=0)] = 0.5
     max_overrun_s: Annotated[float, Field(gt=0)] = 1.0
     initial_mode: Literal["auto", "manual", "creep", "stop"] = "auto"

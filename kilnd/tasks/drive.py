@@ -99,6 +99,7 @@ class DriveTask:
         # across it); a longer one, after which the safe state has taken over, re-locks.
         self.encoder_gap_s = d.safe_state.stale_s
         self.overspeed = 1.25 * d.speed_max_rpm / RPM_PER_RAD_S * d.gear_ratio  # motor rad/s
+        self.rad_per_count = 2.0 * math.pi / d.encoder.counts_per_rev
         self.rated_torque = d.rated_torque_nm
         self.b_visc = d.motor.b
         self.j_eq = d.j_eq
@@ -223,14 +224,17 @@ class DriveTask:
             if modes.safe_reason is not None and self._started:
                 self._blind(dt, q_cur)
             return
+        dt_enc = dt if self._t_enc is None else t - self._t_enc
         if self._enc_gap_since is not None:
-            # Back after a long gap, the count may have restarted (a rebooted T7) and the kiln
-            # has coasted: lock onto it anew. A short gap is ridden through.
-            if t - self._enc_gap_since >= self.encoder_gap_s or self.coasting:
+            # Back after a long gap, or with a count that cannot have come from turning (a
+            # reopened device restarts its counter), or after coasting: lock onto it anew. A
+            # short gap with a plausible count is ridden through.
+            jump = abs(self.speed_est.counts_since_last(int(count))) * self.rad_per_count
+            if (t - self._enc_gap_since >= self.encoder_gap_s or self.coasting
+                    or jump > 2.0 * self.overspeed * dt_enc + 0.01):
                 self._lock_until = None
             self._enc_gap_since = None
         self.coasting = False
-        dt_enc = dt if self._t_enc is None else t - self._t_enc
         self._t_enc = t
         if not self._locked(t, int(count), dt_enc):
             return
