@@ -74,19 +74,10 @@ def zenoh_pair(zenoh_endpoint: str) -> Iterator[tuple[object, object, str]]:
 @pytest.fixture
 def daemon(tmp_path, key_prefix, zenoh_endpoint):
     """(process, prefix, endpoint) of `kilnd run` on the lab kiln, isolated; killed after."""
-    import os
-    import subprocess
-    import sys
+    from daemon_process import daemon_config, start_daemon, stop_daemon
 
-    from daemon_process import ROOT, daemon_config
-
-    cfg = daemon_config(tmp_path, key_prefix, zenoh_endpoint)
-    proc = subprocess.Popen([sys.executable, "-m", "kilnd.cli", "run", str(cfg), "--duration", "60"],
-                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    proc = start_daemon(daemon_config(tmp_path, key_prefix, zenoh_endpoint), 60)
     yield proc, key_prefix, zenoh_endpoint
-    if proc.poll() is None:
-        proc.kill()
-        proc.wait(10)
+    stop_daemon(proc)
 
 

@@ -4,6 +4,9 @@ endpoint and key prefix, and a subscriber session that reaches it."""
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
 import threading
 import time
 from collections import defaultdict
@@ -14,6 +17,19 @@ import zenoh
 from kilnd.config import DEFAULT_CONFIG
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def start_daemon(cfg: Path, duration: float) -> subprocess.Popen:
+    """`kilnd run CFG --duration S` in its own process, output on one text pipe."""
+    return subprocess.Popen([sys.executable, "-m", "kilnd.cli", "run", str(cfg), "--duration", str(duration)],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+
+
+def stop_daemon(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.kill()
+    proc.wait(10)
 
 
 def daemon_config(tmp_path: Path, prefix: str, endpoint: str, connect: str | None = None,

@@ -24,7 +24,7 @@ from pathlib import Path
 import pytest
 
 from conftest import wait_until
-from daemon_process import ROOT, Collector, daemon_config, subscriber_session
+from daemon_process import ROOT, Collector, daemon_config, start_daemon, stop_daemon, subscriber_session
 
 CHROMIUM = os.environ.get("KILND_CHROMIUM", "/usr/bin/chromium")
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
@@ -283,13 +283,9 @@ def alarm_daemon(tmp_path, key_prefix, zenoh_endpoint):
     so that `bzt_high` is active (unacknowledged) from the first thermal cycles."""
     cfg = daemon_config(tmp_path, key_prefix, zenoh_endpoint)
     cfg.write_text(cfg.read_text() + "\n[alarms]\nbzt_high = { limit = 1000.0, deadband = 10.0, delay_s = 0.0 }\n")
-    proc = subprocess.Popen([sys.executable, "-m", "kilnd.cli", "run", str(cfg), "--duration", "180"],
-                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    proc = start_daemon(cfg, 180)
     yield proc, key_prefix, zenoh_endpoint
-    if proc.poll() is None:
-        proc.kill()
-    proc.wait(10)
+    stop_daemon(proc)
 
 
 class Proc:

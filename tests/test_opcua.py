@@ -363,8 +363,6 @@ def test_mode_and_alarm_acknowledge(env):
         try:
             mode = env.nid("cmd/drive/mode")
             status = await _write(c, mode, ua.Variant("manual", ua.VariantType.String))
-            if status == ua.StatusCodes.BadNotSupported:
-                pytest.skip("this daemon has no cmd/drive/mode yet")
             assert status == ua.StatusCodes.Good
 
             async def reads(value):

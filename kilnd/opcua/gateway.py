@@ -346,7 +346,7 @@ async def _serve(plan: Plan, args: argparse.Namespace) -> int:
             try:
                 loop.add_signal_handler(sig, stop.set)
             except (NotImplementedError, RuntimeError):
-                pass
+                pass  # no signal handlers off the main thread or on Windows: --duration or Ctrl-C then
         tasks.append(asyncio.create_task(inbox.run()))
         tasks.append(asyncio.create_task(_sweep(space)))
         anon = "anonymous viewers allowed" if plan.allow_anonymous else "no anonymous"
