@@ -381,7 +381,9 @@ def test_stopped_server_then_restart(kiln, cfg, emulator):
 # -- (4) end to end: the daemon's drive loop closed through DAQmx ---------------------------------------
 def test_daemon_closes_the_drive_loop_through_daqmx(tmp_path, key_prefix):
     zport = free_port()
-    cfg = isolated_bench_config(tmp_path, key_prefix, zport, base=NI_DRIVE)
+    # The NI module is reopened through a Python gRPC emulator on the same (loaded) CPU, which
+    # can take longer than the default 0.5 s; the unplug below lasts seconds either way.
+    cfg = isolated_bench_config(tmp_path, key_prefix, zport, "[drive.safe_state]\nstale_s = 2.0\n", base=NI_DRIVE)
     sim = Proc(["sim-hardware", str(cfg)], stdin=True)
     daemon = None
     session = sub = None

@@ -272,3 +272,17 @@ def test_an_encoder_that_restarts_its_count_after_a_short_gap_is_locked_onto_ane
     sched.run(15.0)
     assert task.modes.safe_reason is None  # no overspeed from the count's jump
     assert abs(plant.kiln_rpm - 1.9) < 0.1
+
+
+def test_overspeed_is_a_cause_when_it_lasts():
+    from kilnd.config.safety import SafeState
+    from kilnd.tasks.drive_modes import DriveModes
+
+    m = DriveModes(SafeState(stale_s=0.5))
+    for k in range(40):  # 0.4 s above the limit: an estimator transient
+        m.observe(k * 0.01, False, False, 0.0, 900.0, overspeed=True)
+    m.observe(0.41, False, False, 0.0, 900.0, overspeed=False)
+    assert m.safe_reason is None
+    for k in range(60):
+        m.observe(1.0 + k * 0.01, False, False, 0.0, 900.0, overspeed=True)
+    assert m.safe_reason == "overspeed" and m.mode == "creep"

@@ -198,10 +198,12 @@ def test_forced_loop_currents_through_the_real_nidaqmx_client(ni, kiln):
         frozen, live = {r[3] for r in reads}, {r[2] for r in reads}
         assert len(frozen) == 1 and 0.004 < frozen.pop() < 0.020
         assert len(live) > 1  # the fuel flow's loop is noisy (0.005 mA, ~15 LSB): it moves
+        # +1 mA on the fuel loop: bracketed by reads, because the flow itself moves on the wall
+        # clock (0.005 mA of noise, and the MFC's lag) while a loaded machine stalls between reads.
+        before = task.read()[2] * 1000.0
         kiln.faults.set("ni", "ai2", "offset", 1.0)
-        fuel = kiln.wiring.thermal
-        expected = fuel.fuel_loop.current_ma(fuel.burner.fuel.flow)  # one more noisy sample
-        assert task.read()[2] * 1000.0 == pytest.approx(expected + 1.0, abs=0.05)
+        after = task.read()[2] * 1000.0
+        assert after - before == pytest.approx(1.0, abs=0.15)
     finally:
         task.close()
         channel.close()

@@ -83,7 +83,7 @@ class SafeState(Strict):
     below it), the drive creeps at ``creep_rpm`` -- a stopped hot kiln bends its shell -- and it
     stops when cold or on an explicit operator stop. Creep needs the encoder: without it the
     drive coasts (see kilnd.tasks.drive_modes). A measured speed above 1.25 x
-    drive.speed_max_rpm (overspeed) is a cause too. The safe state is latched until an operator
+    drive.speed_max_rpm for stale_s (overspeed) is a cause too. The safe state is latched until an operator
     sends auto or manual once the cause is gone. At shutdown the drive writes zero current.
     """
 

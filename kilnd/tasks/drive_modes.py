@@ -40,6 +40,7 @@ class DriveModes:
         self._t_first: float | None = None
         self._encoder_bad_since: float | None = None
         self._current_bad_since: float | None = None
+        self._overspeed_since: float | None = None
         self._cause: str | None = None  # the cause now, latched or not
         self._encoder_seen = False
         self._current_seen = False
@@ -62,6 +63,8 @@ class DriveModes:
         current_bad &= self._current_seen
         self._encoder_bad_since = (self._encoder_bad_since if self._encoder_bad_since is not None else t) if encoder_bad else None
         self._current_bad_since = (self._current_bad_since if self._current_bad_since is not None else t) if current_bad else None
+        # Overspeed held for stale_s: one estimator transient (a count that jumped) is not one.
+        self._overspeed_since = (self._overspeed_since if self._overspeed_since is not None else t) if overspeed else None
         cause = None
         if self._encoder_bad_since is not None and t - self._encoder_bad_since >= s.stale_s:
             cause = ENCODER_BAD
@@ -69,7 +72,7 @@ class DriveModes:
             cause = CURRENT_BAD
         elif overrun_s >= s.max_overrun_s:
             cause = OVERRUN
-        elif overspeed:
+        elif self._overspeed_since is not None and t - self._overspeed_since >= s.stale_s:
             cause = OVERSPEED
         self._cause = cause
         if cause is not None and self.safe_reason is None:
