@@ -22,7 +22,7 @@ from kilnd.algorithms.rc_model import SliceRC
 from kilnd.algorithms.thermal_observer import HeatRateObserver, T1Observer
 from kilnd.algorithms.torque_observer import LoadTorqueObserver
 from kilnd.algorithms.pi import PI, speed_pi_gains
-from kilnd.profile import Profile
+from kilnd.algorithms.profile import Profile
 from sim_hardware.plant.drive import AmplifierParams, DrivePlant, MotorParams, lab_kiln_load
 from sim_hardware.plant.thermal import ThermalPlant
 

@@ -25,9 +25,9 @@ import numpy as np
 
 from kilnd.bus.publisher import SignalPublisher
 from kilnd.bus.session import open_session
-from kilnd.bus.settings import ZenohSettings
+from kilnd.config.zenoh import ZenohSettings
 from kilnd.config import load_config, parse_config
-from kilnd.daemon import Daemon
+from kilnd.runtime.daemon import Daemon
 
 
 def percentiles_us(x: np.ndarray) -> str:

@@ -9,7 +9,7 @@ from __future__ import annotations
 from typing import Protocol
 
 from kilnd.config.base import Device
-from kilnd.io.points import Point
+from kilnd.signals.points import Point
 
 
 class DeviceError(Exception):

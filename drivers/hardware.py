@@ -18,8 +18,8 @@ from typing import Callable
 
 from drivers.base import DeviceDriver, DeviceError
 from kilnd.io.image import IOImage
-from kilnd.io.points import Point
-from kilnd.quality import Quality
+from kilnd.signals.points import Point
+from kilnd.signals.quality import Quality
 
 log = logging.getLogger("kilnd.drivers")
 BAD = int(Quality.BAD)

@@ -6,9 +6,9 @@ import importlib
 
 from drivers.base import DeviceDriver
 from drivers.hardware import DeviceHardware
-from kilnd.backends import BackendError
+from kilnd.runtime.backends import BackendError
 from kilnd.config.root import KilndConfig
-from kilnd.io.points import Point
+from kilnd.signals.points import Point
 
 TRANSPORTS: dict[str, str] = {
     "modbus-tcp": "drivers.labjack.t7:T7Driver",

@@ -15,10 +15,10 @@ import signal
 import sys
 import time
 
-from kilnd.backends import BackendError
+from kilnd.runtime.backends import BackendError
 from kilnd.config import DEFAULT_CONFIG, load_or_report
 from kilnd.config.checks import noise_gains
-from kilnd.logs import setup_logging
+from kilnd.loop.logs import setup_logging
 
 EXIT_USAGE = 2
 
@@ -52,7 +52,7 @@ def _run(args: argparse.Namespace) -> int:
     from kilnd.bus.memory import MemoryPublisher
     from kilnd.bus.publisher import SignalPublisher
     from kilnd.bus.session import BusError, declare_alive, open_session
-    from kilnd.daemon import Daemon, DaemonError
+    from kilnd.runtime.daemon import Daemon, DaemonError
     from kilnd.loop.clock import VirtualClock
 
     if args.virtual and args.duration is None:
@@ -103,7 +103,7 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _tail(argv: list[str]) -> int:
-    from kilnd.tail import main as tail_main
+    from kilnd.tools.tail import main as tail_main
 
     return tail_main(argv)
 
@@ -115,8 +115,8 @@ def _sim_hardware(argv: list[str]) -> int:
     return bench.main(argv)
 
 
-_TOOLS = {"record": "kilnd.record", "replay": "kilnd.replay", "estimate": "kilnd.estimate",
-          "plot": "kilnd.plot", "dashboard": "kilnd.dashboard.server", "opcua": "kilnd.opcua.gateway"}
+_TOOLS = {"record": "kilnd.tools.record", "replay": "kilnd.tools.replay", "estimate": "kilnd.tools.estimate",
+          "plot": "kilnd.tools.plot", "dashboard": "kilnd.apps.dashboard.server", "opcua": "kilnd.apps.opcua.gateway"}
 
 
 def build_parser() -> argparse.ArgumentParser:

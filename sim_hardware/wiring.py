@@ -24,9 +24,7 @@ from typing import Callable
 
 from kilnd.config.root import KilndConfig
 from kilnd.io import scaling
-from kilnd.io.points import Point
-from kilnd.tasks.drive import drive_points
-from kilnd.tasks.thermal import thermal_points
+from kilnd.signals.points import Point
 from sim_hardware.kiln import SimDrive, SimThermal
 from sim_hardware.sensor_faults import SensorFaults
 
@@ -57,10 +55,10 @@ class Wiring:
         self.temps: dict[str, object] = {}
         self.snapshot_thermal()
         self.faults = SensorFaults()
-        d_in, d_out = drive_points(cfg)
+        d_in, d_out = cfg.drive_points()
         self.sources: dict[tuple[str, str], Source] = {}
         clocks = {"thermal": lambda: thermal.t, "drive": lambda: drive.plant.time_s}
-        for part, points, make in (("thermal", thermal_points(cfg), self._thermal_source),
+        for part, points, make in (("thermal", cfg.thermal_points(), self._thermal_source),
                                    ("drive", d_in, self._drive_source)):
             for p in points:
                 kind, read = make(p)

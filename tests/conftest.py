@@ -59,7 +59,7 @@ def zenoh_pair(zenoh_endpoint: str) -> Iterator[tuple[object, object, str]]:
     """(publisher-side session listening on a free port, subscriber-side session connected to
     it, the endpoint), both peers with multicast scouting off; closed after the test."""
     from kilnd.bus.session import open_session
-    from kilnd.bus.settings import ZenohSettings
+    from kilnd.config.zenoh import ZenohSettings
 
     server = open_session(ZenohSettings(listen=[zenoh_endpoint], multicast_scouting=False))
     client = open_session(ZenohSettings(connect=[zenoh_endpoint], multicast_scouting=False))

@@ -8,7 +8,7 @@ import math
 from hypothesis import given
 from hypothesis import strategies as st
 
-from kilnd.alarms import ACKED, NORMAL, RTN_UNACK, UNACK, Alarm, AlarmBoard
+from kilnd.operator.alarms import ACKED, NORMAL, RTN_UNACK, UNACK, Alarm, AlarmBoard
 
 
 def high(**kw):

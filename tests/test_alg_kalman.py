@@ -36,7 +36,7 @@ from kilnd.algorithms.linalg import (
 )
 from kilnd.algorithms.pi import PI, CascadeSpeedController, speed_pi_gains
 from kilnd.algorithms.rc_model import SliceRC
-from kilnd.profile import Profile
+from kilnd.algorithms.profile import Profile
 from sim_hardware.plant.drive import AmplifierParams, DrivePlant, MotorParams, lab_kiln_load
 from sim_hardware.plant.sensors import Thermocouple
 from sim_hardware.plant.thermal import ThermalPlant

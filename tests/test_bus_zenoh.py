@@ -14,7 +14,7 @@ from pydantic import ValidationError
 from kilnd.bus.encoding import SignalEncoder, decode, dumps
 from kilnd.bus.publisher import SignalPublisher
 from kilnd.bus.session import BusError, build_config, declare_alive, open_session
-from kilnd.bus.settings import ZenohSettings
+from kilnd.config.zenoh import ZenohSettings
 
 
 class Inbox:

@@ -1,4 +1,4 @@
-"""Command parsing, rate limiting and the command queue (kilnd.commands), property-based."""
+"""Command parsing, rate limiting and the command queue (kilnd.operator.commands), property-based."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import threading
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from kilnd.commands import (MAX_PAYLOAD, MODES, AlarmAck, CommandLimits, CommandQueue, ModeCommand, RateLimiter,
+from kilnd.operator.commands import (MAX_PAYLOAD, MODES, AlarmAck, CommandLimits, CommandQueue, ModeCommand, RateLimiter,
                             Rejection, SpeedCommand, TuneCommand, parse_command)
 
 

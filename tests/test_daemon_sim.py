@@ -10,7 +10,7 @@ import pytest
 
 from kilnd.bus.memory import MemoryPublisher
 from kilnd.config import DEFAULT_CONFIG, parse_config
-from kilnd.daemon import Daemon
+from kilnd.runtime.daemon import Daemon
 from kilnd.loop.clock import VirtualClock
 
 
@@ -107,18 +107,18 @@ def test_loop_statistics_are_published_for_both_tasks(lab_run):
 def test_a_cold_start_heats_up_and_the_observer_follows():
     # Ambient start with the burner on: T1 rises fastest; T1 hat must follow from the outer
     # thermocouples. Only the thermal task runs, so that four hours of virtual time take seconds.
-    from kilnd.backends import load_backend
+    from kilnd.runtime.backends import load_backend
     from kilnd.loop.runner import TaskRunner
     from kilnd.loop.scheduler import VirtualScheduler
-    from kilnd.tasks.thermal import ThermalTask, thermal_points
+    from kilnd.tasks.thermal import ThermalTask
 
     data = lab(start="ambient", tc_noise_c=0.0)
     data["loop"]["thermal"]["rate_hz"] = 0.1
     cfg = parse_config(data)
     pub = MemoryPublisher(keep_history=True)
-    hw = load_backend(cfg).hardware("thermal", thermal_points(cfg), [])
+    hw = load_backend(cfg).hardware("thermal", cfg.thermal_points(), [])
     clock = VirtualClock()
-    VirtualScheduler([TaskRunner(ThermalTask(cfg, hw, pub), clock)], clock).run(4 * 3600.0)
+    VirtualScheduler([TaskRunner(ThermalTask(cfg.thermal_part(), hw, pub), clock)], clock).run(4 * 3600.0)
     _, t1_hat = series(pub, "thermal/slice/3/t1_hat")
     _, t1 = series(pub, "sim/thermal/slice/3/t1")
     assert t1[-1] > 300.0  # the kiln did heat up
@@ -165,19 +165,19 @@ def test_the_drive_follows_a_speed_reference_profile():
 
 
 def test_a_restart_on_a_turning_kiln_is_bumpless():
-    from kilnd.backends import load_backend
+    from kilnd.runtime.backends import load_backend
     from kilnd.loop.runner import TaskRunner
     from kilnd.loop.scheduler import VirtualScheduler
-    from kilnd.tasks.drive import DriveTask, drive_points
+    from kilnd.tasks.drive import DriveTask
 
     cfg = parse_config(lab())
     backend = load_backend(cfg)
     clock = VirtualClock()
-    d_in, d_out = drive_points(cfg)
+    d_in, d_out = cfg.drive_points()
 
     def drive_run(seconds):
         pub = MemoryPublisher(keep_history=True)
-        task = DriveTask(cfg, backend.hardware("drive", d_in, d_out), pub)
+        task = DriveTask(cfg.drive_part(), backend.hardware("drive", d_in, d_out), pub)
         VirtualScheduler([TaskRunner(task, clock)], clock).run(seconds)
         return pub
 
@@ -197,17 +197,17 @@ def test_the_kalman_alternative_tracks_the_plant_and_publishes_its_std():
     data["drive"].update(torque_method="kalman", torque_kalman={"sigma_omega": 0.02, "q_torque": 0.05})
     data["loop"]["thermal"]["rate_hz"] = 0.1
     # Only the thermal task for a long heat-up, on virtual time.
-    from kilnd.backends import load_backend
+    from kilnd.runtime.backends import load_backend
     from kilnd.loop.runner import TaskRunner
     from kilnd.loop.scheduler import VirtualScheduler
-    from kilnd.tasks.drive import DriveTask, drive_points
-    from kilnd.tasks.thermal import ThermalTask, thermal_points
+    from kilnd.tasks.drive import DriveTask
+    from kilnd.tasks.thermal import ThermalTask
 
     cfg = parse_config(data)
     backend = load_backend(cfg)
     pub = MemoryPublisher(keep_history=True)
     clock = VirtualClock()
-    VirtualScheduler([TaskRunner(ThermalTask(cfg, backend.hardware("thermal", thermal_points(cfg), []), pub),
+    VirtualScheduler([TaskRunner(ThermalTask(cfg.thermal_part(), backend.hardware("thermal", cfg.thermal_points(), []), pub),
                                  clock)], clock).run(3 * 3600.0)
     t, t1_hat = series(pub, "thermal/slice/3/t1_hat")
     _, t1 = series(pub, "sim/thermal/slice/3/t1")
@@ -217,10 +217,10 @@ def test_the_kalman_alternative_tracks_the_plant_and_publishes_its_std():
     sample = pub.latest["thermal/slice/3/t1_hat"]
     assert 0.0 < sample["std"] < 10.0 and pub.latest["thermal/slice/3/q_hat"]["std"] > 0.0
 
-    d_in, d_out = drive_points(cfg)
+    d_in, d_out = cfg.drive_points()
     pub = MemoryPublisher(keep_history=True)
     clock = VirtualClock()
-    VirtualScheduler([TaskRunner(DriveTask(cfg, backend.hardware("drive", d_in, d_out), pub), clock)],
+    VirtualScheduler([TaskRunner(DriveTask(cfg.drive_part(), backend.hardware("drive", d_in, d_out), pub), clock)],
                      clock).run(12.0)
     t, hat = series(pub, "drive/torque_hat")
     _, true = series(pub, "sim/drive/torque")

@@ -23,11 +23,10 @@ from conftest import wait_until
 from drivers.base import DeviceError
 from drivers.ni.daqmx import Ni9203Driver, NiDaqmxDriver
 from drivers.registry import HardwareBackend, driver_class
-from kilnd.backends import BackendError
+from kilnd.runtime.backends import BackendError
 from kilnd.config import load_config
 from kilnd.io import scaling
-from kilnd.io.points import Point
-from kilnd.tasks.drive import drive_points
+from kilnd.signals.points import Point
 from sim_hardware.bench import free_port, isolated_bench_config
 from sim_hardware.emulators.daqmx_grpc import DaqmxGrpcEmulator, Ni9263
 from sim_hardware.emulators.faults import Faults
@@ -89,7 +88,7 @@ def tasks(channel):
 
 
 def points(cfg) -> tuple[list[Point], list[Point]]:
-    ins, outs = drive_points(cfg)
+    ins, outs = cfg.drive_points()
     return [p for p in ins if p.device == "ni_drive"], [p for p in outs if p.device == "ni_drive"]
 
 
@@ -296,7 +295,7 @@ def test_registry_dispatches_on_the_model(cfg):
     assert driver_class("nidaqmx", "ni-daqmx") is NiDaqmxDriver
     assert driver_class("nidaqmx", "ni-9203") is Ni9203Driver
     backend = HardwareBackend(cfg)
-    ins, outs = drive_points(cfg)
+    ins, outs = cfg.drive_points()
     hw = backend.hardware("drive", ins, outs)
     assert isinstance(hw.slots["ni_drive"].driver, NiDaqmxDriver)
     # The base file's T7 command (zero_v = 2.5) on +-10 V would leave the range: refused.
@@ -304,7 +303,7 @@ def test_registry_dispatches_on_the_model(cfg):
     cfg2 = cfg.model_copy(update={"drive": d.model_copy(update={
         "command": d.command.model_copy(update={"zero_v": 2.5})})})
     with pytest.raises(BackendError, match="ni_drive"):
-        HardwareBackend(cfg2).hardware("drive", *drive_points(cfg2))
+        HardwareBackend(cfg2).hardware("drive", *cfg2.drive_points())
 
 
 def test_local_driver_without_native_library_is_a_device_error(cfg):

@@ -20,9 +20,8 @@ import kilnd.config
 from drivers.base import DeviceError
 from drivers.ni.daqmx import Ni9203Driver
 from kilnd.config.base import Device
-from kilnd.io.points import Point
-from kilnd.quality import Quality
-from kilnd.tasks.thermal import thermal_points
+from kilnd.signals.points import Point
+from kilnd.signals.quality import Quality
 from sim_hardware.emulators.daqmx_grpc import DaqmxGrpcEmulator, Ni9203
 from sim_hardware.emulators.faults import Faults
 from sim_hardware.kiln import SimDrive, SimThermal
@@ -66,7 +65,7 @@ def task(emulator):
 
 
 def ni_points(kiln) -> list[Point]:
-    return [p for p in thermal_points(kiln.wiring.cfg) if p.device == "ni"]
+    return [p for p in kiln.wiring.cfg.thermal_points() if p.device == "ni"]
 
 
 def settings(emulator, timeout_s: float = 0.5) -> Device:

@@ -94,8 +94,8 @@ class SSEReader:
 def dashboard_on(zenoh_pair, key_prefix):
     """factory(**kw) -> a Dashboard in this process on a free port, its session connected to
     the zenoh_pair's publishing session; everything closed after the test."""
-    from kilnd.dashboard.server import Dashboard
-    from kilnd.dashboard.state import DashboardState
+    from kilnd.apps.dashboard.server import Dashboard
+    from kilnd.apps.dashboard.state import DashboardState
 
     server, client, _ = zenoh_pair
     made = []
@@ -158,9 +158,9 @@ def test_a_stalled_browser_never_blocks_the_bus_or_other_browsers(dashboard_on, 
 
 
 def test_history_preloads_bounded_decimated_trends(tmp_path, dashboard_on, key_prefix):
-    from kilnd.dashboard.history import load_history
-    from kilnd.dashboard.state import DashboardState
-    from kilnd.recording import write_history
+    from kilnd.apps.dashboard.history import load_history
+    from kilnd.apps.dashboard.state import DashboardState
+    from kilnd.tools.csv_format import write_history
 
     # 3 hours of a 1 Hz ramp (1 degC per s) and 5 minutes of a 20 Hz drive signal
     t_end = time.time() - 60.0
@@ -329,7 +329,7 @@ def _browser():
 def test_dashboard_in_a_browser(alarm_daemon, tmp_path):
     sync_playwright = _browser()
     proc, prefix, endpoint = alarm_daemon
-    from kilnd.recording import write_history
+    from kilnd.tools.csv_format import write_history
 
     # An hour-old recording preloads the trends (`kilnd record` output format).
     t_rec = time.time() - 3600

@@ -8,8 +8,8 @@ from conftest import wait_until
 from drivers.base import DeviceError
 from drivers.hardware import DeviceHardware
 from kilnd.io.image import IOImage
-from kilnd.io.points import Point
-from kilnd.quality import Quality
+from kilnd.signals.points import Point
+from kilnd.signals.quality import Quality
 
 GOOD, BAD = int(Quality.GOOD), int(Quality.BAD)
 

@@ -9,13 +9,13 @@ import tomllib
 
 from test_tasks_faults import Breaking
 
-from kilnd.backends import load_backend
+from kilnd.runtime.backends import load_backend
 from kilnd.bus.memory import MemoryPublisher
-from kilnd.commands import ModeCommand, SpeedCommand
+from kilnd.operator.commands import ModeCommand, SpeedCommand
 from kilnd.config import DEFAULT_CONFIG, parse_config
 from kilnd.loop.clock import VirtualClock
 from kilnd.loop.runner import TaskRunner
-from kilnd.tasks.drive import DriveTask, drive_points
+from kilnd.tasks.drive import DriveTask
 
 CREEP = 0.3
 
@@ -25,11 +25,11 @@ def setup(broken=(), t_fail=1e9, temperature=None, **drive):
     data["drive"].update(drive)
     data["drive"]["safe_state"] = {"creep_rpm": CREEP, "hot_above_c": 150.0, "stale_s": 0.2, "max_overrun_s": 1.0}
     cfg = parse_config(data)
-    d_in, d_out = drive_points(cfg)
+    d_in, d_out = cfg.drive_points()
     backend = load_backend(cfg)
     hw = Breaking(backend.hardware("drive", d_in, d_out), set(broken), t_fail)
     pub = MemoryPublisher(keep_history=True)
-    task = DriveTask(cfg, hw, pub)
+    task = DriveTask(cfg.drive_part(), hw, pub)
     if temperature is not None:
         task.kiln_temperature = lambda: temperature
     return task, backend.drive.plant, Stepper(task)
@@ -229,7 +229,7 @@ def test_a_sensor_never_good_counts_as_lost_after_the_start_up_grace():
 
 
 def test_retuning_the_torque_gain_does_not_jump_the_estimate():
-    from kilnd.commands import TuneCommand
+    from kilnd.operator.commands import TuneCommand
 
     task, plant, sched = setup(temperature=900.0)
     sched.run(5.0)

@@ -15,7 +15,7 @@ from drivers.base import DeviceError  # noqa: E402
 from drivers.mfc.alicat import AlicatDriver  # noqa: E402
 from kilnd.config import load_config, parse_config  # noqa: E402
 from kilnd.config.base import Device  # noqa: E402
-from kilnd.io.points import Point  # noqa: E402
+from kilnd.signals.points import Point  # noqa: E402
 from kilnd.io.scaling import BAD, GOOD, UNCERTAIN  # noqa: E402
 from sim_hardware.emulators.faults import Faults  # noqa: E402
 from sim_hardware.emulators.mfc_serial import MfcSerialEmulator  # noqa: E402

@@ -7,13 +7,13 @@ import tomllib
 
 import pytest
 
-from kilnd.backends import load_backend
+from kilnd.runtime.backends import load_backend
 from kilnd.bus.memory import MemoryPublisher
 from kilnd.config import DEFAULT_CONFIG, parse_config
 from kilnd.loop.clock import VirtualClock
 from kilnd.loop.runner import TaskRunner
 from kilnd.loop.scheduler import VirtualScheduler
-from kilnd.tasks.thermal import ThermalTask, thermal_points
+from kilnd.tasks.thermal import ThermalTask
 
 THESIS = dict(r1=4.0, r2=1.5, r3=0.1, c1=0.4, c2=0.8, c3=0.2, r_air=2.0)
 
@@ -42,8 +42,8 @@ def thesis_kiln(fuel_profile):
 def run(cfg, seconds):
     pub = MemoryPublisher()
     clock = VirtualClock()
-    hw = load_backend(cfg).hardware("thermal", thermal_points(cfg), [])
-    VirtualScheduler([TaskRunner(ThermalTask(cfg, hw, pub), clock)], clock).run(seconds)
+    hw = load_backend(cfg).hardware("thermal", cfg.thermal_points(), [])
+    VirtualScheduler([TaskRunner(ThermalTask(cfg.thermal_part(), hw, pub), clock)], clock).run(seconds)
     return pub
 
 

@@ -31,9 +31,9 @@ from cryptography.x509.oid import ExtendedKeyUsageOID
 from conftest import _free_port, wait_until
 from daemon_process import ROOT, daemon_config
 
-from kilnd.opcua import mapping
-from kilnd.opcua.bridge import CommandOutcome
-from kilnd.opcua.writes import status_of
+from kilnd.apps.opcua import mapping
+from kilnd.apps.opcua.bridge import CommandOutcome
+from kilnd.apps.opcua.writes import status_of
 
 OPERATOR, OPERATOR_PW = "alice", "operator-password"
 VIEWER, VIEWER_PW = "victor", "viewer-password"

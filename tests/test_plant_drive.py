@@ -19,7 +19,7 @@ from sim_hardware.plant.drive import (
     table1_amplifier,
     table1_kiln_load,
 )
-from kilnd.profile import Profile
+from kilnd.algorithms.profile import Profile
 
 MOTOR = MotorParams()
 

@@ -10,7 +10,7 @@ import pytest
 
 from kilnd.algorithms.rc_model import SliceRC
 from sim_hardware.plant.burner import METHANE_LHV_W_PER_SLPM, Burner, MassFlowController
-from kilnd.profile import Profile
+from kilnd.algorithms.profile import Profile
 from sim_hardware.plant.thermal import ThermalPlant
 
 THESIS = dict(r1=4.0, r2=1.5, r3=0.1, c1=0.4, c2=0.8, c3=0.2, r_air=2.0)

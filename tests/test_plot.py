@@ -18,9 +18,9 @@ import pytest
 from conftest import _free_port, wait_until
 from daemon_process import daemon_config
 from kilnd.config import load_config
-from kilnd.plot import FIGURES, draw_t1, main as plot_main, pyrometer_slices
-from kilnd.plotting import Sources, decimate, time_axis
-from kilnd.recording import BAD, GOOD, Recording, read_recording, write_history
+from kilnd.tools.plot import FIGURES, draw_t1, main as plot_main, pyrometer_slices
+from kilnd.tools.figures import Sources, decimate, time_axis
+from kilnd.tools.csv_format import BAD, GOOD, Recording, read_recording, write_history
 
 pytest.importorskip("matplotlib", reason="the plot extra")  # part of the test extra: CI has it
 

@@ -1,4 +1,4 @@
-"""The recording format (kilnd.recording) and the recorder's sample handling (kilnd.record),
+"""The recording format (kilnd.tools.csv_format) and the recorder's sample handling (kilnd.tools.record),
 without a bus: round trips, the writer's rows, warm-up and flushing, malformed files with line
 numbers, the column map."""
 
@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 
-from kilnd.recording import (
+from kilnd.tools.csv_format import (
     BAD,
     GOOD,
     NO_SAMPLE,
@@ -23,7 +23,7 @@ from kilnd.recording import (
     read_recording,
     write_history,
 )
-from kilnd.record import SampleSink, split_key
+from kilnd.tools.record import SampleSink, split_key
 
 T0 = 1765555200.123456
 

@@ -21,15 +21,15 @@ from conftest import _free_port
 from daemon_process import daemon_config
 from kilnd.bus.memory import MemoryPublisher
 from kilnd.config import DEFAULT_CONFIG, load_config, parse_config
-from kilnd.daemon import Daemon
-from kilnd.estimate import main as estimate_main
+from kilnd.runtime.daemon import Daemon
+from kilnd.tools.estimate import main as estimate_main
 from kilnd.io.image import IOImage
-from kilnd.io.points import Point
+from kilnd.signals.points import Point
 from kilnd.loop.clock import VirtualClock
 from kilnd.loop.scheduler import VirtualScheduler
-from kilnd.quality import LABELS
-from kilnd.recording import BAD, GOOD, UNCERTAIN, Recording, read_recording, write_history
-from kilnd.replay import RecordedHardware, ReplayError, main as replay_main, replay
+from kilnd.signals.quality import LABELS
+from kilnd.tools.csv_format import BAD, GOOD, UNCERTAIN, Recording, read_recording, write_history
+from kilnd.tools.replay import RecordedHardware, ReplayError, main as replay_main, replay
 
 ROOT = Path(__file__).resolve().parents[1]
 N_SLICES = 10
@@ -86,7 +86,7 @@ def test_record_a_daemon_kill_the_recorder_and_replay_reproduces_the_live_observ
     rec_log = tmp_path / "record.log"
     # The recorder listens and the daemon connects to it: it is subscribed before the daemon's
     # first cycle, which the replay needs to start its observers where the live ones started.
-    recorder = subprocess.Popen([sys.executable, "-m", "kilnd.record", str(out), f"{key_prefix}/**",
+    recorder = subprocess.Popen([sys.executable, "-m", "kilnd.tools.record", str(out), f"{key_prefix}/**",
                                  "--listen", rec_ep], cwd=ROOT, stderr=rec_log.open("w"), env=env)
     daemon = None
     try:
@@ -145,11 +145,11 @@ def test_record_a_daemon_kill_the_recorder_and_replay_reproduces_the_live_observ
 def test_record_stops_cleanly_on_sigterm_with_everything_written(tmp_path, key_prefix):
     from kilnd.bus.publisher import SignalPublisher
     from kilnd.bus.session import open_session
-    from kilnd.bus.settings import ZenohSettings
+    from kilnd.config.zenoh import ZenohSettings
 
     ep = f"tcp/127.0.0.1:{_free_port()}"
     out, log = tmp_path / "term.csv", tmp_path / "term.log"
-    recorder = subprocess.Popen([sys.executable, "-m", "kilnd.record", str(out), f"{key_prefix}/**", "--listen",
+    recorder = subprocess.Popen([sys.executable, "-m", "kilnd.tools.record", str(out), f"{key_prefix}/**", "--listen",
                                  ep, "--prefix", key_prefix, "--warmup", "0.3"], cwd=ROOT,
                                 stderr=log.open("w"), env={**os.environ, "PYTHONUNBUFFERED": "1"})
     session = None

@@ -5,7 +5,7 @@ import math
 import pytest
 
 from kilnd.io import scaling
-from kilnd.quality import Quality
+from kilnd.signals.quality import Quality
 
 G, U, B = int(Quality.GOOD), int(Quality.UNCERTAIN), int(Quality.BAD)
 

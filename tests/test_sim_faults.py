@@ -24,7 +24,7 @@ from drivers.labjack.t7 import T7Driver
 from drivers.modbus import framing
 from drivers.modbus.client import ModbusClient
 from drivers.ni.daqmx import Ni9203Driver
-from kilnd.backends import load_backend
+from kilnd.runtime.backends import load_backend
 from kilnd.bus.memory import MemoryPublisher
 from kilnd.config import DEFAULT_CONFIG, ConfigError, load_config, parse_config
 from kilnd.config.base import Device
@@ -32,9 +32,8 @@ from kilnd.io.image import IOImage
 from kilnd.loop.clock import VirtualClock
 from kilnd.loop.runner import TaskRunner
 from kilnd.loop.scheduler import VirtualScheduler
-from kilnd.quality import Quality
-from kilnd.tasks.drive import drive_points
-from kilnd.tasks.thermal import ThermalTask, thermal_points
+from kilnd.signals.quality import Quality
+from kilnd.tasks.thermal import ThermalTask
 from sim_hardware.bench import Bench, free_port, isolated_bench_config
 from sim_hardware.emulators.daqmx_grpc import DaqmxGrpcEmulator, Ni9203
 from sim_hardware.emulators.t7_modbus import T7ModbusEmulator
@@ -104,7 +103,7 @@ def raw_register(emu, name: str) -> bytes:
 
 
 def t7_thermocouples(cfg):
-    return [p for p in thermal_points(cfg) if p.device == "t7"]
+    return [p for p in cfg.thermal_points() if p.device == "t7"]
 
 
 # ------------------------------------------------------------------------ the table itself
@@ -210,7 +209,7 @@ def test_forced_loop_currents_through_the_real_nidaqmx_client(ni, kiln):
     # The kilnd driver turns the forced 2 mA into a BAD reading, and nothing else.
     kiln.faults.clear_all()
     kiln.faults.set("ni", "ai0", "current", 2.0)
-    points = [p for p in thermal_points(kiln.wiring.cfg) if p.device == "ni"]
+    points = [p for p in kiln.wiring.cfg.thermal_points() if p.device == "ni"]
     drv = Ni9203Driver("ni", Device(model="ni-9203", transport="nidaqmx", grpc_address=ni.endpoint,
                                     timeout_s=1.0), points, [])
     drv.open()
@@ -228,7 +227,7 @@ def run_thermal(cfg, seconds: float, setup) -> MemoryPublisher:
     backend = load_backend(cfg)
     setup(backend.faults)
     pub = MemoryPublisher(keep_history=True)
-    task = ThermalTask(cfg, backend.hardware("thermal", thermal_points(cfg), []), pub)
+    task = ThermalTask(cfg.thermal_part(), backend.hardware("thermal", cfg.thermal_points(), []), pub)
     clock = VirtualClock()
     VirtualScheduler([TaskRunner(task, clock)], clock).run(seconds)
     return pub
@@ -254,7 +253,7 @@ def test_scheduled_faults_under_the_thermal_task_on_virtual_time(cfg):
 
 
 def test_the_daemons_backend_is_where_a_test_reaches_the_table(cfg):
-    from kilnd.daemon import Daemon
+    from kilnd.runtime.daemon import Daemon
 
     pub = MemoryPublisher(keep_history=True)
     daemon = Daemon(cfg, pub, clock=VirtualClock())
@@ -269,7 +268,7 @@ def test_the_daemons_backend_is_where_a_test_reaches_the_table(cfg):
 
 def test_drive_inputs_open_encoder_stops_and_open_lem_floats_to_the_rail(cfg):
     backend = load_backend(cfg)
-    d_in, d_out = drive_points(cfg)
+    d_in, d_out = cfg.drive_points()
     hw = backend.hardware("drive", d_in, d_out)
     image = IOImage(d_in, d_out)
     enc, amps = image.index("drive/encoder_count"), image.index("drive/armature_current")

@@ -24,9 +24,7 @@ from drivers.modbus.framing import ModbusError
 from kilnd.config import DEFAULT_CONFIG, load_config, parse_config
 from kilnd.config.base import Device
 from kilnd.io import scaling
-from kilnd.io.points import Point
-from kilnd.tasks.drive import drive_points
-from kilnd.tasks.thermal import thermal_points
+from kilnd.signals.points import Point
 from sim_hardware.emulators.faults import Faults
 from sim_hardware.emulators.t7_modbus import T7ModbusEmulator
 from sim_hardware.kiln import SimDrive, SimThermal
@@ -72,7 +70,7 @@ def modbus_settings(emu: T7ModbusEmulator, timeout_s: float = 0.5) -> Device:
 
 
 def t7_thermal(cfg) -> list[Point]:
-    return [p for p in thermal_points(cfg) if p.device == "t7"]
+    return [p for p in cfg.thermal_points() if p.device == "t7"]
 
 
 def truth(kiln: WallClockKiln, p: Point) -> float:
@@ -165,7 +163,7 @@ def test_driver_reads_all_lab_kiln_thermocouples(emulator, kiln, cfg):
 
 
 def test_driver_drive_points(emulator, kiln, cfg):
-    inputs, outputs = drive_points(cfg)
+    inputs, outputs = cfg.drive_points()
     drv = T7Driver("t7", modbus_settings(emulator), inputs, outputs)
     drv.open()
     try:
@@ -192,7 +190,7 @@ def test_driver_drive_points(emulator, kiln, cfg):
 
 
 def test_reopen_keeps_a_counting_encoder_and_a_reboot_rearms_it(emulator, kiln, cfg):
-    inputs, outputs = drive_points(cfg)
+    inputs, outputs = cfg.drive_points()
     drv = T7Driver("t7", modbus_settings(emulator), inputs, outputs)
     values, quality = [math.nan] * 2, [BAD] * 2
     try:
@@ -228,7 +226,7 @@ def test_current_loop_on_t7(cfg):
     data["sim"]["dropout_rate_per_h"] = 0.0
     cfg2 = parse_config(data)
     kiln2 = make_kiln(cfg2)
-    pyro = next(p for p in thermal_points(cfg2) if p.signal == "pyrometer/1/temperature")
+    pyro = next(p for p in cfg2.thermal_points() if p.signal == "pyrometer/1/temperature")
     with T7ModbusEmulator(kiln2, "t7") as emu:
         drv = T7Driver("t7", modbus_settings(emu), [pyro], [])
         drv.open()
@@ -454,7 +452,7 @@ def ljm_settings(timeout_s: float = 0.5) -> Device:
 
 def test_ljm_transport_reads_and_writes(fake_ljm, kiln, cfg):
     pts = t7_thermal(cfg)
-    d_in, d_out = drive_points(cfg)
+    d_in, d_out = cfg.drive_points()
     thermal = T7Driver("t7", ljm_settings(), pts, [])
     drive = T7Driver("t7", ljm_settings(), d_in, d_out)
     thermal.open()

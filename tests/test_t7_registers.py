@@ -9,7 +9,6 @@ import pytest
 
 from drivers.labjack import registers as rm
 from kilnd.config import load_config
-from kilnd.tasks.thermal import thermal_points
 
 DOCUMENTED = [
     # name, address, type, writable
@@ -90,7 +89,7 @@ def test_range_for():
 
 # -------------------------------------------------------------------------------- planner
 def lab_tc_registers():
-    return [rm.lookup(f"{p.channel}_EF_READ_A") for p in thermal_points(load_config()) if p.device == "t7"]
+    return [rm.lookup(f"{p.channel}_EF_READ_A") for p in load_config().thermal_points() if p.device == "t7"]
 
 
 def test_lab_kiln_thermocouples_take_two_reads():

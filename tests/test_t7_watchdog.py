@@ -19,8 +19,6 @@ from drivers.modbus.client import ModbusClient
 from drivers.modbus.framing import ModbusExceptionResponse
 from kilnd.config import ConfigError, load_config, parse_config
 from kilnd.config.base import Device
-from kilnd.tasks.drive import drive_points
-from kilnd.tasks.thermal import thermal_points
 from sim_hardware.emulators.t7_modbus import T7ModbusEmulator
 from sim_hardware.emulators.t7_watchdog import T7Watchdog as EmulatedWatchdog
 from sim_hardware.kiln import SimDrive, SimThermal
@@ -257,7 +255,7 @@ def test_emulator_strict_mode_is_fed_by_the_key_only_and_runs_while_unplugged(em
 
 # -------------------------------------------------------------- the driver against it
 def test_driver_open_writes_disable_settings_enable_in_order_and_only_when_needed(emulator, kiln, cfg):
-    inputs, outputs = drive_points(cfg)  # encoder DIO0, armature current AIN0, command DAC0
+    inputs, outputs = cfg.drive_points()  # encoder DIO0, armature current AIN0, command DAC0
     drv = T7Driver("t7", settings_for(emulator), inputs, outputs)
     drv.open()
     try:
@@ -296,7 +294,7 @@ def test_driver_open_writes_disable_settings_enable_in_order_and_only_when_neede
     assert not emulator.watchdog.enabled
     # An input-only driver (the thermal task's) never touches the watchdog.
     n = len(emulator.writes)
-    thermal = [p for p in thermal_points(cfg) if p.device == "t7"]
+    thermal = [p for p in cfg.thermal_points() if p.device == "t7"]
     drv = T7Driver("t7", settings_for(emulator), thermal, [])
     drv.open()
     drv.close()
@@ -305,9 +303,9 @@ def test_driver_open_writes_disable_settings_enable_in_order_and_only_when_neede
 
 
 def test_a_stuck_drive_driver_trips_the_watchdog_though_the_thermal_driver_keeps_reading(emulator, kiln, cfg):
-    inputs, outputs = drive_points(cfg)
+    inputs, outputs = cfg.drive_points()
     drive_drv = T7Driver("t7", settings_for(emulator), inputs, outputs)
-    thermal = [p for p in thermal_points(cfg) if p.device == "t7"]
+    thermal = [p for p in cfg.thermal_points() if p.device == "t7"]
     thermal_drv = T7Driver("t7", settings_for(emulator), thermal, [])
     drive_drv.open()
     thermal_drv.open()

@@ -12,10 +12,10 @@ from pathlib import Path
 
 import pytest
 
-from kilnd import tail
+from kilnd.tools import tail
 from kilnd.bus.publisher import SignalPublisher
 from kilnd.bus.session import declare_alive, open_session
-from kilnd.bus.settings import ZenohSettings
+from kilnd.config.zenoh import ZenohSettings
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -70,7 +70,7 @@ def test_subprocess_prints_three_samples(daemon, zenoh_endpoint, key_prefix, wai
     session, pub = daemon
     h = pub.declare("thermal/slice/3/t1_hat", "degC")
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]))
-    proc = subprocess.Popen([sys.executable, "-m", "kilnd.tail", *_args(zenoh_endpoint, key_prefix, "--count", "3")],
+    proc = subprocess.Popen([sys.executable, "-m", "kilnd.tools.tail", *_args(zenoh_endpoint, key_prefix, "--count", "3")],
                             cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         # publish only once tail's subscriber is known, so that no sample is lost on the way in

@@ -5,15 +5,15 @@ from __future__ import annotations
 
 import tomllib
 
-from kilnd.backends import load_backend
+from kilnd.runtime.backends import load_backend
 from kilnd.bus.memory import MemoryPublisher
 from kilnd.config import DEFAULT_CONFIG, parse_config
 from kilnd.loop.clock import VirtualClock
 from kilnd.loop.runner import TaskRunner
 from kilnd.loop.scheduler import VirtualScheduler
-from kilnd.quality import Quality
-from kilnd.tasks.drive import DriveTask, drive_points
-from kilnd.tasks.thermal import ThermalTask, thermal_points
+from kilnd.signals.quality import Quality
+from kilnd.tasks.drive import DriveTask
+from kilnd.tasks.thermal import ThermalTask
 
 BAD = int(Quality.BAD)
 
@@ -63,10 +63,10 @@ def qualities(pub, key):
 
 def test_an_open_thermocouple_makes_its_slice_uncertain_then_bad_and_spares_the_others():
     cfg = config(settle_s=0.0, max_hold_s=20.0)
-    hw = Breaking(load_backend(cfg).hardware("thermal", thermal_points(cfg), []),
+    hw = Breaking(load_backend(cfg).hardware("thermal", cfg.thermal_points(), []),
                   {"thermal/slice/2/t2"}, t_fail=10.0)
     pub = MemoryPublisher(keep_history=True)
-    run(ThermalTask(cfg, hw, pub), 60.0)
+    run(ThermalTask(cfg.thermal_part(), hw, pub), 60.0)
     q2 = qualities(pub, "thermal/slice/2/t1_hat")
     # t = 0..9 good; from 10 s the last good T2 (of t = 9 s) is held: uncertain; 20 s later, bad.
     assert q2[:10] == ["good"] * 10
@@ -83,20 +83,20 @@ def test_an_open_thermocouple_makes_its_slice_uncertain_then_bad_and_spares_the_
 
 def test_a_shell_thermocouple_failure_does_not_touch_the_virtual_sensors():
     cfg = config(settle_s=0.0)
-    hw = Breaking(load_backend(cfg).hardware("thermal", thermal_points(cfg), []),
+    hw = Breaking(load_backend(cfg).hardware("thermal", cfg.thermal_points(), []),
                   {"thermal/slice/4/t4", "thermal/slice/4/t1"}, t_fail=0.0)
     pub = MemoryPublisher(keep_history=True)
-    run(ThermalTask(cfg, hw, pub), 10.0)
+    run(ThermalTask(cfg.thermal_part(), hw, pub), 10.0)
     assert set(qualities(pub, "thermal/slice/4/t1_hat")) == {"good"}  # T4 and T1 are not inputs
     assert set(qualities(pub, "thermal/slice/4/t4")) == {"bad"}
 
 
 def test_an_encoder_failure_marks_speed_and_torque_bad_and_holds_the_command():
     cfg = config()
-    d_in, d_out = drive_points(cfg)
+    d_in, d_out = cfg.drive_points()
     hw = Breaking(load_backend(cfg).hardware("drive", d_in, d_out), {"drive/encoder_count"}, t_fail=6.0)
     pub = MemoryPublisher(keep_history=True)
-    task = DriveTask(cfg, hw, pub)
+    task = DriveTask(cfg.drive_part(), hw, pub)
     run(task, 8.0)
     h = pub.history
     late = [(t, q) for (t, _, q) in h["drive/torque_hat"] if t - h["drive/torque_hat"][0][0] > 6.05]
@@ -111,11 +111,11 @@ def test_a_current_sensor_failure_with_the_daemon_current_loop_commands_zero_cur
     data["drive"].update(current_loop="daemon", current_crossover_hz=50.0, command={
         "device": "t7", "channel": "DAC0", "full_scale": 90.0, "full_scale_v": 2.5, "zero_v": 2.5})
     cfg = parse_config(data)
-    d_in, d_out = drive_points(cfg)
+    d_in, d_out = cfg.drive_points()
     backend = load_backend(cfg)
     hw = Breaking(backend.hardware("drive", d_in, d_out), {"drive/armature_current"}, t_fail=6.0)
     pub = MemoryPublisher(keep_history=True)
-    run(DriveTask(cfg, hw, pub), 7.0)
+    run(DriveTask(cfg.drive_part(), hw, pub), 7.0)
     plant = backend.drive.plant
     # Commanding the back-EMF leaves (almost) no armature current: no wind-up, no full-torque swing.
     assert abs(plant.i_a) < 0.1 and abs(plant.kiln_rpm) < 2.5

@@ -7,9 +7,9 @@ import math
 
 from kilnd.config.safety import InputChecks
 from kilnd.io.image import IOImage
-from kilnd.io.points import Point
+from kilnd.signals.points import Point
 from kilnd.io.validity import FROZEN, OUT_OF_RANGE, InputValidator
-from kilnd.quality import Quality
+from kilnd.signals.quality import Quality
 
 GOOD, BAD = int(Quality.GOOD), int(Quality.BAD)
 

@@ -56,7 +56,7 @@ from drivers.modbus.client import ModbusClient
 from drivers.modbus.framing import ModbusError
 from kilnd.config.base import Device
 from kilnd.io import scaling
-from kilnd.io.points import Point
+from kilnd.signals.points import Point
 
 DAC_MAX_V = 5.0
 LJM_TC_NO_READING = 2584  # LJM error for a frame without a valid thermocouple reading

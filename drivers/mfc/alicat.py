@@ -18,7 +18,7 @@ from drivers.mfc.alicat_framing import (
     encode_setpoint,
 )
 from kilnd.config.base import Device
-from kilnd.io.points import Point
+from kilnd.signals.points import Point
 from kilnd.io.scaling import BAD, GOOD, UNCERTAIN
 
 INPUT_CHANNELS = ("mass_flow", "volumetric_flow", "pressure", "temperature", "setpoint")

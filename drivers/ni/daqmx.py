@@ -46,7 +46,7 @@ from nidaqmx.stream_writers import AnalogMultiChannelWriter, AnalogSingleChannel
 from drivers.base import DeviceError
 from kilnd.config.base import Device
 from kilnd.io import scaling
-from kilnd.io.points import Point
+from kilnd.signals.points import Point
 
 RANGE_A = (0.0, 0.020)  # 4-20 mA loops need no more (and no negative side)
 _CHANNEL = re.compile(r"^ai[0-7]$")  # the 9203 has ai0..ai7

@@ -19,7 +19,7 @@ import zenoh
 
 from kilnd.bus.encoding import SignalEncoder, dumps
 from kilnd.bus.session import BusError, _zmsg
-from kilnd.bus.settings import check_key
+from kilnd.signals.names import check_key
 
 __all__ = ["SignalPublisher"]
 

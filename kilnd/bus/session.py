@@ -13,7 +13,8 @@ from typing import Any
 
 import zenoh
 
-from kilnd.bus.settings import ZenohSettings, check_key
+from kilnd.config.zenoh import ZenohSettings
+from kilnd.signals.names import check_key
 
 __all__ = ["BusError", "build_config", "open_session", "declare_alive", "ALIVE_SUFFIX"]
 

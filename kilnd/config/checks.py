@@ -62,10 +62,7 @@ def _sim_faults(cfg, used: dict[tuple[str, str], str]) -> list[str]:
     """[[sim.faults]] must name an input the config reads (by signal, or device and channel)."""
     if cfg.sim is None or not cfg.sim.faults:
         return []
-    from kilnd.tasks.drive import drive_points  # here: the tasks import the config models
-    from kilnd.tasks.thermal import thermal_points
-
-    signals = {p.signal for p in thermal_points(cfg) + drive_points(cfg)[0]}
+    signals = {p.signal for p in cfg.thermal_points() + cfg.drive_points()[0]}
     out = []
     for i, f in enumerate(cfg.sim.faults):
         if f.signal is not None and f.signal not in signals:

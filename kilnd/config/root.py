@@ -3,18 +3,21 @@
 from __future__ import annotations
 
 from kilnd.algorithms.rc_model import Shell, SliceRC, convective_resistance, layer_rc
-from kilnd.bus.settings import ZenohSettings
+from kilnd.config.zenoh import ZenohSettings
 from kilnd.config.base import Device, Strict
 from kilnd.config.drive import Drive
 from kilnd.config.loop import Loop
+from kilnd.config.parts import DrivePart, ThermalPart
+from kilnd.config.points import drive_points, thermal_points
 from kilnd.config.process import Burner, Pyrometer
 from kilnd.config.safety import Alarms, InputChecks
 from kilnd.config.sim import Sim
 from kilnd.config.thermal import Geometry, Material, Thermal
+from kilnd.signals.points import Point
 
 
 class Backend(Strict):
-    # A name in kilnd.backends' registry: "sim" = the in-process simulated kiln.
+    # A name in kilnd.runtime.backends' registry: "sim" = the in-process simulated kiln.
     kind: str = "sim"
 
 
@@ -79,3 +82,21 @@ class KilndConfig(Strict):
             row["r_air"] = convective_resistance(geo.layers[-1].parts[-1].r_out, geo.length_m, geo.h_air)
             rows.append(row)
         return SliceRC.from_values(rows)
+
+    def thermal_points(self) -> list[Point]:
+        """The thermal task's inputs (:func:`kilnd.config.points.thermal_points`)."""
+        return thermal_points(self.thermal, self.pyrometers, self.burner)
+
+    def drive_points(self) -> tuple[list[Point], list[Point]]:
+        """The drive task's inputs and outputs (:func:`kilnd.config.points.drive_points`)."""
+        return drive_points(self.drive)
+
+    def drive_part(self) -> DrivePart:
+        inputs, outputs = self.drive_points()
+        return DrivePart(self.drive, self.loop.drive, self.signals, self.alarms, inputs, outputs,
+                         publish_truth=self.zenoh.publish_sim_truth)
+
+    def thermal_part(self) -> ThermalPart:
+        digital = frozenset(name for name, dev in self.devices.items() if dev.model == "mfc-serial")
+        return ThermalPart(self.thermal, self.loop.thermal, self.slice_rc(), self.burner, self.signals, self.alarms,
+                           self.thermal_points(), digital_devices=digital, publish_truth=self.zenoh.publish_sim_truth)

@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import math
 
-from kilnd.io.points import Point
-from kilnd.quality import Quality
+from kilnd.signals.points import Point
+from kilnd.signals.quality import Quality
 
 
 class IOImage:

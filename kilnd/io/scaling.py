@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 
-from kilnd.quality import Quality
+from kilnd.signals.quality import Quality
 
 GOOD, UNCERTAIN, BAD = int(Quality.GOOD), int(Quality.UNCERTAIN), int(Quality.BAD)
 

@@ -16,7 +16,7 @@ import math
 
 from kilnd.config.safety import InputChecks
 from kilnd.io.image import IOImage
-from kilnd.quality import Quality
+from kilnd.signals.quality import Quality
 
 GOOD, UNCERTAIN, BAD = int(Quality.GOOD), int(Quality.UNCERTAIN), int(Quality.BAD)
 

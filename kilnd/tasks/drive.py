@@ -18,74 +18,42 @@ from kilnd.algorithms.kalman import DriveKalman
 from kilnd.algorithms.pi import PI, CascadeSpeedController, current_pi_gains, speed_pi_gains
 from kilnd.algorithms.speed_estimator import EncoderSpeedEstimator
 from kilnd.algorithms.torque_observer import LoadTorqueObserver
-from kilnd.alarms import AlarmBoard
-from kilnd.commands import AlarmAck, CommandLog, CommandQueue, ModeCommand, SpeedCommand, TuneCommand
-from kilnd.config.root import KilndConfig
+from kilnd.operator.alarms import AlarmBoard
+from kilnd.operator.commands import AlarmAck, CommandLog, CommandQueue, ModeCommand, SpeedCommand, TuneCommand
+from kilnd.config.parts import DrivePart
 from kilnd.io import scaling
 from kilnd.io.hardware import Hardware
 from kilnd.io.image import IOImage
-from kilnd.io.points import Point
 from kilnd.io.validity import InputValidator
-from kilnd.profile import Profile
-from kilnd.quality import LABELS, Quality
-from kilnd.tasks.alarm_sets import AlarmOutput, drive_alarms
+from kilnd.algorithms.profile import Profile
+from kilnd.signals.names import COMMAND_STATUS, DRIVE_COMMAND, DRIVE_CURRENT, DRIVE_ENCODER, DRIVE_SIGNALS, DRIVE_STATUS
+from kilnd.signals.quality import LABELS, Quality
+from kilnd.operator.alarm_sets import AlarmOutput, drive_alarms
 from kilnd.tasks.drive_modes import AUTO, CREEP, MANUAL, DriveModes
-from kilnd.tasks.outputs import Publisher
+from kilnd.signals.publisher import Publisher
 
 log = logging.getLogger(__name__)
 GOOD, UNCERTAIN, BAD = int(Quality.GOOD), int(Quality.UNCERTAIN), int(Quality.BAD)
 RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
 
-ENCODER = "drive/encoder_count"
-CURRENT = "drive/armature_current"
-COMMAND = "drive/command"
-COMMAND_STATUS = "status/commands"
-DRIVE_STATUS = "status/drive"
-
-# (suffix, unit) of everything this task publishes, in the order DriveTask.publish() puts them.
-SIGNALS = [
-    ("drive/speed", "rpm"),  # kiln speed
-    ("drive/speed_ref", "rpm"),  # kiln speed reference after the ramp limiter
-    ("drive/motor_speed", "rad/s"),
-    ("drive/armature_current", "A"),
-    ("drive/current_ref", "A"),
-    ("drive/command", "V"),  # the analog output, as written
-    ("drive/torque_hat", "N*m"),  # load torque at the motor shaft
-    ("drive/kiln_torque_hat", "N*m"),  # the same at the kiln axis (x gear ratio)
-]
-
-
-def drive_points(cfg: KilndConfig) -> tuple[list[Point], list[Point]]:
-    d = cfg.drive
-    enc, cur, cmd = d.encoder, d.armature_current, d.command
-    inputs = [
-        Point(ENCODER, "encoder", enc.device, enc.channel, "count", {"counts_per_rev": enc.counts_per_rev}),
-        Point(CURRENT, "analog", cur.device, cur.channel, "A", {"scale": cur.scale, "offset_v": cur.offset_v}),
-    ]
-    unit = "A" if d.current_loop == "drive" else "V"
-    outputs = [Point(COMMAND, "analog_out", cmd.device, cmd.channel, unit,
-                     {"full_scale": cmd.full_scale, "full_scale_v": cmd.full_scale_v, "zero_v": cmd.zero_v})]
-    return inputs, outputs
-
-
 class DriveTask:
     name = "drive"
 
-    def __init__(self, cfg: KilndConfig, hardware: Hardware, publisher: Publisher,
+    def __init__(self, part: DrivePart, hardware: Hardware, publisher: Publisher,
                  commands: CommandQueue | None = None, command_log: CommandLog | None = None) -> None:
-        d = cfg.drive
-        rate = cfg.loop.drive
+        d = part.drive
+        rate = part.rate
         self.period = 1.0 / rate.rate_hz
         self.publish_every = rate.publish_every
         self.hw = hardware
-        self.publish_truth = cfg.zenoh.publish_sim_truth
+        self.publish_truth = part.publish_truth
         self.pub = publisher
-        inputs, outputs = drive_points(cfg)
+        inputs, outputs = part.inputs, part.outputs
         self.image = IOImage(inputs, outputs)
-        self.validator = InputValidator(self.image, cfg.signals, self.period, frozen_s=cfg.signals.drive_frozen_s)
-        self._i_count = self.image.index(ENCODER)
-        self._i_current = self.image.index(CURRENT)
-        self._o_command = self.image.out_index(COMMAND)
+        self.validator = InputValidator(self.image, part.signals, self.period, frozen_s=part.signals.drive_frozen_s)
+        self._i_count = self.image.index(DRIVE_ENCODER)
+        self._i_current = self.image.index(DRIVE_CURRENT)
+        self._o_command = self.image.out_index(DRIVE_COMMAND)
         self.gear = d.gear_ratio
         self.kt = d.motor.k_t
         self.out_scale = (d.command.full_scale, d.command.full_scale_v, d.command.zero_v)
@@ -112,7 +80,7 @@ class DriveTask:
         self._on_time: float | None = None  # the last cycle that was not an overrun
         self._safe_logged: str | None = None
         self.coasting = False  # blind safe state: no current
-        self.alarms = AlarmBoard(drive_alarms(cfg, inputs), cfg.alarms.republish_s)
+        self.alarms = AlarmBoard(drive_alarms(part.alarms, inputs), part.alarms.republish_s)
         self._overload = self.alarms.alarms.get("drive_overload")
         self._sensor_alarms = [(self.alarms.alarms.get(f"sensor/{p.signal}"), i) for i, p in enumerate(inputs)]
         self._sensor_alarms = [(a, i) for a, i in self._sensor_alarms if a is not None]
@@ -157,7 +125,7 @@ class DriveTask:
         self._cycle = 0
         self._handles: list[int] = []
         self._truth: list[tuple[int, object]] = []
-        # Operator commands (kilnd.bus.commands), drained at the start of compute.
+        # Operator commands (kilnd.bus.intake), drained at the start of compute.
         self.commands = commands
         self.command_log = command_log  # what was applied or refused, for status/commands
         self._cmd_handle: int | None = None
@@ -165,7 +133,7 @@ class DriveTask:
 
     # -- lifecycle ------------------------------------------------------------------------
     def start(self, t: float) -> None:
-        self._handles = [self.pub.declare(s, u) for s, u in SIGNALS]
+        self._handles = [self.pub.declare(s, u) for s, u in DRIVE_SIGNALS]
         truth = self.hw.truth if self.publish_truth else []
         self._truth = [(self.pub.declare("sim/" + ts.signal, ts.unit), ts.read) for ts in truth]
         if self.commands is not None:

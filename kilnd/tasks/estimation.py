@@ -12,20 +12,23 @@ from __future__ import annotations
 import numpy as np
 
 from kilnd.algorithms.least_squares import Layer2LeastSquares, ThermalLeastSquares
-from kilnd.profile import Profile
+from kilnd.algorithms.profile import Profile
+from kilnd.algorithms.rc_model import SliceRC
+from kilnd.config.process import Burner
+from kilnd.config.thermal import Estimator, Slice
 
 PARAMS = (("c1_hat", "J/K"), ("r1_hat", "K/W"), ("c2_hat", "J/K"), ("r2_hat", "K/W"))
 
 
 class OnlineEstimation:
-    def __init__(self, cfg, rc, slices_with_t1: list[int]) -> None:
-        e = cfg.thermal.estimator
+    def __init__(self, e: Estimator, slices: list[Slice], burner: Burner, rc: SliceRC,
+                 slices_with_t1: list[int]) -> None:
         self.idx = np.array(slices_with_t1, dtype=int)  # 0-based slice indices
         n = len(self.idx)
         self.q_source = e.q_source
-        shares = np.array([s.heat_share for s in cfg.thermal.slices], dtype=float)
+        shares = np.array([s.heat_share for s in slices], dtype=float)
         self.share = (shares / shares.sum())[self.idx]
-        self.wall = cfg.burner.wall_fraction * cfg.burner.heating_value_w_per_unit  # W per flow unit
+        self.wall = burner.wall_fraction * burner.heating_value_w_per_unit  # W per flow unit
         self.profile = Profile(e.q_profile) if e.q_source == "profile" else None
         r1, c1, r2, c2 = (getattr(rc, k)[self.idx] for k in ("r1", "c1", "r2", "c2"))
         self.r1_cfg = r1

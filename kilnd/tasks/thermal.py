@@ -16,100 +16,74 @@ import math
 
 import numpy as np
 
-from kilnd.alarms import AlarmBoard
-from kilnd.commands import AlarmAck, CommandLog, CommandQueue, TuneCommand
-from kilnd.config.root import KilndConfig
+from kilnd.operator.alarms import AlarmBoard
+from kilnd.operator.commands import AlarmAck, CommandLog, CommandQueue, TuneCommand
+from kilnd.config.parts import ThermalPart
 from kilnd.io.hardware import Hardware
 from kilnd.io.image import IOImage
-from kilnd.io.points import Point
 from kilnd.io.validity import InputValidator
-from kilnd.quality import LABELS, Quality
-from kilnd.tasks.alarm_sets import AlarmOutput, thermal_alarms
+from kilnd.signals.names import BURNER_FUEL, BURNER_HEAT, slice_key
+from kilnd.signals.quality import LABELS, Quality
+from kilnd.operator.alarm_sets import AlarmOutput, thermal_alarms
 from kilnd.tasks.estimation import PARAMS, OnlineEstimation
-from kilnd.tasks.outputs import Publisher
+from kilnd.signals.publisher import Publisher
 from kilnd.tasks.slice_observers import slice_observers
 
 GOOD, UNCERTAIN, BAD = int(Quality.GOOD), int(Quality.UNCERTAIN), int(Quality.BAD)
 
 
-def slice_key(n: int, node: str) -> str:
-    return f"thermal/slice/{n}/{node}"
-
-
-def _loop_params(ref) -> dict:
-    return {"low": ref.span.low, "high": ref.span.high, "shunt_ohm": ref.shunt_ohm}
-
-
-def thermal_points(cfg: KilndConfig) -> list[Point]:
-    pts: list[Point] = []
-    for n, sl in enumerate(cfg.thermal.slices, start=1):
-        for node in ("t1", "t2", "t3", "t4"):
-            ref = getattr(sl, node)
-            if ref is not None:
-                pts.append(Point(slice_key(n, node), "thermocouple", ref.device, ref.channel, "degC",
-                                 {"tc": ref.tc}))
-    for k, p in enumerate(cfg.pyrometers, start=1):
-        pts.append(Point(f"pyrometer/{k}/temperature", "current_4_20", p.input.device, p.input.channel,
-                         p.input.span.unit, _loop_params(p.input)))
-    for name in ("fuel", "air"):
-        ref = getattr(cfg.burner, name)
-        pts.append(Point(f"burner/{name}_flow", "current_4_20", ref.device, ref.channel, ref.span.unit,
-                         _loop_params(ref)))
-    return pts
-
-
 class ThermalTask:
     name = "thermal"
 
-    def __init__(self, cfg: KilndConfig, hardware: Hardware, publisher: Publisher,
+    def __init__(self, part: ThermalPart, hardware: Hardware, publisher: Publisher,
                  commands: CommandQueue | None = None, command_log: CommandLog | None = None) -> None:
-        self.period = 1.0 / cfg.loop.thermal.rate_hz
-        self.publish_every = cfg.loop.thermal.publish_every
+        th = part.thermal
+        self.period = 1.0 / part.rate.rate_hz
+        self.publish_every = part.rate.publish_every
         self.hw = hardware
-        self.publish_truth = cfg.zenoh.publish_sim_truth
+        self.publish_truth = part.publish_truth
         self.pub = publisher
-        self.rc = cfg.slice_rc()
+        self.rc = part.rc
         self.n = n = self.rc.n
-        self.settle_s = cfg.thermal.settle_s
-        self.heating_value = cfg.burner.heating_value_w_per_unit
-        self.image = IOImage(thermal_points(cfg), [])
-        self.validator = InputValidator(self.image, cfg.signals, self.period, digital_devices=frozenset(
-            name for name, dev in cfg.devices.items() if dev.model == "mfc-serial"))
+        self.settle_s = th.settle_s
+        self.heating_value = part.burner.heating_value_w_per_unit
+        self.image = IOImage(part.inputs, [])
+        self.validator = InputValidator(self.image, part.signals, self.period, digital_devices=part.digital_devices)
         idx = self.image.index
         # Alarms, and the kiln's hottest temperature for the drive's safe state (read from the
         # drive thread: a float attribute, replaced whole).
-        self.alarms = AlarmBoard(thermal_alarms(cfg, self.image.inputs), cfg.alarms.republish_s)
+        self.alarms = AlarmBoard(thermal_alarms(part.alarms, self.image.inputs), part.alarms.republish_s)
         self._bzt = self.alarms.alarms.get("bzt_high")
         self._shell = self.alarms.alarms.get("shell_high")
         self._sensor_alarms = [(self.alarms.alarms[f"sensor/{p.signal}"], i)
                                for i, p in enumerate(self.image.inputs) if f"sensor/{p.signal}" in self.alarms.alarms]
-        self._shell_idx = np.array([idx(slice_key(i + 1, "t4")) for i, sl in enumerate(cfg.thermal.slices)
+        self._shell_idx = np.array([idx(slice_key(i + 1, "t4")) for i, sl in enumerate(th.slices)
                                     if sl.t4 is not None], dtype=int)
         self._tc_idx = np.array([i for i, p in enumerate(self.image.inputs) if p.kind == "thermocouple"
                                  and not p.signal.endswith("/t1")], dtype=int)
         self.hottest_c = math.nan
         self.commands = commands
         self.command_log = command_log
-        self.obs = slice_observers(self.rc, cfg.thermal, self.period)
+        self.obs = slice_observers(self.rc, th, self.period)
         self.nodes = self.obs.inputs  # T2, T3 (and T4 for the Kalman filter); T1 is validation only
         self._node_idx = {node: np.array([idx(slice_key(i, node)) for i in range(1, n + 1)])
                           for node in self.nodes}
         # Last good value of each observer input and when it was good (-inf: never).
         self.held = {node: np.full(n, np.nan) for node in self.nodes}
         self.last_good = {node: np.full(n, -np.inf) for node in self.nodes}
-        self.max_hold_s = cfg.thermal.max_hold_s
+        self.max_hold_s = th.max_hold_s
         self._started_at = np.full(n, np.inf)
         self.q_virtual = np.full(n, BAD, dtype=np.int8)
         self.t1_hat = np.full(n, np.nan)
         self.q_hat = np.full(n, np.nan)
         self._running = np.zeros(n, dtype=bool)
-        with_t1 = [i for i, sl in enumerate(cfg.thermal.slices) if sl.t1 is not None]
-        self.estimation = (OnlineEstimation(cfg, self.rc, with_t1)
-                           if cfg.thermal.estimator.enabled and with_t1 else None)
+        with_t1 = [i for i, sl in enumerate(th.slices) if sl.t1 is not None]
+        self.estimation = (OnlineEstimation(th.estimator, th.slices, part.burner, self.rc, with_t1)
+                           if th.estimator.enabled and with_t1 else None)
         if self.estimation is not None:
             self._est_idx = {node: np.array([idx(slice_key(i + 1, node)) for i in with_t1])
                              for node in ("t1", "t2", "t3")}
-            self._fuel_idx = idx("burner/fuel_flow")
+            self._fuel_idx = idx(BURNER_FUEL)
         self._cycle = 0
 
     def start(self, t: float) -> None:
@@ -118,7 +92,7 @@ class ThermalTask:
             spec += [(slice_key(i, "t1_hat"), "degC"), (slice_key(i, "q_hat"), "W")]
         self._virtual_handles = np.array([self.pub.declare(s, u) for s, u in spec]).reshape(self.n, 2)
         self._input_handles = [self.pub.declare(p.signal, p.unit) for p in self.image.inputs]
-        self._heat_handle = self.pub.declare("burner/heat_rate", "W")
+        self._heat_handle = self.pub.declare(BURNER_HEAT, "W")
         self._param_handles = [] if self.estimation is None else [
             [self.pub.declare(slice_key(int(i) + 1, name), unit) for name, unit in PARAMS]
             for i in self.estimation.idx]
@@ -277,7 +251,7 @@ class ThermalTask:
                     v = float(est.values[row, col])
                     put(h, v, "good" if v == v else "bad", wall, excitation=float(est.info[row, col]),
                         q_source=est.q_source)
-        fuel_i = img.index("burner/fuel_flow")
+        fuel_i = img.index(BURNER_FUEL)
         put(self._heat_handle, img.value[fuel_i] * self.heating_value, LABELS[img.quality[fuel_i]], wall)
         for handle, read in self._truth:
             put(handle, read(), "good", wall)

@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from kilnd.profile import Profile
+from kilnd.algorithms.profile import Profile
 
 __all__ = ["METHANE_LHV_W_PER_SLPM", "METHANE_STOICH_AIR_FUEL", "MassFlowController", "Burner"]
 

@@ -43,7 +43,7 @@ import numpy as np
 
 from kilnd.algorithms.pi import PI, current_pi_gains
 
-from kilnd.profile import Profile
+from kilnd.algorithms.profile import Profile
 
 __all__ = [
     "G",

@@ -7,7 +7,7 @@ the signal's rate, in about 65 kB per signal. A query takes the finest tier that
 the asked-for window. The bucket in progress is part of every query, so a trend is current up
 to its newest sample.
 
-Not thread-safe on its own: :class:`kilnd.dashboard.state.DashboardState` holds the lock.
+Not thread-safe on its own: :class:`kilnd.apps.dashboard.state.DashboardState` holds the lock.
 """
 
 from __future__ import annotations

@@ -24,7 +24,7 @@ from typing import Any, Callable, Iterable
 import numpy as np
 
 from kilnd.bus.encoding import decode
-from kilnd.dashboard.trends import DEFAULT_TIERS, TierSpec, Trend
+from kilnd.apps.dashboard.trends import DEFAULT_TIERS, TierSpec, Trend
 
 __all__ = ["DashboardState", "QUALITY_CODES"]
 

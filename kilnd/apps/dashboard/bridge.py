@@ -21,11 +21,11 @@ import zenoh
 
 from kilnd.bus.encoding import decode
 from kilnd.bus.session import BusError, _zmsg
-from kilnd.dashboard.state import ALIVE, DashboardState
+from kilnd.apps.dashboard.state import ALIVE, DashboardState
 
 __all__ = ["Bridge", "ACK_KEY"]
 
-log = logging.getLogger("kilnd.dashboard")
+log = logging.getLogger("kilnd.apps.dashboard")
 
 ACK_KEY = "cmd/alarm/ack"
 BACKLOG = 50_000  # samples between two drains (0.25 s): ~30x the lab kiln's rate

@@ -1,4 +1,4 @@
-"""Recordings (kilnd's CSV format, :func:`kilnd.recording.read_recording`) into the trend buffers.
+"""Recordings (kilnd's CSV format, :func:`kilnd.tools.csv_format.read_recording`) into the trend buffers.
 
 A dashboard started after the daemon (or after a restart) shows the hours before it from the
 file ``kilnd record`` writes; with no daemon at all it shows a recording as it was. Only what
@@ -16,8 +16,8 @@ import re
 from pathlib import Path
 from typing import Mapping
 
-from kilnd.dashboard.state import DashboardState
-from kilnd.recording import Recording, RecordingError, read_recording
+from kilnd.apps.dashboard.state import DashboardState
+from kilnd.tools.csv_format import Recording, RecordingError, read_recording
 
 __all__ = ["load_history", "unit_hint", "RecordingError"]
 

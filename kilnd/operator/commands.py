@@ -40,7 +40,7 @@ class CommandLimits:
 
     ``alarm_names``: the alarms an ack may name (besides "all"). ``tunables``: name -> check of
     a proposed value, returning why it is refused or None (built from the config by
-    :mod:`kilnd.tunables`)."""
+    :mod:`kilnd.operator.tunables`)."""
 
     speed_max_rpm: float = 5.0  # kiln rpm; drive.speed_max_rpm
     rate_per_s: float = 2.0
@@ -85,7 +85,7 @@ class AlarmAck(_CommandModel):
 
 class TuneCommand(_CommandModel):
     """``{prefix}/cmd/tune``: ``{"id": "...", "name": "drive.speed_ramp_rpm_per_s", "value": 0.2}``;
-    the names are listed in :mod:`kilnd.tunables`."""
+    the names are listed in :mod:`kilnd.operator.tunables`."""
 
     kind: ClassVar[str] = "tune"
     name: Annotated[str, Field(min_length=1, max_length=100)]

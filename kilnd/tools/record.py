@@ -7,7 +7,7 @@ A separate process from the daemon, so the loop never touches the disk. It subsc
 (default ``kiln/**``), strips the daemon's prefix from each key (given with ``--prefix``, or
 inferred from the first signal as the part before the first known signal root: ``thermal/``,
 ``drive/``, ``burner/``, ``pyrometer/``, ``status/``, or ``sim/`` followed by one of those), and
-writes the samples with :class:`kilnd.recording.RecordingWriter`: one row per ``ts`` (a cycle),
+writes the samples with :class:`kilnd.tools.csv_format.RecordingWriter`: one row per ``ts`` (a cycle),
 the columns learnt during a warm-up of ``--warmup`` seconds (2.5; a signal first seen later is
 skipped with a notice), flushed at least every 0.5 s, so that a recorder killed even with
 SIGKILL loses at most about the last second. SIGINT and SIGTERM stop it cleanly: the rows still
@@ -37,9 +37,9 @@ import time
 from typing import Any, Callable
 
 from kilnd.bus.encoding import QUALITIES, decode
-from kilnd.recording import STD_SUFFIX, RecordingWriter
+from kilnd.tools.csv_format import STD_SUFFIX, RecordingWriter
 from kilnd.bus.settings import DEFAULT_CONNECT
-from kilnd.tail import DEFAULT_KEYEXPR, positive_float
+from kilnd.tools.tail import DEFAULT_KEYEXPR, positive_float
 
 __all__ = ["ROOTS", "SampleSink", "build_parser", "main", "split_key"]
 

@@ -39,7 +39,7 @@ from typing import Callable, Iterator
 
 from kilnd.config import load_or_report
 from kilnd.config.root import KilndConfig
-from kilnd.plotting import (
+from kilnd.tools.figures import (
     PlotError,
     Sources,
     TimeAxis,
@@ -52,7 +52,8 @@ from kilnd.plotting import (
     slices_of,
     time_axis,
 )
-from kilnd.recording import STD_SUFFIX, Recording, RecordingError, column_map, read_recording
+from kilnd.signals.names import pyrometer_key, slice_key, truth
+from kilnd.tools.csv_format import STD_SUFFIX, Recording, RecordingError, column_map, read_recording
 
 __all__ = ["FIGURES", "build_parser", "draw_t1", "main", "plot_recording", "pyrometer_slices"]
 
@@ -67,15 +68,11 @@ _KNOWN = re.compile(r"(?:sim/)?thermal/slice/\d+/(?:t1|t2|t3|t4|t1_hat|q_hat|q)(
 DEG = "°C"
 
 
-def _s(n: int, node: str) -> str:
-    return f"thermal/slice/{n}/{node}"
-
-
 def pyrometer_slices(cfg: KilndConfig | None) -> Pyrometers:
     """Which pyrometer (``pyrometer/{k}/temperature``, k from 1 in config order) looks at which slice."""
     out: Pyrometers = {}
     for k, p in enumerate(cfg.pyrometers if cfg is not None else [], start=1):
-        out.setdefault(p.slice, []).append((f"pyrometer/{k}/temperature", p.name, k))
+        out.setdefault(p.slice, []).append((pyrometer_key(k), p.name, k))
     return out
 
 
@@ -104,7 +101,7 @@ def _per_slice(src: Sources, axis: TimeAxis, slices: list[int], ylabel: str,
     fig, axes = slice_grid(slices, axis, ylabel)
     for n, ax in axes.items():
         if band is not None:
-            _band(ax, src, axis, _s(n, band), "tab:blue")
+            _band(ax, src, axis, slice_key(n, band), "tab:blue")
         for name, style in lines(n):
             _line(ax, src, axis, name, **style)
     figure_legend(fig, axes.values())
@@ -112,21 +109,21 @@ def _per_slice(src: Sources, axis: TimeAxis, slices: list[int], ylabel: str,
 
 
 def _temperature_lines(n: int) -> Iterator[Line]:
-    yield _s(n, "t2"), dict(color="tab:orange", lw=1.0, label="T2 refractory (measured)")
-    yield _s(n, "t3"), dict(color="tab:green", lw=1.0, label="T3 shell inside (measured)")
-    yield _s(n, "t4"), dict(color="tab:brown", lw=1.0, label="T4 shell outside (measured)")
+    yield slice_key(n, "t2"), dict(color="tab:orange", lw=1.0, label="T2 refractory (measured)")
+    yield slice_key(n, "t3"), dict(color="tab:green", lw=1.0, label="T3 shell inside (measured)")
+    yield slice_key(n, "t4"), dict(color="tab:brown", lw=1.0, label="T4 shell outside (measured)")
 
 
 def draw_t1(src: Sources, axis: TimeAxis, slices: list[int], pyrometers: Pyrometers, measured: bool = False):
     """Per slice T1 hat against its references; ``measured`` adds T2 and T3 (``replay --plot``)."""
     def lines(n: int) -> Iterator[Line]:
         # The observer first, so that the references it should follow stay visible on top.
-        yield _s(n, "t1_hat"), dict(color="tab:blue", lw=1.2, alpha=0.85, label="T1 hat (observer)")
-        yield _s(n, "t1"), dict(color="tab:red", lw=0.8, label="T1 validation TC")
+        yield slice_key(n, "t1_hat"), dict(color="tab:blue", lw=1.2, alpha=0.85, label="T1 hat (observer)")
+        yield slice_key(n, "t1"), dict(color="tab:red", lw=0.8, label="T1 validation TC")
         for sig, name, k in pyrometers.get(n, []):
             yield sig, dict(color=("tab:purple", "tab:pink", "tab:olive", "tab:cyan")[(k - 1) % 4], lw=0.8,
                             label=f"pyrometer {name}")
-        yield "sim/" + _s(n, "t1"), dict(color="black", lw=1.0, ls="--", label="T1 ground truth (sim)")
+        yield truth(slice_key(n, "t1")), dict(color="black", lw=1.0, ls="--", label="T1 ground truth (sim)")
         if measured:
             yield from list(_temperature_lines(n))[:2]
 
@@ -134,8 +131,8 @@ def draw_t1(src: Sources, axis: TimeAxis, slices: list[int], pyrometers: Pyromet
 
 
 def _heat_rate_lines(n: int) -> Iterator[Line]:
-    yield _s(n, "q_hat"), dict(color="tab:blue", lw=1.2, alpha=0.85, label="q_w hat (observer)")
-    yield "sim/" + _s(n, "q"), dict(color="black", lw=1.0, ls="--", label="q_w ground truth (sim)")
+    yield slice_key(n, "q_hat"), dict(color="tab:blue", lw=1.2, alpha=0.85, label="q_w hat (observer)")
+    yield truth(slice_key(n, "q")), dict(color="black", lw=1.0, ls="--", label="q_w ground truth (sim)")
 
 
 def _panels(axis: TimeAxis, n: int):

@@ -28,11 +28,11 @@ from typing import TYPE_CHECKING, Any
 from kilnd.bus.settings import DEFAULT_CONNECT
 
 if TYPE_CHECKING:
-    from kilnd.dashboard.state import DashboardState
+    from kilnd.apps.dashboard.state import DashboardState
 
 __all__ = ["Dashboard", "main", "build_parser", "parse_listen", "DEFAULT_LISTEN"]
 
-log = logging.getLogger("kilnd.dashboard")
+log = logging.getLogger("kilnd.apps.dashboard")
 
 DEFAULT_LISTEN = "127.0.0.1:8050"
 DEFAULT_PREFIX = "kiln/lab"
@@ -47,9 +47,9 @@ class Dashboard:
     def __init__(self, session: Any, state: "DashboardState", listen: tuple[str, int] = ("127.0.0.1", 8050),
                  *, read_only: bool = False, push_interval_s: float = PUSH_INTERVAL_S,
                  send_timeout_s: float = 10.0) -> None:
-        from kilnd.dashboard.bridge import Bridge
-        from kilnd.dashboard.hub import Hub
-        from kilnd.dashboard.web import DashboardHTTPServer, load_static
+        from kilnd.apps.dashboard.bridge import Bridge
+        from kilnd.apps.dashboard.hub import Hub
+        from kilnd.apps.dashboard.web import DashboardHTTPServer, load_static
 
         prefix = state.prefix
         self.prefix = prefix
@@ -77,7 +77,7 @@ class Dashboard:
         self._pusher.start()
 
     def _push_loop(self) -> None:
-        from kilnd.dashboard.web import sse_message
+        from kilnd.apps.dashboard.web import sse_message
 
         next_poll = 0.0
         deadline = time.monotonic()
@@ -191,10 +191,10 @@ def main(argv: list[str] | None = None) -> int:
     err, out = sys.stderr, sys.stdout
 
     from kilnd.bus.session import BusError, open_session
-    from kilnd.dashboard.history import RecordingError, load_history
-    from kilnd.dashboard.state import DashboardState
-    from kilnd.logs import setup_logging
-    from kilnd.recording import load_column_map
+    from kilnd.apps.dashboard.history import RecordingError, load_history
+    from kilnd.apps.dashboard.state import DashboardState
+    from kilnd.loop.logs import setup_logging
+    from kilnd.tools.csv_format import load_column_map
 
     settings = _settings(args, err)
     if settings is None:

@@ -20,8 +20,8 @@ from typing import Callable, Sequence
 import zenoh
 
 from kilnd.bus.session import BusError, _zmsg
-from kilnd.bus.settings import check_key
-from kilnd.commands import CommandLimits, CommandQueue, RateLimiter, Rejection, parse_command
+from kilnd.signals.names import check_key
+from kilnd.operator.commands import CommandLimits, CommandQueue, RateLimiter, Rejection, parse_command
 
 __all__ = ["CommandIntake", "CMD_PREFIX"]
 

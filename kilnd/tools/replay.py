@@ -7,7 +7,7 @@ The daemon's own tasks do the work: a :class:`~kilnd.tasks.thermal.ThermalTask` 
 :class:`~kilnd.loop.scheduler.VirtualScheduler`, each with a :class:`RecordedHardware` that
 fills its process image from the recording, publishing into a
 :class:`~kilnd.bus.memory.MemoryPublisher` whose history becomes RESULT.csv (the recording
-format of :mod:`kilnd.recording`: ``t``, then ``thermal/slice/n/t1_hat``, ``q_hat``, ...
+format of :mod:`kilnd.tools.csv_format`: ``t``, then ``thermal/slice/n/t1_hat``, ``q_hat``, ...
 with their qualities).
 
 Timing. A task runs at the recording's sample interval for it: the median time between rows
@@ -41,7 +41,6 @@ from __future__ import annotations
 import argparse
 import copy
 import math
-import re
 import sys
 import time
 from dataclasses import dataclass, field
@@ -55,14 +54,14 @@ from kilnd.config import ConfigError, load_or_report, parse_config
 from kilnd.config.root import KilndConfig
 from kilnd.io.hardware import TruthSignal
 from kilnd.io.image import IOImage
-from kilnd.io.points import Point
+from kilnd.signals.points import Point
 from kilnd.loop.clock import VirtualClock
 from kilnd.loop.runner import TaskRunner
 from kilnd.loop.scheduler import VirtualScheduler
-from kilnd.plot import Pyrometers, draw_t1, pyrometer_slices
-from kilnd.plotting import PlotError, Sources, require_matplotlib, save, time_axis
-from kilnd.quality import Quality
-from kilnd.recording import (
+from kilnd.tools.plot import Pyrometers, draw_t1, pyrometer_slices
+from kilnd.tools.figures import PlotError, Sources, require_matplotlib, save, time_axis
+from kilnd.signals.quality import Quality
+from kilnd.tools.csv_format import (
     Recording,
     RecordingError,
     RecordingWriter,
@@ -70,8 +69,9 @@ from kilnd.recording import (
     column_map,
     read_recording,
 )
-from kilnd.tasks.drive import DriveTask, drive_points
-from kilnd.tasks.thermal import ThermalTask, slice_key, thermal_points
+from kilnd.tasks.drive import DriveTask
+from kilnd.signals.names import SIM_PREFIX, parse_slice_key, slice_key, slice_numbers, truth
+from kilnd.tasks.thermal import ThermalTask
 
 __all__ = ["RecordedHardware", "ReplayError", "ReplayResult", "TaskReplay", "build_parser", "main",
            "plot_replay", "replay"]
@@ -274,10 +274,10 @@ def _rate(period: float, configured_hz: float) -> float:
 
 
 def _plan_thermal(cfg: KilndConfig, rec: Recording, note: Callable[[str], None]) -> TaskReplay | None:
-    points = thermal_points(cfg)
+    points = cfg.thermal_points()
     n = len(cfg.thermal.slices)
     # What the configured observers use (T2, T3; and T4 for the Kalman filter), from the task.
-    nodes = tuple(ThermalTask(cfg, _NoHardware(), MemoryPublisher()).nodes)
+    nodes = tuple(ThermalTask(cfg.thermal_part(), _NoHardware(), MemoryPublisher()).nodes)
     runnable = [i for i in range(1, n + 1) if all(slice_key(i, node) in rec for node in nodes)]
     if not runnable:
         note(f"thermal: not run: the recording has no {', '.join(nodes)} of any configured slice "
@@ -286,14 +286,13 @@ def _plan_thermal(cfg: KilndConfig, rec: Recording, note: Callable[[str], None])
     for p in points:
         if p.signal in rec:
             continue
-        m = re.fullmatch(r"thermal/slice/(\d+)/(\w+)", p.signal)
-        if m and m[2] in nodes:
-            note(f"{p.signal}: not in the recording; slice {m[1]}'s observers do not run (its t1_hat "
+        parsed = parse_slice_key(p.signal)
+        if parsed and parsed[1] in nodes:
+            note(f"{p.signal}: not in the recording; slice {parsed[0]}'s observers do not run (its t1_hat "
                  "and q_hat are left out of the result)")
         else:
             note(f"{p.signal}: not in the recording; read as bad (the observers do not use it)")
-    extra = sorted({int(m[1]) for s in rec.signals
-                    if (m := re.fullmatch(r"thermal/slice/(\d+)/.+", s)) and int(m[1]) > n})
+    extra = [i for i in slice_numbers(s for s in rec.signals if not s.startswith(SIM_PREFIX)) if i > n]
     if extra:
         note(f"thermal: the recording has slices {extra[0]}..{extra[-1]}, the config only {n}; those are "
              "not replayed")
@@ -306,7 +305,7 @@ def _plan_thermal(cfg: KilndConfig, rec: Recording, note: Callable[[str], None])
 
 
 def _plan_drive(cfg: KilndConfig, rec: Recording, note: Callable[[str], None]) -> TaskReplay | None:
-    inputs, _ = drive_points(cfg)
+    inputs, _ = cfg.drive_points()
     missing = [p.signal for p in inputs if p.signal not in rec]
     if missing:
         note(f"drive: not run: the recording lacks {', '.join(missing)} (the drive task's inputs; the bus "
@@ -455,12 +454,12 @@ def replay(cfg: KilndConfig, recording: Recording, out_path: str | Path, plot_pa
     runners, hardware = [], {}
     for plan in plans:
         if plan.name == "thermal":
-            hw = RecordedHardware(recording, thermal_points(run_cfg), plan.period_s, t_start, on_read)
-            task = ThermalTask(run_cfg, hw, pub)
+            hw = RecordedHardware(recording, run_cfg.thermal_points(), plan.period_s, t_start, on_read)
+            task = ThermalTask(run_cfg.thermal_part(), hw, pub)
         else:
-            inputs, _ = drive_points(run_cfg)
+            inputs, _ = run_cfg.drive_points()
             hw = RecordedHardware(recording, inputs, plan.period_s, t_start, on_read)
-            task = DriveTask(run_cfg, hw, pub)
+            task = DriveTask(run_cfg.drive_part(), hw, pub)
         hardware[plan.name] = hw
         runners.append(_PhasedRunner(task, clock, plan.first_t - t_start, stats_interval=math.inf,
                                      warn_interval=math.inf))
@@ -503,8 +502,7 @@ def plot_replay(recording: Recording, result: Recording, path: str | Path, title
     (cf. the thesis's Figs 20-22; the figure of ``kilnd plot``'s t1.png, with the replay's T1
     hat). matplotlib is imported by the drawing only: it is an optional dependency."""
     _require_matplotlib()
-    slices = sorted({int(m[1]) for s in result.signals
-                     if (m := re.fullmatch(r"thermal/slice/(\d+)/t1_hat", s))})
+    slices = slice_numbers(result.signals, ("t1_hat",))
     if not slices:
         raise ReplayError("nothing to plot: the replay computed no T1 hat")
     # The replay's T1 hat, not a live one the recording may also hold: the result comes first.
@@ -518,9 +516,9 @@ def plot_replay(recording: Recording, result: Recording, path: str | Path, title
 # ---------------------------------------------------------------------------------------------
 def needed_signals(cfg: KilndConfig) -> set[str]:
     """The recording columns a replay with ``cfg`` can use (inputs, and what the plot shows)."""
-    out = {p.signal for p in thermal_points(cfg)}
-    out |= {p.signal for p in drive_points(cfg)[0]}
-    out |= {"sim/" + slice_key(i, "t1") for i in range(1, len(cfg.thermal.slices) + 1)}
+    out = {p.signal for p in cfg.thermal_points()}
+    out |= {p.signal for p in cfg.drive_points()[0]}
+    out |= {truth(slice_key(i, "t1")) for i in range(1, len(cfg.thermal.slices) + 1)}
     return out
 
 

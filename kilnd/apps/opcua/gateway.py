@@ -37,13 +37,13 @@ from typing import Any
 from urllib.parse import urlparse
 
 from kilnd.bus.settings import DEFAULT_CONNECT, ClientSettingsError, client_settings
-from kilnd.tail import DEFAULT_KEYEXPR, positive_float
+from kilnd.tools.tail import DEFAULT_KEYEXPR, positive_float
 
 __all__ = ["main", "build_parser"]
 
 EXIT_USAGE = 2
 DEFAULT_ENDPOINT = "opc.tcp://0.0.0.0:4840/kilnd"
-log = logging.getLogger("kilnd.opcua")
+log = logging.getLogger("kilnd.apps.opcua")
 
 
 class UsageError(Exception):
@@ -59,8 +59,8 @@ def default_state_dir() -> Path:
 
 
 def build_parser(prog: str = "kilnd opcua") -> argparse.ArgumentParser:
-    from kilnd.opcua.security import DEFAULT_POLICIES, POLICIES
-    from kilnd.opcua.users import ROLES
+    from kilnd.apps.opcua.security import DEFAULT_POLICIES, POLICIES
+    from kilnd.apps.opcua.users import ROLES
 
     p = argparse.ArgumentParser(prog=prog, description="OPC UA gateway of the kilnd bus for a DCS or a "
                                 "historian: every signal as a variable; speed setpoint, drive mode "
@@ -137,7 +137,7 @@ class Plan:
 
 
 def _paths(args: argparse.Namespace) -> tuple[Any, Path]:
-    from kilnd.opcua.security import Pki
+    from kilnd.apps.opcua.security import Pki
 
     state = args.state_dir or default_state_dir()
     return Pki.at(args.pki or state / "pki", args.cert, args.key), args.users or state / "users"
@@ -160,8 +160,8 @@ def _loopback(ep: str) -> str:
 
 
 def _plan(args: argparse.Namespace) -> Plan:
-    from kilnd.bus.settings import check_key
-    from kilnd.opcua.security import DEFAULT_POLICIES
+    from kilnd.signals.names import check_key
+    from kilnd.apps.opcua.security import DEFAULT_POLICIES
 
     endpoint, host = _endpoint(args.endpoint)
     prefix = args.prefix.strip("/") if args.prefix else None
@@ -210,7 +210,7 @@ def _hostnames(args: argparse.Namespace, endpoint_host: str | None) -> list[str]
 # set-up commands
 # --------------------------------------------------------------------------------------------
 def _make_cert(args: argparse.Namespace) -> int:
-    from kilnd.opcua.security import SecurityError, default_application_uri, make_certificate, thumbprint
+    from kilnd.apps.opcua.security import SecurityError, default_application_uri, make_certificate, thumbprint
 
     pki, _ = _paths(args)
     try:
@@ -232,7 +232,7 @@ def _make_cert(args: argparse.Namespace) -> int:
 
 
 def _add_user(args: argparse.Namespace) -> int:
-    from kilnd.opcua.users import UsersError, add_user, read_new_password
+    from kilnd.apps.opcua.users import UsersError, add_user, read_new_password
 
     _, path = _paths(args)
     try:
@@ -262,13 +262,13 @@ async def _serve(plan: Plan, args: argparse.Namespace) -> int:
     from asyncua import Server, ua
 
     from kilnd.bus.session import BusError, open_session
-    from kilnd.opcua.bridge import Inbox, send_command
-    from kilnd.opcua.mapping import NAMESPACE_URI
-    from kilnd.opcua.security import (POLICIES, ClientTrust, SecurityError, default_application_uri,
+    from kilnd.apps.opcua.bridge import Inbox, send_command
+    from kilnd.apps.opcua.mapping import NAMESPACE_URI
+    from kilnd.apps.opcua.security import (POLICIES, ClientTrust, SecurityError, default_application_uri,
                                       load_own_certificate, make_certificate, thumbprint)
-    from kilnd.opcua.space import Space
-    from kilnd.opcua.users import GatewayUserManager, UserDirectory, UsersError
-    from kilnd.opcua.writes import GatewayAttributeService
+    from kilnd.apps.opcua.space import Space
+    from kilnd.apps.opcua.users import GatewayUserManager, UserDirectory, UsersError
+    from kilnd.apps.opcua.writes import GatewayAttributeService
 
     pki = plan.pki
     try:
@@ -391,7 +391,7 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_USAGE
     args = build_parser().parse_args(argv)
     if not logging.getLogger().handlers:  # called directly rather than through kilnd.cli
-        from kilnd.logs import setup_logging
+        from kilnd.loop.logs import setup_logging
 
         setup_logging("INFO")
     _quiet_asyncua(args.verbose)

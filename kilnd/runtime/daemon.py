@@ -6,19 +6,19 @@ import logging
 import threading
 import time
 
-from kilnd.backends import load_backend
-from kilnd.commands import AlarmAck, CommandLimits, CommandLog, CommandQueue, ModeCommand, SpeedCommand, TuneCommand
+from kilnd.runtime.backends import load_backend
+from kilnd.operator.commands import AlarmAck, CommandLimits, CommandLog, CommandQueue, ModeCommand, SpeedCommand, TuneCommand
 from kilnd.config.root import KilndConfig
 from kilnd.loop.clock import Clock, MonotonicClock, VirtualClock
 from kilnd.loop.notify import Notifier
 from kilnd.loop.realtime import freeze_heap, set_gil_switch_interval
 from kilnd.loop.runner import TaskRunner
 from kilnd.loop.scheduler import ThreadedScheduler, VirtualScheduler
-from kilnd.tasks.alarm_sets import alarm_names
-from kilnd.tasks.drive import DriveTask, drive_points
-from kilnd.tasks.outputs import Publisher
-from kilnd.tasks.thermal import ThermalTask, thermal_points
-from kilnd.tunables import tunables
+from kilnd.operator.alarm_sets import alarm_names
+from kilnd.tasks.drive import DriveTask
+from kilnd.signals.publisher import Publisher
+from kilnd.tasks.thermal import ThermalTask
+from kilnd.operator.tunables import tunables
 
 log = logging.getLogger("kilnd")
 
@@ -36,20 +36,20 @@ class Daemon:
         self.clock = clock or MonotonicClock()
         self.publisher = publisher
         backend = load_backend(cfg)
-        d_in, d_out = drive_points(cfg)
-        t_in = thermal_points(cfg)
+        drive_part, thermal_part = cfg.drive_part(), cfg.thermal_part()
+        d_in, d_out, t_in = drive_part.inputs, drive_part.outputs, thermal_part.inputs
         # Commands over the bus, only with a real zenoh session: a queryable on {prefix}/cmd/**
         # feeds a bounded queue per task, drained at that task's cycle boundary.
         self.tunables = tunables(cfg)
-        limits = CommandLimits(speed_max_rpm=cfg.drive.speed_max_rpm, alarm_names=alarm_names(cfg, d_in, t_in),
+        limits = CommandLimits(speed_max_rpm=cfg.drive.speed_max_rpm, alarm_names=alarm_names(cfg.alarms, d_in, t_in),
                                tunables={n: t.check for n, t in self.tunables.items()})
         with_bus = session is not None
         self.commands = CommandQueue(limits.queue_len) if with_bus else None
         self.thermal_commands = CommandQueue(limits.queue_len) if with_bus else None
         self.command_log = CommandLog() if with_bus else None
-        self.drive = DriveTask(cfg, backend.hardware("drive", d_in, d_out), publisher, commands=self.commands,
+        self.drive = DriveTask(drive_part, backend.hardware("drive", d_in, d_out), publisher, commands=self.commands,
                                command_log=self.command_log)
-        self.thermal = ThermalTask(cfg, backend.hardware("thermal", t_in, []), publisher,
+        self.thermal = ThermalTask(thermal_part, backend.hardware("thermal", t_in, []), publisher,
                                    commands=self.thermal_commands, command_log=self.command_log)
         # The drive's safe state creeps while the kiln is hot.
         self.drive.kiln_temperature = self.thermal.hottest_temperature
@@ -71,7 +71,7 @@ class Daemon:
         self.intake = None
         self._pending_mode: tuple[str, float] | None = None
         if session is not None:
-            from kilnd.bus.commands import CommandIntake  # the only zenoh import, and only with a bus
+            from kilnd.bus.intake import CommandIntake  # the only zenoh import, and only with a bus
 
             self.intake = CommandIntake(session, cfg.zenoh.prefix, limits, time.monotonic, queue=self.commands,
                                         route=self._route, gate=self._gate, on_queued=self._queued)

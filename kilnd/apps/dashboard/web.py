@@ -34,15 +34,15 @@ from typing import TYPE_CHECKING, Any
 from urllib.parse import parse_qs, urlsplit
 
 from kilnd.bus.encoding import dumps
-from kilnd.dashboard.bridge import MAX_ALARM_NAME
-from kilnd.dashboard.state import MAX_TREND_KEYS, MAX_WINDOW_S
+from kilnd.apps.dashboard.bridge import MAX_ALARM_NAME
+from kilnd.apps.dashboard.state import MAX_TREND_KEYS, MAX_WINDOW_S
 
 if TYPE_CHECKING:
-    from kilnd.dashboard.server import Dashboard
+    from kilnd.apps.dashboard.server import Dashboard
 
 __all__ = ["DashboardHTTPServer", "Handler", "load_static", "sse_message"]
 
-log = logging.getLogger("kilnd.dashboard")
+log = logging.getLogger("kilnd.apps.dashboard")
 
 STATIC_DIR = Path(__file__).resolve().parent / "static"
 KEEPALIVE_S = 15.0  # an SSE comment at least this often keeps proxies and the browser content

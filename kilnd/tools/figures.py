@@ -20,14 +20,14 @@ What the helpers do for every figure:
 from __future__ import annotations
 
 import math
-import re
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Iterable
 
 import numpy as np
 
-from kilnd.recording import BAD, Recording
+from kilnd.signals.names import slice_numbers
+from kilnd.tools.csv_format import BAD, Recording
 
 __all__ = ["PlotError", "Sources", "TimeAxis", "decimate", "figure_legend", "new_figure", "require_matplotlib",
            "save", "slice_grid", "slices_of", "time_axis"]
@@ -138,15 +138,8 @@ class Sources:
 def slices_of(rec: Sources, nodes: Iterable[str]) -> list[int]:
     """Slice numbers that have a drawable sample of ``thermal/slice/{n}/{node}`` (or its
     ``sim/`` truth) for any of ``nodes``, in order."""
-    pat = re.compile(r"(?:sim/)?thermal/slice/(\d+)/([a-z0-9_]+)")
-    nodes = set(nodes)
-    found = set()
-    for r in rec.recordings:
-        for name in r.signals:
-            m = pat.fullmatch(name)
-            if m and m[2] in nodes and rec.has(name):
-                found.add(int(m[1]))
-    return sorted(found)
+    names = (name for r in rec.recordings for name in r.signals if rec.has(name))
+    return slice_numbers(names, tuple(nodes))
 
 
 class TimeAxis:

@@ -2,7 +2,7 @@
 
 Under ``Objects`` one object per daemon, ``Kiln(<prefix>)``. A signal (a payload with a
 ``value``) becomes a ``BaseAnalogType`` Double variable at its browse path
-(:func:`kilnd.opcua.mapping.browse_path`) with an ``EngineeringUnits`` property; the payload's
+(:func:`kilnd.apps.opcua.mapping.browse_path`) with an ``EngineeringUnits`` property; the payload's
 other fields (``std`` of a Kalman estimate, ``excitation``, ``q_source`` of the estimator)
 become properties named in CamelCase (``Std``, ``Excitation``, ``QSource``) with the value's
 status and timestamps. A JSON object without a value (``status/...``) becomes an object whose
@@ -32,7 +32,7 @@ from typing import Any, Callable
 from asyncua import Server, ua
 
 from kilnd.bus.encoding import decode
-from kilnd.opcua.mapping import (STALE, WAITING, browse_path, camel, eu_information, node_id,
+from kilnd.apps.opcua.mapping import (STALE, WAITING, browse_path, camel, eu_information, node_id,
                                  quality_status, source_time, split_key)
 
 __all__ = ["Space", "CommandNode", "WriteRefused"]

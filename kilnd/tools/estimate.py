@@ -50,7 +50,8 @@ import numpy as np
 from kilnd.algorithms.least_squares import Layer2LeastSquares, ThermalLeastSquares
 from kilnd.config import load_or_report
 from kilnd.config.root import KilndConfig
-from kilnd.recording import BAD, Recording, RecordingError, column_map, read_recording
+from kilnd.signals.names import BURNER_FUEL, slice_key, truth
+from kilnd.tools.csv_format import BAD, Recording, RecordingError, column_map, read_recording
 
 __all__ = ["Estimate", "EstimateError", "SliceEstimate", "build_parser", "estimate", "format_toml", "main"]
 
@@ -143,19 +144,19 @@ def estimate(cfg: KilndConfig, rec: Recording, q_source: str = "auto", beta: flo
     for i in wanted:
         if not 1 <= i <= n_cfg:
             raise EstimateError(f"slice {i}: the config has slices 1..{n_cfg}")
-    key = lambda i, node: f"thermal/slice/{i}/{node}"  # noqa: E731
+
     usable = []
     for i in wanted:
-        lacking = [key(i, n) for n in ("t1", "t2") if key(i, n) not in rec]
+        lacking = [slice_key(i, n) for n in ("t1", "t2") if slice_key(i, n) not in rec]
         if lacking:
             note(f"slice {i}: not estimated: the recording lacks {', '.join(lacking)}"
-                 + (" (the validation thermocouple on the inner tube)" if key(i, "t1") in lacking else ""))
+                 + (" (the validation thermocouple on the inner tube)" if slice_key(i, "t1") in lacking else ""))
         else:
             usable.append(i)
     if not usable:
         raise EstimateError("no slice has the validation T1 and T2 (thermal/slice/<n>/t1, t2) the "
                             "estimator needs")
-    has_profile = all(f"sim/{key(i, 'q')}" in rec for i in usable)
+    has_profile = all(truth(slice_key(i, "q")) in rec for i in usable)
     if q_source == "auto":
         q_source = "profile" if has_profile else "burner"
     b = cfg.burner
@@ -163,11 +164,11 @@ def estimate(cfg: KilndConfig, rec: Recording, q_source: str = "auto", beta: flo
     shares = shares / shares.sum()
     if q_source == "profile":
         if not has_profile:
-            missing = [f"sim/{key(i, 'q')}" for i in usable if f"sim/{key(i, 'q')}" not in rec]
+            missing = [truth(slice_key(i, "q")) for i in usable if truth(slice_key(i, "q")) not in rec]
             raise EstimateError(f"--q-source profile needs the recorded heat rate of every slice; missing "
                                 f"{', '.join(missing[:3])}{' ...' if len(missing) > 3 else ''} "
                                 "(use --q-source burner)")
-        q_cols = [f"sim/{key(i, 'q')}" for i in usable]
+        q_cols = [truth(slice_key(i, "q")) for i in usable]
         q_desc = "the recorded heat-rate profile (sim/thermal/slice/<n>/q)"
     elif q_source == "burner":
         if "burner/fuel_flow" not in rec:
@@ -178,11 +179,11 @@ def estimate(cfg: KilndConfig, rec: Recording, q_source: str = "auto", beta: flo
     else:
         raise EstimateError(f"unknown --q-source {q_source!r} (auto, profile or burner)")
 
-    with_t3 = [i for i in usable if key(i, "t3") in rec]
+    with_t3 = [i for i in usable if slice_key(i, "t3") in rec]
     for i in usable:
         if i not in with_t3:
-            note(f"slice {i}: no {key(i, 't3')}: R2 and C2 are not estimated")
-    inputs = {i: [key(i, "t1"), key(i, "t2")] + ([key(i, "t3")] if i in with_t3 else []) for i in usable}
+            note(f"slice {i}: no {slice_key(i, 't3')}: R2 and C2 are not estimated")
+    inputs = {i: [slice_key(i, "t1"), slice_key(i, "t2")] + ([slice_key(i, "t3")] if i in with_t3 else []) for i in usable}
     names = sorted({n for v in inputs.values() for n in v} | set(q_cols))
     rows = np.nonzero(rec.rows_with(names))[0]
     series, held, start = {}, {}, 0
@@ -208,8 +209,8 @@ def estimate(cfg: KilndConfig, rec: Recording, q_source: str = "auto", beta: flo
 
     rc = cfg.slice_rc()
     sel = np.array(usable) - 1
-    t1 = np.column_stack([series[key(i, "t1")] for i in usable])
-    t2 = np.column_stack([series[key(i, "t2")] for i in usable])
+    t1 = np.column_stack([series[slice_key(i, "t1")] for i in usable])
+    t2 = np.column_stack([series[slice_key(i, "t2")] for i in usable])
     if q_source == "profile":
         q = np.column_stack([series[c] for c in q_cols])
     else:
@@ -228,7 +229,7 @@ def estimate(cfg: KilndConfig, rec: Recording, q_source: str = "auto", beta: flo
     if with_t3:
         j3 = [usable.index(i) for i in with_t3]
         sel3 = np.array(with_t3) - 1
-        t3 = np.column_stack([series[key(i, "t3")] for i in with_t3])
+        t3 = np.column_stack([series[slice_key(i, "t3")] for i in with_t3])
         u1, u2 = 1.0 / (rc.r1[sel3] * rc.c2[sel3]), 1.0 / (rc.r2[sel3] * rc.c2[sel3])
         v1, v2 = (t1[:, j3] - t2[:, j3]) * u1, (t3 - t2[:, j3]) * u2
         k2 = 1.0 / (dt_med * (float(np.mean(v1**2 + v2**2)) or 1.0))
@@ -271,7 +272,7 @@ def estimate(cfg: KilndConfig, rec: Recording, q_source: str = "auto", beta: flo
                 value["c2"] = 1.0 / (r1_hat * float(phi1[j2]))
             if ok["r2"]:
                 value["r2"] = r1_hat * float(phi1[j2]) / float(phi2[j2])
-        own_q = [f"sim/{key(i, 'q')}"] if q_source == "profile" else q_cols
+        own_q = [truth(slice_key(i, "q"))] if q_source == "profile" else q_cols
         h = {n: held[n] for n in inputs[i] + own_q if held.get(n)}
         out.append(SliceEstimate(i, value, se, ok, h))
     for s in out:
@@ -375,8 +376,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cmap = column_map(cfg, args.column_map)
         n = len(cfg.thermal.slices)
-        cols = {f"thermal/slice/{i}/{node}" for i in range(1, n + 1) for node in ("t1", "t2", "t3")}
-        cols |= {f"sim/thermal/slice/{i}/q" for i in range(1, n + 1)} | {"burner/fuel_flow"}
+        cols = {slice_key(i, node) for i in range(1, n + 1) for node in ("t1", "t2", "t3")}
+        cols |= {truth(slice_key(i, "q")) for i in range(1, n + 1)} | {BURNER_FUEL}
         rec = read_recording(args.recording, cmap, columns=cols)
         for msg in rec.notices:
             print(f"kilnd estimate: notice: {msg}", file=err)

@@ -107,7 +107,7 @@ class _Collector:
             self.cond.notify()
 
 
-_DELETE: Any = None  # zenoh.SampleKind.DELETE, bound in main() (keeps `import kilnd.tail` light)
+_DELETE: Any = None  # zenoh.SampleKind.DELETE, bound in main() (keeps `import kilnd.tools.tail` light)
 
 
 # --------------------------------------------------------------------------------------------

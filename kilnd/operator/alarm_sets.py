@@ -1,15 +1,14 @@
 """The alarms each task raises, built from ``[alarms]``, and their publication on the bus
-(``alarms/{name}``, JSON; see :mod:`kilnd.alarms` for the states)."""
+(``alarms/{name}``, JSON; see :mod:`kilnd.operator.alarms` for the states)."""
 
 from __future__ import annotations
 
-from kilnd.alarms import Alarm, AlarmBoard
-from kilnd.config.root import KilndConfig
-from kilnd.config.safety import AlarmLimit
-from kilnd.io.points import Point
-from kilnd.tasks.outputs import Publisher
+from kilnd.operator.alarms import Alarm, AlarmBoard
+from kilnd.config.safety import AlarmLimit, Alarms
+from kilnd.signals.names import ALARM_PREFIX
+from kilnd.signals.points import Point
+from kilnd.signals.publisher import Publisher
 
-ALARM_PREFIX = "alarms/"
 
 
 def _limit(name: str, spec: AlarmLimit, message: str, unit: str) -> list[Alarm]:
@@ -19,29 +18,29 @@ def _limit(name: str, spec: AlarmLimit, message: str, unit: str) -> list[Alarm]:
                   latch=spec.latch, severity=spec.severity)]
 
 
-def sensor_alarms(cfg: KilndConfig, inputs: list[Point]) -> list[Alarm]:
-    s = cfg.alarms.sensor
+def sensor_alarms(alarms: Alarms, inputs: list[Point]) -> list[Alarm]:
+    s = alarms.sensor
     if not s.enabled:
         return []
     return [Alarm(f"sensor/{p.signal}", f"{p.signal} ({p.device} {p.channel}) has failed", p.unit,
                   delay_s=s.delay_s, latch=s.latch, severity=s.severity) for p in inputs]
 
 
-def drive_alarms(cfg: KilndConfig, inputs: list[Point]) -> list[Alarm]:
-    return (_limit("drive_overload", cfg.alarms.drive_overload,
+def drive_alarms(alarms: Alarms, inputs: list[Point]) -> list[Alarm]:
+    return (_limit("drive_overload", alarms.drive_overload,
                    "drive overload: load torque above its limit (x rated torque)", "x rated")
-            + sensor_alarms(cfg, inputs))
+            + sensor_alarms(alarms, inputs))
 
 
-def thermal_alarms(cfg: KilndConfig, inputs: list[Point]) -> list[Alarm]:
-    a = cfg.alarms
+def thermal_alarms(alarms: Alarms, inputs: list[Point]) -> list[Alarm]:
+    a = alarms
     return (_limit("bzt_high", a.bzt_high, "burning-zone temperature high (hottest slice's T1 hat)", "degC")
             + _limit("shell_high", a.shell_high, "shell temperature high (hottest T4)", "degC")
-            + sensor_alarms(cfg, inputs))
+            + sensor_alarms(alarms, inputs))
 
 
-def alarm_names(cfg: KilndConfig, drive_inputs: list[Point], thermal_inputs: list[Point]) -> frozenset[str]:
-    return frozenset(a.name for a in drive_alarms(cfg, drive_inputs) + thermal_alarms(cfg, thermal_inputs))
+def alarm_names(alarms: Alarms, drive_inputs: list[Point], thermal_inputs: list[Point]) -> frozenset[str]:
+    return frozenset(a.name for a in drive_alarms(alarms, drive_inputs) + thermal_alarms(alarms, thermal_inputs))
 
 
 class AlarmOutput:

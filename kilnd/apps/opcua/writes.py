@@ -24,9 +24,9 @@ from asyncua import ua
 from asyncua.crypto.permission_rules import User, UserRole
 from asyncua.server.address_space import AddressSpace, AttributeService
 
-from kilnd.opcua.bridge import CommandOutcome
-from kilnd.opcua.space import Space, WriteRefused
-from kilnd.opcua.users import GatewayUser
+from kilnd.apps.opcua.bridge import CommandOutcome
+from kilnd.apps.opcua.space import Space, WriteRefused
+from kilnd.apps.opcua.users import GatewayUser
 
 __all__ = ["GatewayAttributeService", "status_of"]
 
