@@ -10,7 +10,7 @@ if [ ! -x .venv/bin/python ]; then
     python3 -m venv .venv || { echo "python3 -m venv failed: install the venv module (Debian: python3-venv)" >&2; exit 1; }
 fi
 stamp=".venv/.kilnd-installed"
-want="$(sha256sum pyproject.toml | cut -d' ' -f1) [$extras]"
+want="$(cat pyproject.toml setup.py | sha256sum | cut -d' ' -f1) [$extras]"
 if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
     .venv/bin/python -m pip install --quiet --upgrade pip
     .venv/bin/python -m pip install --quiet -e ".${extras:+[$extras]}"

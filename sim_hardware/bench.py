@@ -31,12 +31,13 @@ from pathlib import Path
 import numpy as np
 
 from kilnd.config import ConfigError, KilndConfig, load_config
+from kilnd.config.examples import example_path
 from sim_hardware.emulators.faults import Faults
 from sim_hardware.kiln import SimDrive, SimThermal
 from sim_hardware.sensor_faults import SensorFaultError
 from sim_hardware.wiring import WallClockKiln
 
-DEFAULT_BENCH = Path(__file__).resolve().parents[1] / "config" / "bench.toml"
+DEFAULT_BENCH = example_path("bench")
 MODES = ("ok", "silent", "garbage", "truncated", "error")
 
 

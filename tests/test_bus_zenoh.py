@@ -13,7 +13,8 @@ from pydantic import ValidationError
 
 from kilnd.bus.encoding import SignalEncoder, decode, dumps
 from kilnd.bus.publisher import SignalPublisher
-from kilnd.bus.session import BusError, build_config, declare_alive, open_session
+from kilnd.bus.errors import BusError
+from kilnd.bus.session import build_config, declare_alive, open_session
 from kilnd.config.zenoh import ZenohSettings
 
 

@@ -19,7 +19,7 @@ from typing import Callable, Sequence
 
 import zenoh
 
-from kilnd.bus.session import BusError, _zmsg
+from kilnd.bus.errors import BusError, zenoh_message
 from kilnd.signals.names import check_key
 from kilnd.operator.commands import CommandLimits, CommandQueue, RateLimiter, Rejection, parse_command
 
@@ -55,7 +55,7 @@ class CommandIntake:
         try:
             self._queryable = session.declare_queryable(key, self._on_query)
         except zenoh.ZError as exc:
-            raise BusError(f"cannot declare the command queryable {key!r}: {_zmsg(exc)}") from None
+            raise BusError(f"cannot declare the command queryable {key!r}: {zenoh_message(exc)}") from None
 
     def _on_query(self, query: zenoh.Query) -> None:
         try:

@@ -18,7 +18,7 @@ from typing import Any
 import zenoh
 
 from kilnd.bus.encoding import SignalEncoder, dumps
-from kilnd.bus.session import BusError, _zmsg
+from kilnd.bus.errors import BusError, zenoh_message
 from kilnd.signals.names import check_key
 
 __all__ = ["SignalPublisher"]
@@ -76,7 +76,7 @@ class SignalPublisher:
                     congestion_control=zenoh.CongestionControl.DROP,
                 )
             except zenoh.ZError as exc:
-                raise BusError(f"cannot declare the publisher {key!r}: {_zmsg(exc)}") from None
+                raise BusError(f"cannot declare the publisher {key!r}: {zenoh_message(exc)}") from None
             h = len(self._pubs)
             self._pubs.append(pub)
             self._encoders.append(SignalEncoder(unit))

@@ -8,42 +8,23 @@ from __future__ import annotations
 
 import json
 import os
-import re
 from typing import Any
 
 import zenoh
 
+from kilnd.bus.errors import BusError, zenoh_message
 from kilnd.config.zenoh import ZenohSettings
 from kilnd.signals.names import check_key
 
-__all__ = ["BusError", "build_config", "open_session", "declare_alive", "ALIVE_SUFFIX"]
+__all__ = ["build_config", "open_session", "declare_alive", "ALIVE_SUFFIX"]
 
 ALIVE_SUFFIX = "status/alive"
-
-# zenoh's messages end in the Rust source location (" at /root/.cargo/.../config.rs:86.") and
-# json5 errors are wrapped as 'Json5Err(Message { msg: "...", location: ... })': keep the message.
-_RUST_LOCATION = re.compile(r"\s+at\s+\S+\.rs:\d+\.?")
-_JSON5_MSG = re.compile(r'msg:\s*"(?P<msg>(?:[^"\\]|\\.)*)"')
-
-
-class BusError(Exception):
-    """The Zenoh bus could not be configured or reached; the message names the setting."""
-
-
-def _zmsg(exc: BaseException) -> str:
-    text = str(exc)
-    m = _JSON5_MSG.search(text)
-    if m:
-        text = m["msg"].replace('\\"', '"')
-    text = _RUST_LOCATION.sub("", text).strip()
-    return text or type(exc).__name__
-
 
 def _insert(config: zenoh.Config, key: str, value: Any, setting: str) -> None:
     try:
         config.insert_json5(key, json.dumps(value))
     except (zenoh.ZError, TypeError, ValueError) as exc:
-        raise BusError(f"zenoh rejected {setting} = {value!r}: {_zmsg(exc)}") from None
+        raise BusError(f"zenoh rejected {setting} = {value!r}: {zenoh_message(exc)}") from None
 
 
 def build_config(settings: ZenohSettings) -> zenoh.Config:
@@ -55,7 +36,7 @@ def build_config(settings: ZenohSettings) -> zenoh.Config:
         try:
             config = zenoh.Config.from_file(path)
         except zenoh.ZError as exc:
-            raise BusError(f"zenoh.config_file {path!r} is not a valid zenoh config: {_zmsg(exc)}") from None
+            raise BusError(f"zenoh.config_file {path!r} is not a valid zenoh config: {zenoh_message(exc)}") from None
         # Override the file only with what the user wrote; pydantic records it in fields_set.
         explicit = settings.model_fields_set
     else:
@@ -113,7 +94,7 @@ def open_session(settings: ZenohSettings) -> zenoh.Session:
     try:
         return zenoh.open(config)
     except zenoh.ZError as exc:
-        msg = _zmsg(exc)
+        msg = zenoh_message(exc)
         raise BusError(f"cannot open the zenoh session ({_blame(settings, msg)}): {msg}") from None
 
 
@@ -127,4 +108,4 @@ def declare_alive(session: zenoh.Session, prefix: str) -> zenoh.LivelinessToken:
     try:
         return session.liveliness().declare_token(key)
     except zenoh.ZError as exc:
-        raise BusError(f"cannot declare the liveliness token {key!r}: {_zmsg(exc)}") from None
+        raise BusError(f"cannot declare the liveliness token {key!r}: {zenoh_message(exc)}") from None

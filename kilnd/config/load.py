@@ -7,9 +7,10 @@ from pathlib import Path
 
 from pydantic import ValidationError
 
+from kilnd.config.examples import DEFAULT_EXAMPLE, example_path
 from kilnd.config.root import KilndConfig
 
-DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "config" / "lab-kiln.toml"
+DEFAULT_CONFIG = example_path(DEFAULT_EXAMPLE)  # the simulated lab kiln, shipped as package data
 
 
 class ConfigError(Exception):
@@ -95,18 +96,6 @@ def _read_with_extends(p: Path, seen: tuple[Path, ...] = ()) -> dict:
     if base_path in seen or len(seen) > 8:
         raise ConfigError(str(p), [f"extends: '{base}' makes a loop of extends"])
     return _merge(_read_with_extends(base_path, seen + (p.resolve(),)), data)
-
-
-def load_or_report(path: str | Path | None, stream=None) -> KilndConfig | None:
-    """The validated config, or None after printing every error to `stream` (default stderr);
-    the caller exits 2."""
-    import sys
-
-    try:
-        return load_config(path)
-    except ConfigError as exc:
-        print(exc.report(), file=stream or sys.stderr)
-        return None
 
 
 def load_config(path: str | Path | None = None) -> KilndConfig:

@@ -164,11 +164,6 @@ class Recording:
         return None if self.lines is None else int(self.lines[row])
 
 
-def column_map(cfg, path: str | None) -> dict[str, str] | None:
-    """The column map of a `--column-map FILE`, else the config's [recording] columns."""
-    return load_column_map(path) if path else (cfg.recording.columns or None)
-
-
 def load_column_map(path: str | Path) -> dict[str, str]:
     """A column map from a TOML file: ``"vendor name" = "kilnd name"`` pairs, at the top level
     or in a ``[columns]`` table."""

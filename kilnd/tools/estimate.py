@@ -48,21 +48,20 @@ from typing import Callable
 import numpy as np
 
 from kilnd.algorithms.least_squares import Layer2LeastSquares, ThermalLeastSquares
-from kilnd.config import load_or_report
 from kilnd.config.root import KilndConfig
 from kilnd.signals.names import BURNER_FUEL, slice_key, truth
-from kilnd.tools.csv_format import BAD, Recording, RecordingError, column_map, read_recording
+from kilnd.tools.common import Tool, ToolError, fraction, run
+from kilnd.tools.csv_format import BAD, Recording
 
 __all__ = ["Estimate", "EstimateError", "SliceEstimate", "build_parser", "estimate", "format_toml", "main"]
 
-EXIT_USAGE = 2
 PARAMS = ("r1", "c1", "r2", "c2")
 _P0 = 100.0  # prior variance in scaled coordinates: a standard deviation of 10x the config's value
 _THETA_MIN = 1e-6  # in scaled coordinates
 _SIGMA_FLOOR = 1e-4  # residual taken as at least this fraction of the regressor terms
 
 
-class EstimateError(Exception):
+class EstimateError(ToolError):
     """The recording cannot give an estimate as asked (a user's mistake); the message says why."""
 
 
@@ -339,13 +338,6 @@ def _slices(text: str) -> list[int]:
     return out
 
 
-def _fraction(text: str) -> float:
-    x = float(text)
-    if not 0 < x < 1:
-        raise argparse.ArgumentTypeError(f"must be between 0 and 1 (e.g. 0.05 for 5 %), got {text}")
-    return x
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="kilnd estimate",
@@ -362,30 +354,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--slices", type=_slices, metavar="N,N", help="only these slices (1-based)")
     p.add_argument("--beta", type=float, metavar="RAD_S",
                    help="bandwidth of the derivative filter (default 0.2 / sample interval)")
-    p.add_argument("--rel-err", type=_fraction, default=0.05, metavar="FRACTION",
+    p.add_argument("--rel-err", type=fraction, default=0.05, metavar="FRACTION",
                    help="relative standard error below which a parameter counts as identified (0.05)")
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    err = sys.stderr
-    cfg = load_or_report(args.config, err)
-    if cfg is None:
-        return EXIT_USAGE
-    try:
-        cmap = column_map(cfg, args.column_map)
-        n = len(cfg.thermal.slices)
-        cols = {slice_key(i, node) for i in range(1, n + 1) for node in ("t1", "t2", "t3")}
-        cols |= {truth(slice_key(i, "q")) for i in range(1, n + 1)} | {BURNER_FUEL}
-        rec = read_recording(args.recording, cmap, columns=cols)
-        for msg in rec.notices:
-            print(f"kilnd estimate: notice: {msg}", file=err)
-        est = estimate(cfg, rec, args.q_source, args.beta, args.rel_err, args.slices,
-                       note=lambda msg: print(f"kilnd estimate: notice: {msg}", file=err))
-    except (RecordingError, EstimateError) as exc:
-        print(f"kilnd estimate: error: {exc}", file=err)
-        return EXIT_USAGE
+    return run("kilnd estimate", lambda tool: _main(args, tool))
+
+
+def _main(args: argparse.Namespace, tool: Tool) -> int:
+    cfg = tool.config(args.config)
+    n = len(cfg.thermal.slices)
+    cols = {slice_key(i, node) for i in range(1, n + 1) for node in ("t1", "t2", "t3")}
+    cols |= {truth(slice_key(i, "q")) for i in range(1, n + 1)} | {BURNER_FUEL}
+    rec = tool.recording(args.recording, cfg, args.column_map, cols)
+    est = estimate(cfg, rec, args.q_source, args.beta, args.rel_err, args.slices, note=tool.note)
     sys.stdout.write(format_toml(est, cfg))
     return 0
 

@@ -27,6 +27,7 @@ from typing import Iterable
 import numpy as np
 
 from kilnd.signals.names import slice_numbers
+from kilnd.tools.common import ToolError
 from kilnd.tools.csv_format import BAD, Recording
 
 __all__ = ["PlotError", "Sources", "TimeAxis", "decimate", "figure_legend", "new_figure", "require_matplotlib",
@@ -37,7 +38,7 @@ GAP_FACTOR = 5.0  # a step longer than this many median intervals breaks the lin
 DPI = 110
 
 
-class PlotError(Exception):
+class PlotError(ToolError):
     """Nothing can be drawn, or matplotlib is missing: a user's problem, one line of text."""
 
 

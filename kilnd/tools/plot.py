@@ -37,7 +37,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterator
 
-from kilnd.config import load_or_report
 from kilnd.config.root import KilndConfig
 from kilnd.tools.figures import (
     PlotError,
@@ -53,11 +52,11 @@ from kilnd.tools.figures import (
     time_axis,
 )
 from kilnd.signals.names import pyrometer_key, slice_key, truth
-from kilnd.tools.csv_format import STD_SUFFIX, Recording, RecordingError, column_map, read_recording
+from kilnd.tools.common import Tool, column_map, run
+from kilnd.tools.csv_format import STD_SUFFIX, Recording, read_recording
 
 __all__ = ["FIGURES", "build_parser", "draw_t1", "main", "plot_recording", "pyrometer_slices"]
 
-EXIT_USAGE = 2
 Line = tuple[str, dict]  # a signal and its matplotlib line style
 Pyrometers = dict[int, list[tuple[str, str, int]]]  # slice -> [(signal, pyrometer name, k)]
 
@@ -288,25 +287,17 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     # Intermixed: CONFIG may come after --out DIR, as in the usage line.
     args = build_parser().parse_intermixed_args(argv)
-    err = sys.stderr
-    cfg = load_or_report(args.config, err)
-    if cfg is None:
-        return EXIT_USAGE
-    try:
-        cmap = column_map(cfg, args.column_map)
-        rec = read_recording(args.recording, cmap, columns=_known_columns(args.recording, cmap))
-        for msg in rec.notices:
-            print(f"kilnd plot: notice: {msg}", file=err)
-        written = plot_recording(rec, args.out, pyrometer_slices(cfg),
-                                 note=lambda msg: print(f"kilnd plot: notice: {msg}", file=err))
-    except (RecordingError, PlotError) as exc:
-        print(f"kilnd plot: error: {exc}", file=err)
-        return EXIT_USAGE
-    except OSError as exc:
-        print(f"kilnd plot: error: {exc.filename or args.out}: {exc.strerror}", file=err)
-        return EXIT_USAGE
-    print(f"kilnd plot: wrote {len(written)} figure(s) to {args.out}: "
-          + ", ".join(p.name for p in written), file=err)
+    return run("kilnd plot", lambda tool: _main(args, tool))
+
+
+def _main(args: argparse.Namespace, tool: Tool) -> int:
+    cfg = tool.config(args.config)
+    cmap = column_map(cfg, args.column_map)
+    rec = read_recording(args.recording, cmap, columns=_known_columns(args.recording, cmap))
+    for msg in rec.notices:
+        tool.note(msg)
+    written = plot_recording(rec, args.out, pyrometer_slices(cfg), note=tool.note)
+    tool.say(f"wrote {len(written)} figure(s) to {args.out}: " + ", ".join(p.name for p in written))
     return 0
 
 

@@ -38,12 +38,11 @@ from typing import Any, Callable
 
 from kilnd.bus.encoding import QUALITIES, decode
 from kilnd.tools.csv_format import STD_SUFFIX, RecordingWriter
-from kilnd.bus.settings import DEFAULT_CONNECT
-from kilnd.tools.tail import DEFAULT_KEYEXPR, positive_float
+from kilnd.tools.common import (DEFAULT_KEYEXPR, Tool, ToolError, add_bus_options, bus_settings, check_keyexpr,
+                                non_negative_float, positive_float, run)
 
 __all__ = ["ROOTS", "SampleSink", "build_parser", "main", "split_key"]
 
-EXIT_USAGE = 2
 ROOTS = ("thermal", "drive", "burner", "pyrometer", "status")  # signal roots after the prefix
 SIM_ROOT = "sim"  # ground truth: sim/<one of ROOTS but status>/...
 _POLL_S = 0.05  # the main loop's period: decode, write due rows, flush when due
@@ -143,85 +142,49 @@ class SampleSink:
 
 
 
-def _non_negative_float(s: str) -> float:
-    x = float(s)
-    if not (x >= 0 and math.isfinite(x)):
-        raise argparse.ArgumentTypeError(f"must be zero or a positive number of seconds, got {s}")
-    return x
-
-
 def build_parser(prog: str = "kilnd record") -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=prog, description="Record kilnd signals from the Zenoh bus to a CSV "
                                 "file (the format kilnd replay and kilnd estimate read).")
     p.add_argument("out", metavar="OUT.csv", help="the recording to write")
     p.add_argument("keyexpr", nargs="?", default=DEFAULT_KEYEXPR, metavar="KEYEXPR",
                    help=f"key expression to subscribe to (default {DEFAULT_KEYEXPR})")
-    p.add_argument("--connect", "-e", action="append", default=[], metavar="EP",
-                   help="zenoh endpoint to connect to (repeatable; default "
-                        f"{DEFAULT_CONNECT}, where a local kilnd listens, unless --listen is given)")
-    p.add_argument("--listen", "-l", action="append", default=[], metavar="EP",
-                   help="zenoh endpoint to listen on, for a daemon configured to connect to it "
-                        "(repeatable): the recording then starts with the daemon's first cycle")
-    p.add_argument("--mode", choices=("peer", "client"), default=None, help="zenoh mode (default peer)")
-    p.add_argument("--scout", action="store_true", help="also find peers by multicast scouting")
-    p.add_argument("--zenoh-config", "-c", metavar="FILE",
-                   help="zenoh JSON5 config file (TLS, access control); options above override")
-    p.add_argument("--prefix", metavar="P",
-                   help="the daemon's key prefix, stripped from the column names (default: inferred)")
+    add_bus_options(p, listen=True,
+                    prefix="the daemon's key prefix, stripped from the column names (default: inferred)")
     p.add_argument("--duration", "-d", type=positive_float, metavar="S", help="stop after S seconds")
-    p.add_argument("--warmup", type=_non_negative_float, default=2.5, metavar="S",
+    p.add_argument("--warmup", type=non_negative_float, default=2.5, metavar="S",
                    help="seconds of arrivals that decide the columns (default 2.5)")
     p.add_argument("--force", "-f", action="store_true", help="overwrite OUT.csv if it exists")
     return p
 
 
-def _settings(args: argparse.Namespace, err) -> Any:
-    from kilnd.bus.settings import ClientSettingsError, client_settings
-
-    try:
-        return client_settings(mode=args.mode, connect=args.connect, listen=args.listen, scout=args.scout,
-                               config_file=args.zenoh_config, prefix=args.prefix)
-    except ClientSettingsError as exc:
-        err.write(f"kilnd record: error: {exc}\n")
-        return None
-
-
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    err = sys.stderr
+    return run("kilnd record", lambda tool: _main(args, tool))
 
-    def note(msg: str) -> None:
-        err.write(f"kilnd record: {msg}\n")
-        err.flush()
 
+def _main(args: argparse.Namespace, tool: Tool) -> int:
     import zenoh
 
-    from kilnd.bus.session import BusError, _zmsg, open_session
+    from kilnd.bus.session import open_session
 
-    try:
-        zenoh.KeyExpr(args.keyexpr)
-    except zenoh.ZError as exc:
-        err.write(f"kilnd record: error: bad key expression {args.keyexpr!r}: {_zmsg(exc)}\n")
-        return EXIT_USAGE
-    settings = _settings(args, err)
-    if settings is None:
-        return EXIT_USAGE
+    def note(msg: str) -> None:
+        tool.say(msg)
+
+    check_keyexpr(args.keyexpr)
+    settings = bus_settings(args)
     try:
         writer = RecordingWriter(args.out, None, warmup_s=args.warmup, fsync_interval_s=10.0,
-                                 overwrite=args.force, on_notice=lambda msg: note(f"notice: {msg}"))
+                                 overwrite=args.force, on_notice=tool.note)
     except FileExistsError:
-        err.write(f"kilnd record: error: {args.out} exists (--force overwrites it)\n")
-        return EXIT_USAGE
+        raise ToolError(f"{args.out} exists (--force overwrites it)") from None
     except OSError as exc:
-        err.write(f"kilnd record: error: {args.out}: {exc.strerror}\n")
-        return EXIT_USAGE
-    sink = SampleSink(writer, args.prefix, note=lambda msg: note(f"notice: {msg}"))
+        raise ToolError(f"{args.out}: {exc.strerror}") from None
+    sink = SampleSink(writer, args.prefix, note=tool.note)
     try:
         session = open_session(settings)
-    except BusError as exc:
+    except BaseException:
         writer.close()
-        err.write(f"kilnd record: error: {exc}\n")
-        return EXIT_USAGE
+        raise
 
     # Zenoh's thread only appends (deque.append is atomic); decoding and writing are this thread's.
     inbox: collections.deque[tuple[str, bytes]] = collections.deque()

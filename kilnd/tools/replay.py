@@ -50,7 +50,7 @@ from typing import Callable, TextIO
 import numpy as np
 
 from kilnd.bus.memory import MemoryPublisher
-from kilnd.config import ConfigError, load_or_report, parse_config
+from kilnd.config import ConfigError, parse_config
 from kilnd.config.root import KilndConfig
 from kilnd.io.hardware import TruthSignal
 from kilnd.io.image import IOImage
@@ -61,12 +61,11 @@ from kilnd.loop.scheduler import VirtualScheduler
 from kilnd.tools.plot import Pyrometers, draw_t1, pyrometer_slices
 from kilnd.tools.figures import PlotError, Sources, require_matplotlib, save, time_axis
 from kilnd.signals.quality import Quality
+from kilnd.tools.common import Tool, ToolError, run
 from kilnd.tools.csv_format import (
     Recording,
-    RecordingError,
     RecordingWriter,
     STD_SUFFIX,
-    column_map,
     read_recording,
 )
 from kilnd.tasks.drive import DriveTask
@@ -76,13 +75,12 @@ from kilnd.tasks.thermal import ThermalTask
 __all__ = ["RecordedHardware", "ReplayError", "ReplayResult", "TaskReplay", "build_parser", "main",
            "plot_replay", "replay"]
 
-EXIT_USAGE = 2
 GOOD, UNCERTAIN, BAD = int(Quality.GOOD), int(Quality.UNCERTAIN), int(Quality.BAD)
 DRIVE_OUTPUTS = ("drive/speed", "drive/motor_speed", "drive/torque_hat", "drive/kiln_torque_hat")
 _DRAIN_EVERY = 2048  # cycles between moves of the publisher's history into RESULT.csv
 
 
-class ReplayError(Exception):
+class ReplayError(ToolError):
     """A replay that cannot be done as asked (a user's mistake); the message says why."""
 
 
@@ -541,28 +539,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    err = sys.stderr
-    cfg = load_or_report(args.config, err)
-    if cfg is None:
-        return EXIT_USAGE
-    try:
-        cmap = column_map(cfg, args.column_map)
-        rec = read_recording(args.recording, cmap, columns=needed_signals(cfg))
-        for msg in rec.notices:
-            print(f"kilnd replay: notice: {msg}", file=err)
-        result = replay(cfg, rec, args.out, args.plot, progress=not args.no_progress)
-    except (RecordingError, ReplayError) as exc:
-        print(f"kilnd replay: error: {exc}", file=err)
-        return EXIT_USAGE
-    except OSError as exc:
-        print(f"kilnd replay: error: {exc.filename or args.out}: {exc.strerror}", file=err)
-        return EXIT_USAGE
+    return run("kilnd replay", lambda tool: _main(args, tool))
+
+
+def _main(args: argparse.Namespace, tool: Tool) -> int:
+    cfg = tool.config(args.config)
+    rec = tool.recording(args.recording, cfg, args.column_map, needed_signals(cfg))
+    result = replay(cfg, rec, args.out, args.plot, progress=not args.no_progress)
     for name, tr in sorted(result.tasks.items()):
         gaps = f", {tr.held} held and {tr.empty} empty cycles (gaps)" if tr.held or tr.empty else ""
-        print(f"kilnd replay: {name}: {tr.cycles} cycles at {tr.period_s:.6g} s{gaps}", file=err)
-    print(f"kilnd replay: {result.recorded_s / 3600:.3g} h replayed in {result.wall_s:.3g} s "
-          f"({result.speed / 3600:.3g} h/s); wrote {result.rows} rows of {len(result.signals)} signals to "
-          f"{result.out_path}" + (f", plot {result.plot_path}" if result.plot_path else ""), file=err)
+        tool.say(f"{name}: {tr.cycles} cycles at {tr.period_s:.6g} s{gaps}")
+    tool.say(f"{result.recorded_s / 3600:.3g} h replayed in {result.wall_s:.3g} s "
+             f"({result.speed / 3600:.3g} h/s); wrote {result.rows} rows of {len(result.signals)} signals to "
+             f"{result.out_path}" + (f", plot {result.plot_path}" if result.plot_path else ""))
     return 0
 
 

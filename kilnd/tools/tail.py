@@ -37,11 +37,10 @@ import time
 from typing import Any, Callable, TextIO
 
 from kilnd.bus.encoding import decode
-from kilnd.bus.settings import DEFAULT_CONNECT
+from kilnd.tools.common import DEFAULT_KEYEXPR, Tool, add_bus_options, bus_settings, check_keyexpr, positive_float, positive_int, run
 
 __all__ = ["main", "build_parser"]
 
-DEFAULT_KEYEXPR = "kiln/**"
 REFRESH_S = 0.25  # table redraw period (~4 Hz)
 _RATE_WINDOW = 16  # arrival times kept per key for the update rate
 _LINE_BACKLOG = 100_000  # samples buffered for the printer before the oldest are dropped
@@ -293,37 +292,14 @@ def render_table(col: _Collector, keyexpr: str, now: float, ansi: bool,
 # --------------------------------------------------------------------------------------------
 # command line
 # --------------------------------------------------------------------------------------------
-def _positive_int(s: str) -> int:
-    n = int(s)
-    if n <= 0:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {s}")
-    return n
-
-
-def positive_float(s: str) -> float:
-    x = float(s)
-    if not (x > 0 and math.isfinite(x)):
-        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, got {s}")
-    return x
-
-
 def build_parser(prog: str = "kilnd tail") -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=prog, description="Watch kilnd signals on the Zenoh bus.")
     p.add_argument("keyexpr", nargs="?", default=DEFAULT_KEYEXPR, metavar="KEYEXPR",
                    help=f"key expression to subscribe to (default {DEFAULT_KEYEXPR})")
-    p.add_argument("--connect", "-e", action="append", default=[], metavar="EP",
-                   help="zenoh endpoint to connect to, e.g. tcp/192.168.1.10:7447 (repeatable; "
-                        f"default {DEFAULT_CONNECT}, where a local kilnd listens)")
-    p.add_argument("--mode", choices=("peer", "client"), default=None,
-                   help="zenoh mode (default peer)")
-    p.add_argument("--scout", action="store_true",
-                   help="also find peers by multicast scouting (off by default: it sends UDP "
-                        "multicast on every interface)")
-    p.add_argument("--zenoh-config", "-c", metavar="FILE",
-                   help="zenoh JSON5 config file (TLS, access control); options above override")
+    add_bus_options(p)
     p.add_argument("--once", action="store_true",
                    help="print one snapshot of the table after --duration (default 1 s) and exit")
-    p.add_argument("--count", "-n", type=_positive_int, metavar="N", help="exit after N samples")
+    p.add_argument("--count", "-n", type=positive_int, metavar="N", help="exit after N samples")
     p.add_argument("--duration", "-d", type=positive_float, metavar="S",
                    help="exit after S seconds")
     p.add_argument("--raw", action="store_true", help="print 'key <JSON payload>' per sample")
@@ -357,42 +333,25 @@ class _Out:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    out = _Out(sys.stdout)
-    err = sys.stderr
+    return run("kilnd tail", lambda tool: _main(args, tool))
 
+
+def _main(args: argparse.Namespace, tool: Tool) -> int:
+    out = _Out(sys.stdout)
     import zenoh
 
-    from kilnd.bus.session import BusError, open_session
-    from kilnd.bus.settings import ClientSettingsError, client_settings
+    from kilnd.bus.session import open_session
 
     global _DELETE
     _DELETE = zenoh.SampleKind.DELETE
-
-    try:
-        zenoh.KeyExpr(args.keyexpr)
-    except zenoh.ZError as exc:
-        from kilnd.bus.session import _zmsg
-
-        err.write(f"kilnd tail: error: bad key expression {args.keyexpr!r}: {_zmsg(exc)}\n")
-        return 2
-
-    try:
-        settings = client_settings(mode=args.mode, connect=args.connect, scout=args.scout,
-                                   config_file=args.zenoh_config)
-    except ClientSettingsError as exc:
-        err.write(f"kilnd tail: error: {exc}\n")
-        return 2
-
+    check_keyexpr(args.keyexpr)
+    settings = bus_settings(args)
     tty = out.stream.isatty() if hasattr(out.stream, "isatty") else False
     line_mode = (args.raw or args.lines or not tty) and not args.once
     ansi = tty and not args.once and not line_mode and not os.environ.get("NO_COLOR")
     duration = args.duration if args.duration is not None else (1.0 if args.once else None)
 
-    try:
-        session = open_session(settings)
-    except BusError as exc:
-        err.write(f"kilnd tail: error: {exc}\n")
-        return 2
+    session = open_session(settings)
 
     col = _Collector(keep_lines=line_mode, wake_on_sample=args.count is not None)
     subs = []
@@ -425,7 +384,7 @@ def main(argv: list[str] | None = None) -> int:
                 pass
         session.close()
     if col.dropped:
-        err.write(f"kilnd tail: {col.dropped} samples dropped (output too slow)\n")
+        tool.say(f"{col.dropped} samples dropped (output too slow)")
     return 0
 
 

@@ -20,7 +20,7 @@ from typing import Any
 import zenoh
 
 from kilnd.bus.encoding import decode
-from kilnd.bus.session import BusError, _zmsg
+from kilnd.bus.errors import BusError, zenoh_message
 from kilnd.apps.dashboard.state import ALIVE, DashboardState
 
 __all__ = ["Bridge", "ACK_KEY"]
@@ -53,7 +53,7 @@ class Bridge:
             self._handles.append(self.session.liveliness().declare_subscriber(
                 f"{self.prefix}/{ALIVE}", self._on_alive, history=True))
         except zenoh.ZError as exc:
-            raise BusError(f"cannot subscribe to {self.prefix}/**: {_zmsg(exc)}") from None
+            raise BusError(f"cannot subscribe to {self.prefix}/**: {zenoh_message(exc)}") from None
 
     # -- zenoh threads -------------------------------------------------------------------------
     def _on_sample(self, sample: zenoh.Sample) -> None:
@@ -104,8 +104,8 @@ class Bridge:
                                           consolidation=zenoh.ConsolidationMode.NONE):
                 replies.append(_reply(reply))
         except zenoh.ZError as exc:
-            log.warning("ack %s id=%s from %s: query failed: %s", alarm, cid, source, _zmsg(exc))
-            return {"ok": False, "id": cid, "alarm": alarm, "error": f"query failed: {_zmsg(exc)}"}
+            log.warning("ack %s id=%s from %s: query failed: %s", alarm, cid, source, zenoh_message(exc))
+            return {"ok": False, "id": cid, "alarm": alarm, "error": f"query failed: {zenoh_message(exc)}"}
         if not replies:
             log.warning("ack %s id=%s from %s: no reply within %.0f s", alarm, cid, source,
                         self.ack_timeout_s)

@@ -25,7 +25,7 @@ import threading
 import time
 from typing import TYPE_CHECKING, Any
 
-from kilnd.bus.settings import DEFAULT_CONNECT
+from kilnd.tools.common import Tool, ToolError, add_bus_options, bus_settings, run
 
 if TYPE_CHECKING:
     from kilnd.apps.dashboard.state import DashboardState
@@ -38,7 +38,6 @@ DEFAULT_LISTEN = "127.0.0.1:8050"
 DEFAULT_PREFIX = "kiln/lab"
 PUSH_INTERVAL_S = 0.25
 BUS_POLL_S = 1.0
-EXIT_USAGE = 2
 
 
 class Dashboard:
@@ -156,75 +155,47 @@ def build_parser(prog: str = "kilnd dashboard") -> argparse.ArgumentParser:
                    help=f"where the web page is served (default {DEFAULT_LISTEN}: this machine only; "
                         "another host, e.g. 0.0.0.0:8050, exposes the page and its alarm acknowledge "
                         "to the network)")
-    p.add_argument("--connect", "-e", action="append", default=[], metavar="EP",
-                   help="zenoh endpoint of the daemon, e.g. tcp/192.168.1.10:7447 (repeatable; "
-                        f"default {DEFAULT_CONNECT}, where a local kilnd listens)")
+    add_bus_options(p)
     p.add_argument("--prefix", default=DEFAULT_PREFIX, metavar="P",
                    help=f"the daemon's key prefix ([zenoh] prefix; default {DEFAULT_PREFIX})")
     p.add_argument("--history", nargs="+", default=[], metavar="RECORDING",
                    help="kilnd recordings (CSV, as `kilnd record` writes) to preload the trends with")
     p.add_argument("--column-map", metavar="FILE.toml",
                    help="column map for recordings with other column names (as for kilnd replay)")
-    p.add_argument("--mode", choices=("peer", "client"), default=None, help="zenoh mode (default peer)")
-    p.add_argument("--scout", action="store_true",
-                   help="also find the daemon by multicast scouting (off by default)")
-    p.add_argument("--zenoh-config", "-c", metavar="FILE",
-                   help="zenoh JSON5 config file (TLS, access control); options above override")
     p.add_argument("--read-only", action="store_true",
                    help="refuse alarm acknowledges: the page only shows")
     return p
 
 
-def _settings(args: argparse.Namespace, err: Any) -> Any:
-    from kilnd.bus.settings import ClientSettingsError, client_settings
-
-    try:
-        return client_settings(mode=args.mode, connect=args.connect, scout=args.scout,
-                               config_file=args.zenoh_config, prefix=args.prefix)
-    except ClientSettingsError as exc:
-        err.write(f"kilnd dashboard: error: {exc}\n")
-        return None
-
-
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    err, out = sys.stderr, sys.stdout
+    return run("kilnd dashboard", lambda tool: _main(args, tool))
 
-    from kilnd.bus.session import BusError, open_session
-    from kilnd.apps.dashboard.history import RecordingError, load_history
+
+def _main(args: argparse.Namespace, tool: Tool) -> int:
+    from kilnd.apps.dashboard.history import load_history
     from kilnd.apps.dashboard.state import DashboardState
+    from kilnd.bus.session import open_session
     from kilnd.loop.logs import setup_logging
     from kilnd.tools.csv_format import load_column_map
 
-    settings = _settings(args, err)
-    if settings is None:
-        return EXIT_USAGE
+    out = sys.stdout
+    settings = bus_settings(args)
     prefix = settings.prefix
     if not logging.getLogger().handlers:  # `kilnd dashboard` has set it up already
         setup_logging("INFO")
 
     state = DashboardState(prefix)
-    try:
-        # Read before joining the bus: a bad file is a quick, clear error, not a half-started page.
-        cmap = load_column_map(args.column_map) if args.column_map else None
-        loaded = load_history(state, args.history, cmap) if args.history else []
-    except RecordingError as exc:
-        err.write(f"kilnd dashboard: error: {exc}\n")
-        return EXIT_USAGE
-
-    try:
-        session = open_session(settings)
-    except BusError as exc:
-        err.write(f"kilnd dashboard: error: {exc}\n")
-        return EXIT_USAGE
+    # Read before joining the bus: a bad file is a quick, clear error, not a half-started page.
+    cmap = load_column_map(args.column_map) if args.column_map else None
+    loaded = load_history(state, args.history, cmap) if args.history else []
+    session = open_session(settings)
     try:
         try:
             dash = Dashboard(session, state, args.listen, read_only=args.read_only)
         except OSError as exc:
             host, port = args.listen
-            err.write(f"kilnd dashboard: error: cannot listen on {host}:{port}: "
-                      f"{exc.strerror or exc}\n")
-            return EXIT_USAGE
+            raise ToolError(f"cannot listen on {host}:{port}: {exc.strerror or exc}") from None
         for info in loaded:
             log.info("history %s: %d signals, %d rows", info["path"], info["signals"], info["rows"])
         dash.start()
@@ -234,10 +205,9 @@ def main(argv: list[str] | None = None) -> int:
         out.flush()
         if not dash.http.loopback_only:
             what = ("the page is" if args.read_only else "the page and its alarm acknowledge are")
-            err.write(f"kilnd dashboard: warning: listening on {args.listen[0]}: {what} reachable "
-                      "from the network without authentication (put it behind a reverse proxy "
-                      f"with TLS and login{'' if args.read_only else ', or use --read-only'})\n")
-            err.flush()
+            tool.say(f"warning: listening on {args.listen[0]}: {what} reachable from the network without "
+                     "authentication (put it behind a reverse proxy with TLS and login"
+                     f"{'' if args.read_only else ', or use --read-only'})")
 
         def _term(signum: int, frame: Any) -> None:
             raise KeyboardInterrupt

@@ -37,17 +37,16 @@ from typing import Any
 from urllib.parse import urlparse
 
 from kilnd.bus.settings import DEFAULT_CONNECT, ClientSettingsError, client_settings
-from kilnd.tools.tail import DEFAULT_KEYEXPR, positive_float
+from kilnd.tools.common import DEFAULT_KEYEXPR, EXIT_USAGE, ToolError, positive_float, run
 
 __all__ = ["main", "build_parser"]
 
-EXIT_USAGE = 2
 DEFAULT_ENDPOINT = "opc.tcp://0.0.0.0:4840/kilnd"
 log = logging.getLogger("kilnd.apps.opcua")
 
 
-class UsageError(Exception):
-    pass
+class UsageError(ToolError):
+    """A user's mistake: one line, exit 2."""
 
 
 def default_state_dir() -> Path:
@@ -168,12 +167,9 @@ def _plan(args: argparse.Namespace) -> Plan:
     speed_max = site = None
     config_connect: list[str] = []
     if args.config:
-        from kilnd.config import ConfigError, load_config
+        from kilnd.config import load_config
 
-        try:
-            cfg = load_config(args.config)
-        except ConfigError as exc:
-            raise UsageError(exc.report()) from None
+        cfg = load_config(args.config)  # a ConfigError is reported whole by run()
         prefix = prefix or cfg.zenoh.prefix
         config_connect = [_loopback(ep) for ep in cfg.zenoh.listen] or list(cfg.zenoh.connect)
         speed_max = cfg.drive.speed_max_rpm
@@ -261,7 +257,8 @@ def _quiet_asyncua(verbose: bool) -> None:
 async def _serve(plan: Plan, args: argparse.Namespace) -> int:
     from asyncua import Server, ua
 
-    from kilnd.bus.session import BusError, open_session
+    from kilnd.bus.errors import BusError
+    from kilnd.bus.session import open_session
     from kilnd.apps.opcua.bridge import Inbox, send_command
     from kilnd.apps.opcua.mapping import NAMESPACE_URI
     from kilnd.apps.opcua.security import (POLICIES, ClientTrust, SecurityError, default_application_uri,
@@ -387,7 +384,7 @@ async def _sweep(space: Any) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     if importlib.util.find_spec("asyncua") is None:
-        print("kilnd opcua: error: the OPC UA gateway needs asyncua: pip install -e '.[opcua]'", file=sys.stderr)
+        print("kilnd opcua: error: the OPC UA gateway needs asyncua: pip install 'kilnd[opcua]'", file=sys.stderr)
         return EXIT_USAGE
     args = build_parser().parse_args(argv)
     if not logging.getLogger().handlers:  # called directly rather than through kilnd.cli
@@ -399,11 +396,11 @@ def main(argv: list[str] | None = None) -> int:
         return _add_user(args)
     if args.make_cert:
         return _make_cert(args)
+    return run("kilnd opcua", lambda tool: _main(args))
+
+
+def _main(args: argparse.Namespace) -> int:
     try:
-        plan = _plan(args)
-        return asyncio.run(_serve(plan, args))
-    except UsageError as exc:
-        print(f"kilnd opcua: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
+        return asyncio.run(_serve(_plan(args), args))
     except KeyboardInterrupt:
         return 0
