@@ -18,11 +18,11 @@ import time
 import numpy as np
 
 from kilnd.algorithms.kalman import DriveKalman, SliceKalman
+from kilnd.algorithms.pi import PI, speed_pi_gains
+from kilnd.algorithms.profile import Profile
 from kilnd.algorithms.rc_model import SliceRC
 from kilnd.algorithms.thermal_observer import HeatRateObserver, T1Observer
 from kilnd.algorithms.torque_observer import LoadTorqueObserver
-from kilnd.algorithms.pi import PI, speed_pi_gains
-from kilnd.algorithms.profile import Profile
 from sim_hardware.plant.drive import AmplifierParams, DrivePlant, MotorParams, lab_kiln_load
 from sim_hardware.plant.thermal import ThermalPlant
 
@@ -46,8 +46,7 @@ def settle_time(t: np.ndarray, err: np.ndarray, band: float) -> float:
     return float(t[outside[-1] + 1])
 
 
-def thermal(slice_values, dt, noise, method, gains, hours, q_points, band, steady_after, c2_factor=1.0,
-            seed=1):
+def thermal(slice_values, dt, noise, method, gains, hours, q_points, band, steady_after, c2_factor=1.0, seed=1):
     """Plant with the true C2; observer with the nominal model (C2 x c2_factor in the plant)."""
     model = rc(slice_values)
     plant_rc = rc(slice_values, c2_factor)
@@ -82,8 +81,11 @@ def thermal(slice_values, dt, noise, method, gains, hours, q_points, band, stead
     start = ts < first_step
     since = ts - np.array([max([p for p, _ in q_points if p <= t] + [0.0]) for t in ts])
     steady = (since >= steady_after) & (ts >= steady_after)
-    return (settle_time(ts[start], e1[start], band), float(np.sqrt(np.mean(e1[steady] ** 2))),
-            float(np.sqrt(np.mean(eq[steady] ** 2))))
+    return (
+        settle_time(ts[start], e1[start], band),
+        float(np.sqrt(np.mean(e1[steady] ** 2))),
+        float(np.sqrt(np.mean(eq[steady] ** 2))),
+    )
 
 
 def torque(rate_hz, noise_frac, method, seconds=6.0, seed=2):
@@ -131,8 +133,11 @@ def least_squares(excited: bool, seconds: float = 300.0, dt: float = 0.1):
     from kilnd.algorithms.least_squares import ThermalLeastSquares
 
     slice_rc = rc(THESIS)
-    q = (lambda t: 100.0 + 20.0 * math.sin(2 * math.pi * t / 30.0) + (15.0 if (t // 45) % 2 else 0.0)) \
-        if excited else (lambda t: 100.0)
+    q = (
+        (lambda t: 100.0 + 20.0 * math.sin(2 * math.pi * t / 30.0) + (15.0 if (t // 45) % 2 else 0.0))
+        if excited
+        else (lambda t: 100.0)
+    )
     t1, t2, t3, _ = slice_rc.steady_state(np.array([q(0.0)]), 25.0)
     plant = ThermalPlant(slice_rc, 25.0, np.stack([t1, t2, t3], axis=1))
     theta_true = np.array([1 / 0.4, 1 / (4.0 * 0.4)])
@@ -173,13 +178,19 @@ def main() -> int:
                 r = thermal(sv, dt, noise, "rise", rg, hours, q, band, steady_after, c2f)
                 k = thermal(sv, dt, noise, "kalman", qh, hours, q, band, steady_after, c2f)
                 rows.append((name, band, r, k))
-    print("T1 hat and q hat: time to stay within the band of the truth from a 30 % wrong start, then "
-          "RMS away from heat-rate steps")
-    print(f"{'scenario':52s} {'band':>6s} | {'RISE conv':>10s} {'T1 RMS':>8s} {'q RMS':>8s} |"
-          f" {'Kalman conv':>11s} {'T1 RMS':>8s} {'q RMS':>8s}")
+    print(
+        "T1 hat and q hat: time to stay within the band of the truth from a 30 % wrong start, then "
+        "RMS away from heat-rate steps"
+    )
+    print(
+        f"{'scenario':52s} {'band':>6s} | {'RISE conv':>10s} {'T1 RMS':>8s} {'q RMS':>8s} |"
+        f" {'Kalman conv':>11s} {'T1 RMS':>8s} {'q RMS':>8s}"
+    )
     for name, band, r, k in rows:
-        print(f"{name:52s} {band:4.0f} C | {fmt_time(r[0]):>10s} {r[1]:6.2f} C {r[2]:6.2f} W |"
-              f" {fmt_time(k[0]):>11s} {k[1]:6.2f} C {k[2]:6.2f} W")
+        print(
+            f"{name:52s} {band:4.0f} C | {fmt_time(r[0]):>10s} {r[1]:6.2f} C {r[2]:6.2f} W |"
+            f" {fmt_time(k[0]):>11s} {k[1]:6.2f} C {k[2]:6.2f} W"
+        )
     print("\nLoad torque after a burden step (band: 1 % of the 3 N m full-load torque), RMS 2 s later")
     print(f"{'scenario':52s} | {'RISE conv':>10s} {'RMS %FL':>8s} | {'Kalman conv':>11s} {'RMS %FL':>8s}")
     for rate in (1000.0, 100.0):
@@ -188,8 +199,10 @@ def main() -> int:
             k = torque(rate, noise, "kalman")
             name = f"torque, {rate:g} Hz, speed noise {noise * 100:g} %"
             ms = lambda s: "never" if math.isinf(s) else f"{s * 1000:7.0f} ms"
-            print(f"{name:52s} | {ms(r[0]):>10s} {100 * r[1] / RATED_TORQUE:7.2f} % |"
-                  f" {ms(k[0]):>11s} {100 * k[1] / RATED_TORQUE:7.2f} %")
+            print(
+                f"{name:52s} | {ms(r[0]):>10s} {100 * r[1] / RATED_TORQUE:7.2f} % |"
+                f" {ms(k[0]):>11s} {100 * k[1] / RATED_TORQUE:7.2f} %"
+            )
     print("\nLeast squares, thesis slice, 0.1 s, no noise, 300 s from a 50 % wrong guess")
     for excited in (True, False):
         e_c1, e_r1, id_c1, id_r1 = least_squares(excited)

@@ -25,8 +25,8 @@ import numpy as np
 
 from kilnd.bus.publisher import SignalPublisher
 from kilnd.bus.session import open_session
-from kilnd.config.zenoh import ZenohSettings
 from kilnd.config import load_config, parse_config
+from kilnd.config.zenoh import ZenohSettings
 from kilnd.runtime.daemon import Daemon
 
 
@@ -42,8 +42,12 @@ def start_cyclictest(duration: float, interval_us: int, fifo: bool) -> subproces
         return None
     loops = int(duration * 1e6 / interval_us)
     policy = ["-p", "80"] if fifo else ["--policy=other"]
-    return subprocess.Popen([exe, "-q", "-i", str(interval_us), "-l", str(loops), "-h", "20000", *policy],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    return subprocess.Popen(
+        [exe, "-q", "-i", str(interval_us), "-l", str(loops), "-h", "20000", *policy],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
 
 
 def cyclictest_summary(out: str) -> str:
@@ -70,8 +74,9 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("config", nargs="?", default=None)
     ap.add_argument("--duration", type=float, default=60.0)
-    ap.add_argument("--fifo", action="store_true",
-                    help="run the drive task and cyclictest at SCHED_FIFO 80 (needs CAP_SYS_NICE)")
+    ap.add_argument(
+        "--fifo", action="store_true", help="run the drive task and cyclictest at SCHED_FIFO 80 (needs CAP_SYS_NICE)"
+    )
     args = ap.parse_args()
 
     cfg = load_config(args.config)
@@ -87,9 +92,12 @@ def main() -> int:
     rate = cfg.loop.drive.rate_hz
     daemon = Daemon(cfg, publisher, record=int(args.duration * rate) + 100)
     cyc = start_cyclictest(args.duration, int(round(1e6 / rate)), args.fifo)
-    print(f"running {args.duration:g} s: drive {rate:g} Hz (publish {cfg.loop.drive.publish_hz} Hz), "
-          f"thermal {cfg.loop.thermal.rate_hz:g} Hz, {len(cfg.thermal.slices)} slices, "
-          f"python {sys.version.split()[0]}, {os.cpu_count()} cpus", flush=True)
+    print(
+        f"running {args.duration:g} s: drive {rate:g} Hz (publish {cfg.loop.drive.publish_hz} Hz), "
+        f"thermal {cfg.loop.thermal.rate_hz:g} Hz, {len(cfg.thermal.slices)} slices, "
+        f"python {sys.version.split()[0]}, {os.cpu_count()} cpus",
+        flush=True,
+    )
     daemon.run(args.duration)
     publisher.close()
     session.close()
@@ -100,8 +108,10 @@ def main() -> int:
         print(f"  wake latency   {percentiles_us(s[:, 0])}")
         print(f"  compute        {percentiles_us(s[:, 1])}")
         print(f"  busy (r+c+w+p) {percentiles_us(s[:, 2])}")
-        print(f"  overruns {grid.overruns}, missed slots {grid.missed_slots}, cycle errors {st.errors}, "
-              f"thread settings {runner.rt}")
+        print(
+            f"  overruns {grid.overruns}, missed slots {grid.missed_slots}, cycle errors {st.errors}, "
+            f"thread settings {runner.rt}"
+        )
     rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     print(f"\npeak RSS {rss_mb:.1f} MB (the daemon process incl. the Zenoh runtime)")
     if cyc is not None:

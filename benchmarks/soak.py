@@ -120,7 +120,7 @@ class Monitor:
         key = str(sample.key_expr)
         if not key.startswith(self.prefix):
             return
-        name = key[len(self.prefix):]
+        name = key[len(self.prefix) :]
         try:
             payload = json.loads(sample.payload.to_bytes())
         except ValueError:
@@ -147,8 +147,12 @@ class Monitor:
                 task = r.get("task")
                 if task not in self.every:
                     continue
-                cp = {"cycles": r["cycles"], "ts": r["ts"], "report": r,
-                      "counts": {n: s.upto(r["ts"]) for n, s in self.signals.items() if task_of(n) == task}}
+                cp = {
+                    "cycles": r["cycles"],
+                    "ts": r["ts"],
+                    "report": r,
+                    "counts": {n: s.upto(r["ts"]) for n, s in self.signals.items() if task_of(n) == task},
+                }
                 self.first.setdefault(task, cp)
                 self.last[task] = cp
 
@@ -177,9 +181,15 @@ class Child:
         # Its own session: a Ctrl-C at the terminal reaches this script, which stops the children
         # in order (the daemon first, so it writes its safe output to a live emulator).
         # preexec_fn is safe here: the children are started before any thread (zenoh's) exists.
-        self.p = subprocess.Popen([sys.executable, "-m", "kilnd.cli", *args], cwd=ROOT, stdin=subprocess.DEVNULL,
-                                  stdout=log.open("w"), stderr=subprocess.STDOUT, start_new_session=True,
-                                  preexec_fn=_die_with_parent)
+        self.p = subprocess.Popen(
+            [sys.executable, "-m", "kilnd.cli", *args],
+            cwd=ROOT,
+            stdin=subprocess.DEVNULL,
+            stdout=log.open("w"),
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+            preexec_fn=_die_with_parent,
+        )
 
     @property
     def pid(self) -> int:
@@ -236,15 +246,26 @@ def port_open(port: int) -> bool:
 # ---------------------------------------------------------------------------------------------
 def rss_figures(rss: list[tuple[float, float]], warmup: float) -> dict:
     """RSS now, peak, and after the warm-up: slope MB/h, fitted and raw growth."""
-    out = {"now": rss[-1][1] if rss else None, "peak": max((m for _, m in rss), default=None),
-           "slope": None, "fit": None, "raw": None, "span_s": 0.0}
+    out = {
+        "now": rss[-1][1] if rss else None,
+        "peak": max((m for _, m in rss), default=None),
+        "slope": None,
+        "fit": None,
+        "raw": None,
+        "span_s": 0.0,
+    }
     post = [(t, m) for t, m in rss if t >= warmup]
     if len(post) >= 2:
         t = np.array([p[0] for p in post])
         m = np.array([p[1] for p in post])
         slope = float(np.polyfit(t, m, 1)[0])  # MB/s
-        out.update(slope=slope * 3600.0, fit=slope * (t[-1] - t[0]), raw=float(m[-1] - m[0]),
-                   span_s=float(t[-1] - t[0]), base=float(m[0]))
+        out.update(
+            slope=slope * 3600.0,
+            fit=slope * (t[-1] - t[0]),
+            raw=float(m[-1] - m[0]),
+            span_s=float(t[-1] - t[0]),
+            base=float(m[0]),
+        )
     return out
 
 
@@ -263,9 +284,12 @@ def print_progress(elapsed: float, rss: list, mon: Monitor, warmup: float) -> No
             continue
         expected, got = mon.samples(task)
         lost = sum(max(0, expected - n) for n in got.values())
-        print(f"    {task:8s} cycles {r['cycles']:>9}  overruns {r['overruns']:>6}  missed slots "
-              f"{r['missed_slots']:>6}  errors {r['errors']}  | {len(got)} signals x {expected} expected, "
-              f"{lost} dropped", flush=True)
+        print(
+            f"    {task:8s} cycles {r['cycles']:>9}  overruns {r['overruns']:>6}  missed slots "
+            f"{r['missed_slots']:>6}  errors {r['errors']}  | {len(got)} signals x {expected} expected, "
+            f"{lost} dropped",
+            flush=True,
+        )
 
 
 def summary(args, elapsed: float, rss: list, mon: Monitor, problems: list[str]) -> bool:
@@ -281,22 +305,47 @@ def summary(args, elapsed: float, rss: list, mon: Monitor, problems: list[str]) 
         grew = max(f["fit"], f["raw"])
         good = grew < AIM_GROWTH_MB
         ok &= good
-        rows.append(("daemon RSS", f"{f['base']:.1f} -> {f['now']:.1f} MB (peak {f['peak']:.1f}) over "
-                     f"{f['span_s'] / 60:.1f} min after warm-up", ""))
-        rows.append(("RSS growth", f"slope {f['slope']:+.3f} MB/h; fit {f['fit']:+.3f} MB, raw {f['raw']:+.3f} MB "
-                     f"(aim < {AIM_GROWTH_MB:g} MB)", "ok" if good else "FAIL"))
+        rows.append(
+            (
+                "daemon RSS",
+                f"{f['base']:.1f} -> {f['now']:.1f} MB (peak {f['peak']:.1f}) over "
+                f"{f['span_s'] / 60:.1f} min after warm-up",
+                "",
+            )
+        )
+        rows.append(
+            (
+                "RSS growth",
+                f"slope {f['slope']:+.3f} MB/h; fit {f['fit']:+.3f} MB, raw {f['raw']:+.3f} MB "
+                f"(aim < {AIM_GROWTH_MB:g} MB)",
+                "ok" if good else "FAIL",
+            )
+        )
     for task in sorted(mon.every):
         r, a = mon.reports.get(task), mon.first.get(task)
         if r is None:
             rows.append((f"{task} loop", "no loop report received", "FAIL"))
             ok = False
             continue
-        rows.append((f"{task} loop", f"{r['cycles']} cycles at {1 / r['period_s']:g} Hz, {r['overruns']} overruns "
-                     f"({100 * r['overruns'] / max(r['cycles'], 1):.2f} %), {r['missed_slots']} missed slots, "
-                     f"max {mon.max_consecutive[task]} consecutive, {r['errors']} errors", ""))
+        rows.append(
+            (
+                f"{task} loop",
+                f"{r['cycles']} cycles at {1 / r['period_s']:g} Hz, {r['overruns']} overruns "
+                f"({100 * r['overruns'] / max(r['cycles'], 1):.2f} %), {r['missed_slots']} missed slots, "
+                f"max {mon.max_consecutive[task]} consecutive, {r['errors']} errors",
+                "",
+            )
+        )
         pe = r.get("publish_errors")
-        rows.append((f"{task} publish errors", "not reported by the daemon (status/loop has no publish_errors)"
-                     if pe is None else f"{pe} (loop-reported)", "" if pe is None else ("ok" if pe == 0 else "FAIL")))
+        rows.append(
+            (
+                f"{task} publish errors",
+                "not reported by the daemon (status/loop has no publish_errors)"
+                if pe is None
+                else f"{pe} (loop-reported)",
+                "" if pe is None else ("ok" if pe == 0 else "FAIL"),
+            )
+        )
         ok &= pe in (None, 0)
         expected, got = mon.samples(task)
         lost = {n: expected - c for n, c in got.items() if c != expected}
@@ -305,18 +354,27 @@ def summary(args, elapsed: float, rss: list, mon: Monitor, problems: list[str]) 
         span = (mon.last[task]["ts"] - a["ts"]) if a else 0.0
         good = bool(got) and expected > 0 and dropped == 0
         ok &= good
-        rows.append((f"{task} samples", f"{len(got)} signals x {expected} expected over {span / 60:.1f} min "
-                     f"(published on 1 in {mon.every[task]} cycles); {len(got) - len(lost)} complete, "
-                     f"{dropped} dropped" + (f", {extra} extra" if extra else ""), "ok" if good else "FAIL"))
-        for n, d in sorted(lost.items(), key=lambda kv: -abs(kv[1]))[:10]:
+        rows.append(
+            (
+                f"{task} samples",
+                f"{len(got)} signals x {expected} expected over {span / 60:.1f} min "
+                f"(published on 1 in {mon.every[task]} cycles); {len(got) - len(lost)} complete, "
+                f"{dropped} dropped" + (f", {extra} extra" if extra else ""),
+                "ok" if good else "FAIL",
+            )
+        )
+        for n, _ in sorted(lost.items(), key=lambda kv: -abs(kv[1]))[:10]:
             rows.append(("", f"  {n}: {got[n]} of {expected}", ""))
     for p in problems:
         rows.append(("process", p, "FAIL"))
     w = max(len(r[0]) for r in rows)
     for name, text, verdict in rows:
         print(f"{name:<{w}}  {verdict:<4}  {text}")
-    print(f"aims (RSS growth < {AIM_GROWTH_MB:g} MB after the warm-up, no sample dropped, processes alive): "
-          f"{'met' if ok else 'NOT met'}", flush=True)
+    print(
+        f"aims (RSS growth < {AIM_GROWTH_MB:g} MB after the warm-up, no sample dropped, processes alive): "
+        f"{'met' if ok else 'NOT met'}",
+        flush=True,
+    )
     return ok
 
 
@@ -364,23 +422,28 @@ def main() -> int:
         if not sim.alive():
             raise RuntimeError("the emulators exited:\n" + sim.tail())
         # A bound on its own as well, should this script be stopped in a way nothing can catch.
-        daemon = Child("daemon", ["run", str(cfg_path), "--duration", str(args.duration + 600)],
-                       work / "daemon.log")
+        daemon = Child("daemon", ["run", str(cfg_path), "--duration", str(args.duration + 600)], work / "daemon.log")
         children.insert(0, daemon)
         t0 = time.monotonic()
         if not wait_for(lambda: port_open(zport) or not daemon.alive() or stop.is_set(), 60):
             raise RuntimeError("the daemon did not listen on its zenoh port within 60 s:\n" + daemon.tail())
         if stop.is_set() or not daemon.alive():
-            raise RuntimeError("interrupted while the daemon started" if stop.is_set() else
-                               "the daemon exited at start:\n" + daemon.tail())
+            raise RuntimeError(
+                "interrupted while the daemon started"
+                if stop.is_set()
+                else "the daemon exited at start:\n" + daemon.tail()
+            )
         conf = zenoh.Config()
         conf.insert_json5("mode", '"peer"')
         conf.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{zport}"]))
         conf.insert_json5("scouting/multicast/enabled", "false")
         session = zenoh.open(conf)
         sub = session.declare_subscriber(f"{prefix}/**", mon)
-        print(f"soak: daemon pid {daemon.pid}, emulators pid {sim.pid}, prefix {prefix}, work dir {work}; "
-              f"{args.duration:g} s, report every {args.interval:g} s", flush=True)
+        print(
+            f"soak: daemon pid {daemon.pid}, emulators pid {sim.pid}, prefix {prefix}, work dir {work}; "
+            f"{args.duration:g} s, report every {args.interval:g} s",
+            flush=True,
+        )
         next_rss, next_report = 0.0, args.interval
         while not stop.is_set():
             elapsed = time.monotonic() - t0

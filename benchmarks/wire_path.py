@@ -34,16 +34,26 @@ def main() -> int:
     prefix, zport = f"kilnbench/{uuid.uuid4().hex[:8]}", free_port()
     cfg = isolated_bench_config(tmp, prefix, zport)
     kilnd = [sys.executable, "-m", "kilnd.cli"]
-    sim = subprocess.Popen(kilnd + ["sim-hardware", str(cfg)], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                           stderr=subprocess.DEVNULL, text=True, cwd=ROOT)
+    sim = subprocess.Popen(
+        kilnd + ["sim-hardware", str(cfg)],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+        cwd=ROOT,
+    )
     for line in sim.stdout:
         if line.strip() == "ready":
             break
     if args.latency_ms:
         sim.stdin.write(f"latency t7 {args.latency_ms / 1000}\n")
         sim.stdin.flush()
-    daemon = subprocess.Popen(kilnd + ["run", str(cfg), "--duration", str(args.duration + args.warmup + 5)],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=ROOT)
+    daemon = subprocess.Popen(
+        kilnd + ["run", str(cfg), "--duration", str(args.duration + args.warmup + 5)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        cwd=ROOT,
+    )
     conf = zenoh.Config()
     conf.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{zport}"]))
     conf.insert_json5("scouting/multicast/enabled", "false")

@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import logging
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 from drivers.base import DeviceDriver, DeviceError
 from kilnd.io.image import IOImage
@@ -45,8 +45,14 @@ class _Slot:
 
 
 class DeviceHardware:
-    def __init__(self, task: str, inputs: list[Point], outputs: list[Point], make: DriverFactory,
-                 backoff: Callable[[str], tuple[float, float]]) -> None:
+    def __init__(
+        self,
+        task: str,
+        inputs: list[Point],
+        outputs: list[Point],
+        make: DriverFactory,
+        backoff: Callable[[str], tuple[float, float]],
+    ) -> None:
         self.task = task
         self.truth: list = []  # real devices have no ground truth to publish
         self._threads: list[threading.Thread] = []
@@ -131,8 +137,7 @@ class DeviceHardware:
                 return
             slot.reconnecting = True
         log.warning("%s: device %s: %s; reconnecting in the background", self.task, name, why)
-        th = threading.Thread(target=self._reconnect, args=(name, slot), name=f"kilnd-reopen-{name}",
-                              daemon=True)
+        th = threading.Thread(target=self._reconnect, args=(name, slot), name=f"kilnd-reopen-{name}", daemon=True)
         self._threads = [x for x in self._threads if x.is_alive()] + [th]
         th.start()
 

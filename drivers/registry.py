@@ -6,8 +6,8 @@ import importlib
 
 from drivers.base import DeviceDriver
 from drivers.hardware import DeviceHardware
-from kilnd.runtime.backends import BackendError
 from kilnd.config.root import KilndConfig
+from kilnd.runtime.backends import BackendError
 from kilnd.signals.points import Point
 
 TRANSPORTS: dict[str, str] = {

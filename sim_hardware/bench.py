@@ -49,8 +49,9 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def isolated_bench_config(directory: Path, prefix: str, zenoh_port: int, extra: str = "",
-                          base: Path = DEFAULT_BENCH) -> Path:
+def isolated_bench_config(
+    directory: Path, prefix: str, zenoh_port: int, extra: str = "", base: Path = DEFAULT_BENCH
+) -> Path:
     """A copy of a bench config (config/bench.toml unless `base`) that shares nothing with another
     run on this machine: its own key prefix, Zenoh port, device ports and pty links (for tests
     and benchmarks). `extra` is appended (TOML tables other than [zenoh] and [devices.*])."""
@@ -83,8 +84,12 @@ class Bench:
             raise ValueError("the bench needs the config's [sim] table to build the simulated kiln")
         seeds = np.random.SeedSequence(cfg.sim.seed).spawn(2)
         self.cfg = cfg
-        self.kiln = WallClockKiln(cfg, SimThermal(cfg, np.random.default_rng(seeds[0])),
-                                  SimDrive(cfg, np.random.default_rng(seeds[1])), time.monotonic())
+        self.kiln = WallClockKiln(
+            cfg,
+            SimThermal(cfg, np.random.default_rng(seeds[0])),
+            SimDrive(cfg, np.random.default_rng(seeds[1])),
+            time.monotonic(),
+        )
         self.sensors = self.kiln.faults
         self.faults: dict[str, Faults] = {}
         self.emulators: dict[str, object] = {}
@@ -114,12 +119,13 @@ class Bench:
             which = "fuel" if b.fuel.device == name else "air" if b.air.device == name else None
             if which is None:
                 raise ValueError(f"devices.{name}: a serial MFC must carry burner.fuel or burner.air")
-            self.sensors.exclude(name, "the serial MFC emulator answers from the plant's flow itself; "
-                                       f"`fault {name} ...` gives device faults")
+            self.sensors.exclude(
+                name,
+                f"the serial MFC emulator answers from the plant's flow itself; `fault {name} ...` gives device faults",
+            )
             Path(dev.serial_port).parent.mkdir(parents=True, exist_ok=True)
             # The pty's /dev/pts/N changes on every start; the daemon opens the stable link.
-            return MfcSerialEmulator(self.kiln, which, unit_id=dev.unit_id, faults=faults,
-                                     link=dev.serial_port)
+            return MfcSerialEmulator(self.kiln, which, unit_id=dev.unit_id, faults=faults, link=dev.serial_port)
         return None  # ljm (native library) and devices without a transport: nothing to serve
 
     def start(self, name: str | None = None) -> dict[str, str]:
@@ -143,8 +149,10 @@ class Bench:
                 return f"error: {args[0]} is not an emulated T7"
             return f"ok {args[0]} watchdog {wd.describe()}"
         if cmd == "status":
-            return " ".join(f"{n}={'up' if e.running else 'down'}/{self.faults[n].mode}"
-                            f"/{self.faults[n].latency_s:g}s" for n, e in self.emulators.items())
+            return " ".join(
+                f"{n}={'up' if e.running else 'down'}/{self.faults[n].mode}/{self.faults[n].latency_s:g}s"
+                for n, e in self.emulators.items()
+            )
         if cmd in ("stop", "start", "fault", "latency") and (not args or args[0] not in self.emulators):
             return f"error: unknown device {args[0] if args else '(none)'}; have {', '.join(self.emulators)}"
         if cmd == "stop" and len(args) == 1:
@@ -166,7 +174,6 @@ class Bench:
                 return f"ok {args[0]} latency {seconds:g}"
         return f"error: cannot parse '{line.strip()}' (see kilnd sim-hardware --help)"
 
-
     def _sensor(self, args: list[str], line: str) -> str:
         """sensor DEVICE CHANNEL MODE [VALUE] | sensor SIGNAL MODE [VALUE] | list | clear-all"""
         if args == ["list"]:
@@ -180,8 +187,10 @@ class Bench:
             elif len(args) >= 3:
                 (device, channel), rest = (args[0], args[1]), args[2:]
             else:
-                raise SensorFaultError("expected: sensor DEVICE CHANNEL MODE [VALUE], "
-                                       "sensor SIGNAL MODE [VALUE], sensor list or sensor clear-all")
+                raise SensorFaultError(
+                    "expected: sensor DEVICE CHANNEL MODE [VALUE], "
+                    "sensor SIGNAL MODE [VALUE], sensor list or sensor clear-all"
+                )
             if not 1 <= len(rest) <= 2:
                 raise SensorFaultError(f"cannot parse '{line.strip()}': MODE [VALUE] after the channel")
             value = None
@@ -198,8 +207,9 @@ class Bench:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="kilnd sim-hardware", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        prog="kilnd sim-hardware", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("config", nargs="?", default=str(DEFAULT_BENCH))
     ap.add_argument("--duration", type=float, default=None, help="stop after S seconds")
     args = ap.parse_args(argv)

@@ -19,11 +19,11 @@ import math
 
 import numpy as np
 
-from kilnd.runtime.backends import BackendError
 from kilnd.config.root import KilndConfig
 from kilnd.io import scaling
 from kilnd.io.hardware import TruthSignal
 from kilnd.io.image import IOImage
+from kilnd.runtime.backends import BackendError
 from kilnd.signals.names import slice_key
 from kilnd.signals.points import Point
 from sim_hardware.kiln import SimDrive, SimThermal
@@ -104,14 +104,15 @@ class SimThermalHardware:
         sim, temps, out = self.sim, self.wiring, []
         for i in range(n):
             for node in ("t1", "t2", "t3", "t4"):
-                out.append(TruthSignal(slice_key(i + 1, node), "degC",
-                                       lambda node=node, i=i: float(temps.temps[node][i])))
+                out.append(
+                    TruthSignal(slice_key(i + 1, node), "degC", lambda node=node, i=i: float(temps.temps[node][i]))
+                )
             # The heat going in over the coming step (what the plant's next step will apply).
-            out.append(TruthSignal(slice_key(i + 1, "q"), "W",
-                                   lambda i=i: float(sim.burner.heat_to_slices()[i])))
+            out.append(TruthSignal(slice_key(i + 1, "q"), "W", lambda i=i: float(sim.burner.heat_to_slices()[i])))
         for k, sl in enumerate(sim.pyrometer_slice):
-            out.append(TruthSignal(f"pyrometer/{k + 1}/temperature", "degC",
-                                   lambda sl=sl: float(temps.temps["t1"][sl])))
+            out.append(
+                TruthSignal(f"pyrometer/{k + 1}/temperature", "degC", lambda sl=sl: float(temps.temps["t1"][sl]))
+            )
         out.append(TruthSignal("burner/fuel_flow", "SLPM", lambda: sim.burner.fuel.flow))
         out.append(TruthSignal("burner/air_flow", "SLPM", lambda: sim.burner.air.flow))
         return out

@@ -11,10 +11,10 @@ import math
 
 import numpy as np
 
+from kilnd.algorithms.profile import Profile
 from kilnd.config.root import KilndConfig
 from sim_hardware.plant.burner import Burner, MassFlowController
 from sim_hardware.plant.drive import AmplifierParams, DrivePlant, KilnLoadParams, MotorParams
-from kilnd.algorithms.profile import Profile
 from sim_hardware.plant.sensors import CurrentLoop4_20, CurrentSensor, Pyrometer, Thermocouple
 from sim_hardware.plant.thermal import ThermalPlant
 
@@ -28,10 +28,12 @@ class SimThermal:
         self.rc = rc = cfg.slice_rc()
         steady = sim.start == "steady"
         fuel_p, air_p = Profile(list(sim.fuel_profile)), Profile(list(sim.air_profile))
-        fuel = MassFlowController(fuel_p, sim.mfc_time_constant_s, b.fuel.span.high,
-                                  initial_flow=fuel_p.value(0.0) if steady else 0.0)
-        air = MassFlowController(air_p, sim.mfc_time_constant_s, b.air.span.high,
-                                 initial_flow=air_p.value(0.0) if steady else 0.0)
+        fuel = MassFlowController(
+            fuel_p, sim.mfc_time_constant_s, b.fuel.span.high, initial_flow=fuel_p.value(0.0) if steady else 0.0
+        )
+        air = MassFlowController(
+            air_p, sim.mfc_time_constant_s, b.air.span.high, initial_flow=air_p.value(0.0) if steady else 0.0
+        )
         shares = np.array([s.heat_share for s in cfg.thermal.slices])
         self.burner = Burner(fuel, air, b.heating_value_w_per_unit, b.wall_fraction, shares)
         ambient = cfg.thermal.ambient_c
@@ -43,9 +45,14 @@ class SimThermal:
         self.plant = ThermalPlant(rc, ambient, t_init)
         self.tc = Thermocouple(sim.tc_noise_c, rng)
         self.pyrometers = [
-            Pyrometer((p.input.span.low, p.input.span.high), sim.pyrometer_noise_c, rng,
-                      dropout_rate_per_h=sim.dropout_rate_per_h, dropout_duration_s=sim.dropout_duration_s,
-                      dropout_ma=sim.dropout_ma)
+            Pyrometer(
+                (p.input.span.low, p.input.span.high),
+                sim.pyrometer_noise_c,
+                rng,
+                dropout_rate_per_h=sim.dropout_rate_per_h,
+                dropout_duration_s=sim.dropout_duration_s,
+                dropout_ma=sim.dropout_ma,
+            )
             for p in cfg.pyrometers
         ]
         self.pyrometer_slice = [p.slice - 1 for p in cfg.pyrometers]
@@ -73,16 +80,28 @@ class SimDrive:
         m = d.motor
         profile = Profile(list(bur.burden_profile)) if bur.burden_profile else None
         load = KilnLoadParams(
-            gear_ratio=d.gear_ratio, j_kiln=d.j_kiln, radius_m=bur.radius_m,
-            burden_mass_kg=bur.burden_mass_kg, mu_c=bur.mu_c,
-            burden_angle_rad=math.radians(bur.burden_angle_deg), kiln_weight_n=bur.kiln_weight_n,
-            mu_brg=bur.mu_brg, bearing_arm_l=bur.bearing_arm_l_m, bearing_arm_k=bur.bearing_arm_k_m,
-            burden_profile=profile, unbalance_kg_m=bur.unbalance_kg_m,
-            load_noise_std_nm=bur.load_noise_std_nm, load_noise_tau_s=bur.load_noise_tau_s,
-            breakaway_ratio=bur.breakaway_ratio)
-        amp = AmplifierParams(mode="current" if d.current_loop == "drive" else "voltage",
-                              v_max=sim.drive_amplifier_v_max, i_max=d.current_limit_a,
-                              current_crossover_hz=d.current_crossover_hz)
+            gear_ratio=d.gear_ratio,
+            j_kiln=d.j_kiln,
+            radius_m=bur.radius_m,
+            burden_mass_kg=bur.burden_mass_kg,
+            mu_c=bur.mu_c,
+            burden_angle_rad=math.radians(bur.burden_angle_deg),
+            kiln_weight_n=bur.kiln_weight_n,
+            mu_brg=bur.mu_brg,
+            bearing_arm_l=bur.bearing_arm_l_m,
+            bearing_arm_k=bur.bearing_arm_k_m,
+            burden_profile=profile,
+            unbalance_kg_m=bur.unbalance_kg_m,
+            load_noise_std_nm=bur.load_noise_std_nm,
+            load_noise_tau_s=bur.load_noise_tau_s,
+            breakaway_ratio=bur.breakaway_ratio,
+        )
+        amp = AmplifierParams(
+            mode="current" if d.current_loop == "drive" else "voltage",
+            v_max=sim.drive_amplifier_v_max,
+            i_max=d.current_limit_a,
+            current_crossover_hz=d.current_crossover_hz,
+        )
         motor = MotorParams(j_m=m.j_m, b=m.b, l_a=m.l_a, r_a=m.r_a, k_e=m.k_e, k_t=m.k_t)
         self.plant = DrivePlant(motor, load, amp, rng)
         self.current_sensor = CurrentSensor(sim.current_noise_a, rng)

@@ -80,8 +80,9 @@ class SensorFaults:
         self._lock = threading.Lock()
 
     # ------------------------------------------------------------------ wiring side
-    def wrap(self, device: str, channel: str, signal: str, kind: str, read: Callable[[], float],
-             clock: Callable[[], float]) -> Callable[[], float]:
+    def wrap(
+        self, device: str, channel: str, signal: str, kind: str, read: Callable[[], float], clock: Callable[[], float]
+    ) -> Callable[[], float]:
         """The source read of one channel, through this table. `clock` gives the plant time of
         the part that channel belongs to (each part is advanced by one task's thread)."""
         key = (device, channel)
@@ -115,8 +116,16 @@ class SensorFaults:
         """`set` by the kilnd signal the channel carries, e.g. 'thermal/slice/3/t2'."""
         return self.set(*self.resolve(signal), mode, value)
 
-    def schedule(self, device: str, channel: str, mode: str, value: float | None = None, *,
-                 at_s: float = 0.0, until_s: float | None = None) -> Fault:
+    def schedule(
+        self,
+        device: str,
+        channel: str,
+        mode: str,
+        value: float | None = None,
+        *,
+        at_s: float = 0.0,
+        until_s: float | None = None,
+    ) -> Fault:
         """From plant time at_s to until_s (or for good): added after the channel's others."""
         key = self._key(device, channel)
         end = math.inf if until_s is None else float(until_s)
@@ -156,13 +165,17 @@ class SensorFaults:
     def resolve(self, signal: str) -> Key:
         key = self._by_signal.get(signal)
         if key is None:
-            raise SensorFaultError(f"no simulated sensor carries '{signal}' "
-                                   f"(signals: {_sample(sorted(self._by_signal))})")
+            raise SensorFaultError(
+                f"no simulated sensor carries '{signal}' (signals: {_sample(sorted(self._by_signal))})"
+            )
         return key
 
     def describe(self) -> str:
-        rows = [f"{d} {c} ({self._channels[(d, c)].signal}): {', '.join(f.describe() for f in fs)}"
-                for (d, c), fs in sorted(self._faults.items()) if fs]
+        rows = [
+            f"{d} {c} ({self._channels[(d, c)].signal}): {', '.join(f.describe() for f in fs)}"
+            for (d, c), fs in sorted(self._faults.items())
+            if fs
+        ]
         return "; ".join(rows) if rows else "no sensor faults"
 
     # ----------------------------------------------------------------------- helpers
@@ -173,15 +186,14 @@ class SensorFaults:
         if key not in self._channels:
             devices = sorted({d for d, _ in self._channels})
             if device not in devices:
-                raise SensorFaultError(f"no simulated device '{device}' with sensors "
-                                       f"(devices: {', '.join(devices)})")
+                raise SensorFaultError(f"no simulated device '{device}' with sensors (devices: {', '.join(devices)})")
             chans = sorted((c for d, c in self._channels if d == device), key=_natural)
-            raise SensorFaultError(f"{device} has no simulated sensor on '{channel}' "
-                                   f"(channels: {_sample(chans)})")
+            raise SensorFaultError(f"{device} has no simulated sensor on '{channel}' (channels: {_sample(chans)})")
         return key
 
-    def _fault(self, key: Key, mode: str, value: float | None, start: float = -math.inf,
-               end: float = math.inf) -> Fault:
+    def _fault(
+        self, key: Key, mode: str, value: float | None, start: float = -math.inf, end: float = math.inf
+    ) -> Fault:
         ch = self._channels[key]
         where = f"{ch.device} {ch.channel} ({ch.signal}, a {ch.kind} input)"
         if mode not in MODES:
@@ -191,16 +203,17 @@ class SensorFaults:
                 raise SensorFaultError(f"{where}: mode '{mode}' needs a value")
             value = float(value)
             if not math.isfinite(value) and not (mode == "value" and ch.kind == "thermocouple"):
-                raise SensorFaultError(f"{where}: {mode} needs a finite value, got {value} "
-                                       "(NaN only as a thermocouple's value: no reading)")
+                raise SensorFaultError(
+                    f"{where}: {mode} needs a finite value, got {value} "
+                    "(NaN only as a thermocouple's value: no reading)"
+                )
         elif value is not None:
             raise SensorFaultError(f"{where}: mode '{mode}' takes no value")
         if mode == "current":
             if ch.kind != "current":
                 raise SensorFaultError(f"{where}: 'current' is for 4-20 mA loops; use 'value'")
             if not 0.0 <= value <= MAX_LOOP_MA:
-                raise SensorFaultError(f"{where}: a loop current of {value:g} mA is outside "
-                                       f"0..{MAX_LOOP_MA:g} mA")
+                raise SensorFaultError(f"{where}: a loop current of {value:g} mA is outside 0..{MAX_LOOP_MA:g} mA")
         return Fault(mode, value, start, end)
 
     def _replace(self, key: Key, faults: tuple[Fault, ...]) -> None:
@@ -246,7 +259,7 @@ def _apply(f: Fault, kind: str, raw: float) -> float:
 
 def _natural(name: str) -> tuple:
     head = name.rstrip("0123456789")
-    tail = name[len(head):]
+    tail = name[len(head) :]
     return head, int(tail) if tail else -1
 
 

@@ -19,8 +19,8 @@ from __future__ import annotations
 
 import re
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 from kilnd.config.root import KilndConfig
 from kilnd.io import scaling
@@ -58,8 +58,10 @@ class Wiring:
         d_in, d_out = cfg.drive_points()
         self.sources: dict[tuple[str, str], Source] = {}
         clocks = {"thermal": lambda: thermal.t, "drive": lambda: drive.plant.time_s}
-        for part, points, make in (("thermal", cfg.thermal_points(), self._thermal_source),
-                                   ("drive", d_in, self._drive_source)):
+        for part, points, make in (
+            ("thermal", cfg.thermal_points(), self._thermal_source),
+            ("drive", d_in, self._drive_source),
+        ):
             for p in points:
                 kind, read = make(p)
                 read = self.faults.wrap(p.device, p.channel, p.signal, kind, read, clocks[part])
@@ -92,8 +94,9 @@ class Wiring:
             pyro, sl = sim.pyrometers[k], sim.pyrometer_slice[k]
             return "current", lambda: pyro.current_ma(self.temps["t1"][sl])
         if p.signal in ("burner/fuel_flow", "burner/air_flow"):
-            loop, mfc = ((sim.fuel_loop, sim.burner.fuel) if p.signal == "burner/fuel_flow"
-                         else (sim.air_loop, sim.burner.air))
+            loop, mfc = (
+                (sim.fuel_loop, sim.burner.fuel) if p.signal == "burner/fuel_flow" else (sim.air_loop, sim.burner.air)
+            )
             return "current", lambda: loop.current_ma(mfc.flow)
         raise ValueError(f"the simulated kiln has no sensor for '{p.signal}'")
 

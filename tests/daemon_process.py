@@ -21,9 +21,14 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def start_daemon(cfg: Path, duration: float) -> subprocess.Popen:
     """`kilnd run CFG --duration S` in its own process, output on one text pipe."""
-    return subprocess.Popen([sys.executable, "-m", "kilnd.cli", "run", str(cfg), "--duration", str(duration)],
-                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    return subprocess.Popen(
+        [sys.executable, "-m", "kilnd.cli", "run", str(cfg), "--duration", str(duration)],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
 
 
 def stop_daemon(proc: subprocess.Popen) -> None:
@@ -32,8 +37,9 @@ def stop_daemon(proc: subprocess.Popen) -> None:
     proc.wait(10)
 
 
-def daemon_config(tmp_path: Path, prefix: str, endpoint: str, connect: str | None = None,
-                  zenoh_config: Path | None = None) -> Path:
+def daemon_config(
+    tmp_path: Path, prefix: str, endpoint: str, connect: str | None = None, zenoh_config: Path | None = None
+) -> Path:
     """The lab config with its own key prefix, listening on `endpoint` (and connecting out to
     `connect`, e.g. a recorder that listens, so it hears the daemon from its first cycle);
     `zenoh_config` becomes `[zenoh] config_file` (a zenoh JSON5 file: TLS, access control)."""
@@ -80,5 +86,3 @@ def subscriber_session(endpoint: str) -> zenoh.Session:
     conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
     conf.insert_json5("scouting/multicast/enabled", "false")
     return zenoh.open(conf)
-
-

@@ -35,8 +35,8 @@ from kilnd.algorithms.linalg import (
     steady_state_kalman,
 )
 from kilnd.algorithms.pi import PI, CascadeSpeedController, speed_pi_gains
-from kilnd.algorithms.rc_model import SliceRC
 from kilnd.algorithms.profile import Profile
+from kilnd.algorithms.rc_model import SliceRC
 from sim_hardware.plant.drive import AmplifierParams, DrivePlant, MotorParams, lab_kiln_load
 from sim_hardware.plant.sensors import Thermocouple
 from sim_hardware.plant.thermal import ThermalPlant
@@ -61,8 +61,7 @@ def lab_q(t: float) -> float:
     return 800.0 if t < 3 * 3600.0 else (600.0 if t < 6 * 3600.0 else 900.0)
 
 
-def run_thermal(rc, q_of_t, dt, t_end, kf, noise=NOISE, hot=False, t1_offset=None, seed=0,
-                valid_of_t=None):
+def run_thermal(rc, q_of_t, dt, t_end, kf, noise=NOISE, hot=False, t1_offset=None, seed=0, valid_of_t=None):
     """Plant + thermocouples + filter; returns t and (steps, N) histories of the T1 and q errors
     and of the filter's stds."""
     plant = ThermalPlant(rc, AMB, AMB)
@@ -79,8 +78,7 @@ def run_thermal(rc, q_of_t, dt, t_end, kf, noise=NOISE, hot=False, t1_offset=Non
         q = q_of_t(k * dt)
         plant.step(dt, q)
         valid = None if valid_of_t is None else valid_of_t((k + 1) * dt)
-        t1_hat, q_hat = kf.step(tc.read(plant.t2), tc.read(plant.t3), tc.read(plant.t4), dt,
-                                valid=valid)
+        t1_hat, q_hat = kf.step(tc.read(plant.t2), tc.read(plant.t3), tc.read(plant.t4), dt, valid=valid)
         out["e1"][k] = t1_hat - plant.t1
         out["eq"][k] = q_hat - q
         out["s1"][k] = kf.t1_std
@@ -151,6 +149,7 @@ def test_lab_slice_heat_up_from_ambient(dt, rms_max):
     assert 0.85 <= inside <= 0.99
 
 
+@pytest.mark.slow
 def test_reported_std_is_honest_when_the_heat_rate_is_a_random_walk():
     """Truth drawn from the filter's own model: the fraction within 2 std must be near 95 %."""
     q_heat, dt = 2.0, 0.1
@@ -158,8 +157,7 @@ def test_reported_std_is_honest_when_the_heat_rate_is_a_random_walk():
     walk = 100.0 + np.cumsum(rng.standard_normal(12001)) * math.sqrt(q_heat * dt)
     rc = SliceRC.from_values([THESIS] * 3)
     kf = SliceKalman(rc, dt, NOISE, q_heat=q_heat)
-    t, h = run_thermal(rc, lambda s: walk[int(round(s / dt))], dt, 1200.0, kf, hot=True,
-                       t1_offset=50.0, seed=8)
+    t, h = run_thermal(rc, lambda s: walk[int(round(s / dt))], dt, 1200.0, kf, hot=True, t1_offset=50.0, seed=8)
     late = t >= 30.0
     for e, s in ((h["e1"], h["s1"]), (h["eq"], h["sq"])):
         inside = np.mean(np.abs(e[late]) < 2.0 * s[late])
@@ -171,9 +169,11 @@ def test_other_models_are_selectable_and_track():
     both work; the heat random walk beats them (figures in kalman.py's docstring)."""
     rc = SliceRC.from_values([THESIS])
     res = {}
-    for model, kw in (("heat_random_walk", dict(q_heat=0.5)),
-                      ("random_walk", dict(q_t1=q_t1_from_change(3.0, 1.0))),
-                      ("integrated_random_walk", dict(q_rate=q_rate_from_change(2.0, 1.0)))):
+    for model, kw in (
+        ("heat_random_walk", dict(q_heat=0.5)),
+        ("random_walk", dict(q_t1=q_t1_from_change(3.0, 1.0))),
+        ("integrated_random_walk", dict(q_rate=q_rate_from_change(2.0, 1.0))),
+    ):
         kf = SliceKalman(rc, 0.1, NOISE, model, **kw)
         t, h = run_thermal(rc, thesis_q, 0.1, 120.0, kf, hot=True, t1_offset=150.0)
         seg = (t >= 20.0) & (t < 60.0)
@@ -181,8 +181,7 @@ def test_other_models_are_selectable_and_track():
         assert res[model][0] < 3.0
     assert res["heat_random_walk"][1] < res["integrated_random_walk"][1] < res["random_walk"][1]
     lab = SliceRC.from_values([LAB])
-    kf = SliceKalman(lab, 10.0, NOISE, "integrated_random_walk",
-                     q_rate=q_rate_from_change(30.0, 3600.0))
+    kf = SliceKalman(lab, 10.0, NOISE, "integrated_random_walk", q_rate=q_rate_from_change(30.0, 3600.0))
     t, h = run_thermal(lab, lab_q, 10.0, 9 * 3600.0, kf)
     assert rms(h["e1"][t >= 1800.0]) < 5.0
 
@@ -237,8 +236,7 @@ def test_masked_reset_and_vectorised_slices():
     t, h = run_thermal(rc, lambda _: q, 0.1, 60.0, kf, noise=0.0, hot=True, t1_offset=100.0)
     for i, row in enumerate(rows):
         one = SliceKalman(SliceRC.from_values([row]), 0.1, NOISE, q_heat=[0.5, 1.0, 2.0][i])
-        _, g = run_thermal(one.rc, lambda _: q[i:i + 1], 0.1, 60.0, one, noise=0.0, hot=True,
-                           t1_offset=100.0)
+        _, g = run_thermal(one.rc, lambda _: q[i : i + 1], 0.1, 60.0, one, noise=0.0, hot=True, t1_offset=100.0)
         np.testing.assert_allclose(h["e1"][:, i], g["e1"][:, 0], atol=1e-8)
     t1, t2, t3, t4 = rc.steady_state(q, AMB)
     keep = kf.t1_hat.copy()
@@ -295,10 +293,14 @@ def test_steady_path_is_the_matrix_filter_of_eqs_3_to_5():
     p = THESIS
     g1, g2, g3 = 1 / p["r1"], 1 / p["r2"], 1 / p["r3"]
     c1, c2, c3 = p["c1"], p["c2"], p["c3"]
-    ac = np.array([[-g1 / c1, g1 / c1, 0.0, 1.0 / c1],
-                   [g1 / c2, -(g1 + g2) / c2, g2 / c2, 0.0],
-                   [0.0, g2 / c3, -(g2 + g3) / c3, 0.0],
-                   [0.0, 0.0, 0.0, 0.0]])
+    ac = np.array(
+        [
+            [-g1 / c1, g1 / c1, 0.0, 1.0 / c1],
+            [g1 / c2, -(g1 + g2) / c2, g2 / c2, 0.0],
+            [0.0, g2 / c3, -(g2 + g3) / c3, 0.0],
+            [0.0, 0.0, 0.0, 0.0],
+        ]
+    )
     bc = np.array([[0.0], [0.0], [g3 / c3], [0.0]])
     dt, q_heat, sig = 0.1, 0.5, NOISE
     f, g0, g1_ = discretize_foh(ac, bc, dt)
@@ -319,8 +321,7 @@ def test_steady_path_is_the_matrix_filter_of_eqs_3_to_5():
         t1_hat, q_hat = kf.step(y[:1], y[1:], np.array([u]), dt)
         np.testing.assert_allclose([t1_hat[0], q_hat[0]], [x[0], x[3]], rtol=1e-12, atol=1e-9)
     assert kf.at_steady_state.all()
-    np.testing.assert_allclose([kf.t1_std[0], kf.q_std[0]], np.sqrt([pf[0, 0], pf[3, 3]]),
-                               rtol=1e-9)
+    np.testing.assert_allclose([kf.t1_std[0], kf.q_std[0]], np.sqrt([pf[0, 0], pf[3, 3]]), rtol=1e-9)
 
 
 def test_constructor_checks():
@@ -352,8 +353,7 @@ def test_noise_helpers():
     for dt in (1e-3, 1e-2):
         for bw in (20.0, 80.0):
             q = q_torque_for_bandwidth(bw, 0.232, 0.019, dt)
-            assert DriveKalman(0.232, 0.0, dt, 0.019, q).bandwidth_rad_s == pytest.approx(
-                bw, rel=0.03)
+            assert DriveKalman(0.232, 0.0, dt, 0.019, q).bandwidth_rad_s == pytest.approx(bw, rel=0.03)
 
 
 # ------------------------------------------------------------------------------ drive

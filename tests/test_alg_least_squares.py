@@ -99,8 +99,7 @@ def test_projection_keeps_parameters_positive():
 
 def test_covariance_stays_symmetric_positive_definite_at_coarse_steps():
     rng = np.random.default_rng(3)
-    est = TwoParameterLeastSquares(4, beta=1.0, gamma=0.0, k_ls=50.0, p0=[1e3, 1e-2],
-                                   theta0=[1.0, 1.0])
+    est = TwoParameterLeastSquares(4, beta=1.0, gamma=0.0, k_ls=50.0, p0=[1e3, 1e-2], theta0=[1.0, 1.0])
     est.reset_filters(np.zeros(4))
     y = np.zeros(4)
     for _ in range(3000):

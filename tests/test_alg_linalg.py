@@ -26,8 +26,7 @@ def _expm_eig(a: np.ndarray) -> np.ndarray:
 def test_expm_rotation_and_nilpotent():
     w, t = 2.0, 3.0
     r = expm(np.array([[0.0, -w], [w, 0.0]]) * t)
-    np.testing.assert_allclose(r, [[math.cos(w * t), -math.sin(w * t)],
-                                   [math.sin(w * t), math.cos(w * t)]], atol=1e-14)
+    np.testing.assert_allclose(r, [[math.cos(w * t), -math.sin(w * t)], [math.sin(w * t), math.cos(w * t)]], atol=1e-14)
     n = np.diag([1.0, 1.0, 1.0], k=1) * 5.0  # Jordan block: exp = I + N + N^2/2 + N^3/6
     ref = np.eye(4) + n + n @ n / 2 + n @ n @ n / 6
     np.testing.assert_allclose(expm(n), ref, rtol=1e-14)
@@ -37,8 +36,7 @@ def test_expm_rotation_and_nilpotent():
 def test_expm_large_norm_and_stiff():
     # 1-norm 3000: 10 squarings; exp(-1000) underflows cleanly to 0
     a = np.diag([-1000.0, -1.0, 0.5])
-    np.testing.assert_allclose(expm(a), np.diag(np.exp([-1000.0, -1.0, 0.5])), rtol=1e-12,
-                               atol=1e-300)
+    np.testing.assert_allclose(expm(a), np.diag(np.exp([-1000.0, -1.0, 0.5])), rtol=1e-12, atol=1e-300)
     a = np.array([[-50.0, 49.0], [0.0, -1.0]])  # non-normal
     e = np.exp([-50.0, -1.0])
     ref = np.array([[e[0], 49.0 * (e[1] - e[0]) / 49.0], [0.0, e[1]]])
@@ -87,7 +85,7 @@ def _simulate(a, b, x0, u_of_t, dt, n=4000):
     """RK4 reference of x' = A x + B u(t) over [0, dt]."""
     h = dt / n
     x = np.array(x0, dtype=float)
-    f = lambda t, x: a @ x + b @ np.atleast_1d(u_of_t(t))  # noqa: E731
+    f = lambda t, x: a @ x + b @ np.atleast_1d(u_of_t(t))
     for i in range(n):
         t = i * h
         k1 = f(t, x)
@@ -105,8 +103,7 @@ def test_zoh_and_foh_match_simulation():
     x0, u0, u1 = rng.standard_normal(3), rng.standard_normal(2), rng.standard_normal(2)
     dt = 0.9
     f, g = discretize(a, b, dt)
-    np.testing.assert_allclose(f @ x0 + g @ u0, _simulate(a, b, x0, lambda t: u0, dt),
-                               rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(f @ x0 + g @ u0, _simulate(a, b, x0, lambda t: u0, dt), rtol=1e-9, atol=1e-12)
     f1, g0, g1 = discretize_foh(a, b, dt)
     ref = _simulate(a, b, x0, lambda t: u0 + (u1 - u0) * t / dt, dt)
     np.testing.assert_allclose(f1 @ x0 + g0 @ u0 + g1 @ u1, ref, rtol=1e-9, atol=1e-12)
@@ -128,8 +125,7 @@ def test_noise_random_walk_integrated_random_walk_and_ou():
     q, dt = 2.5, 0.4
     np.testing.assert_allclose(discretize_noise(np.zeros((1, 1)), [[q]], dt), [[q * dt]])
     qd = discretize_noise(np.array([[0.0, 1.0], [0.0, 0.0]]), np.diag([0.0, q]), dt)
-    np.testing.assert_allclose(qd, q * np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]]),
-                               rtol=1e-13)
+    np.testing.assert_allclose(qd, q * np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]]), rtol=1e-13)
     a = np.array([0.3, 5.0, 300.0])  # OU, one stiff (a dt = 120)
     qd = discretize_noise(-a[:, None, None], np.full((3, 1, 1), q), dt)
     np.testing.assert_allclose(qd[:, 0, 0], q * -np.expm1(-2 * a * dt) / (2 * a), rtol=1e-12)
@@ -139,9 +135,7 @@ def test_noise_stiff_network_is_accurate_and_positive():
     """Thesis slice (R3 C3 = 0.02 s) with T1 a random walk, sampled at 1 s: plain Van Loan
     cancels catastrophically here (e^{+53} next to e^{-53}); the doubled form must not."""
     g1, g2, g3 = 1 / 4.0, 1 / 1.5, 1 / 0.1
-    a = np.array([[0.0, 0.0, 0.0],
-                  [g1 / 0.8, -(g1 + g2) / 0.8, g2 / 0.8],
-                  [0.0, g2 / 0.2, -(g2 + g3) / 0.2]])
+    a = np.array([[0.0, 0.0, 0.0], [g1 / 0.8, -(g1 + g2) / 0.8, g2 / 0.8], [0.0, g2 / 0.2, -(g2 + g3) / 0.2]])
     qc = np.diag([10.0, 0.0, 0.0])
     qd = discretize_noise(a, qc, 1.0)
     assert np.all(np.linalg.eigvalsh(qd) > -1e-12)
@@ -161,8 +155,7 @@ def test_noise_stiff_network_is_accurate_and_positive():
 # ------------------------------------------------------------------------------------ Riccati
 def test_scalar_random_walk_closed_form():
     q, r = np.array([0.3, 4.0, 1e-4]), np.array([2.0, 0.1, 1.0])
-    k, p, pf = steady_state_kalman(np.ones((3, 1, 1)), np.ones((3, 1, 1)), q[:, None, None],
-                                   r[:, None, None])
+    k, p, pf = steady_state_kalman(np.ones((3, 1, 1)), np.ones((3, 1, 1)), q[:, None, None], r[:, None, None])
     p_ref = (q + np.sqrt(q * q + 4 * q * r)) / 2  # P = P - P^2/(P+r) + q
     np.testing.assert_allclose(p[:, 0, 0], p_ref, rtol=1e-12)
     np.testing.assert_allclose(k[:, 0, 0], p_ref / (p_ref + r), rtol=1e-12)
@@ -219,8 +212,7 @@ def test_undetectable_or_unexcited_models_are_refused():
         # a random walk that no measurement sees
         steady_state_kalman(np.eye(2), [[1.0, 0.0]], np.eye(2) * 0.1, [[1.0]])
     with pytest.raises(ValueError, match=r"entries \[1\]"):  # names the failing slice
-        steady_state_kalman(np.stack([np.diag([1.0, 0.5]), np.eye(2)]), [[1.0, 0.0]],
-                            np.eye(2) * 0.1, [[1.0]])
+        steady_state_kalman(np.stack([np.diag([1.0, 0.5]), np.eye(2)]), [[1.0, 0.0]], np.eye(2) * 0.1, [[1.0]])
     with pytest.raises(ValueError, match="not stabilising"):
         # a constant without process noise: the gain decays to 0, no stabilising solution
         steady_state_kalman(np.eye(1), np.eye(1), [[0.0]], [[1.0]])

@@ -107,8 +107,7 @@ def test_full_cascade_on_voltage_mode_drive():
     dt = 1e-4
     kpi, kii = current_pi_gains(motor.l_a, motor.r_a, 300.0)
     kps, kis = speed_pi_gains(plant.j_eq, motor.k_t, 20.0)
-    ctl = CascadeSpeedController(PI(kps, kis, -3.0, 3.0), PI(kpi, kii, -24.0, 24.0), motor.k_t,
-                                 motor.k_e)
+    ctl = CascadeSpeedController(PI(kps, kis, -3.0, 3.0), PI(kpi, kii, -24.0, 24.0), motor.k_t, motor.k_e)
     i_peak, v_peak = 0.0, 0.0
     for _ in range(int(0.5 / dt)):
         i_ref = ctl.step_speed(1.9, plant.omega_m, dt)

@@ -84,8 +84,7 @@ def test_much_better_than_a_raw_count_difference():
 def test_on_the_drive_plant_encoder_across_the_wrap():
     motor = MotorParams()
     theta0 = (2**31 - 1500) * 2 * math.pi / CPR
-    plant = DrivePlant(motor, lab_kiln_load(), AmplifierParams(mode="current"), omega0=1.9,
-                       theta0=theta0)
+    plant = DrivePlant(motor, lab_kiln_load(), AmplifierParams(mode="current"), omega0=1.9, theta0=theta0)
     i_hold = plant.load_torque / motor.k_t
     est = EncoderSpeedEstimator(CPR, 5.0)
     est.reset(plant.encoder_count(CPR), omega=1.9)

@@ -15,8 +15,7 @@ LAB = dict(r1=0.62, c1=10800.0, r2=0.58, c2=24100.0, r3=5e-4, c3=7500.0, r_air=0
 AMB = 25.0
 
 
-def _run(rc, q_of_t, dt, t_end, gains=(1.0, 0.02, 2.0), t1_guess=300.0, noise=0.0, q_gains=None,
-         seed=0):
+def _run(rc, q_of_t, dt, t_end, gains=(1.0, 0.02, 2.0), t1_guess=300.0, noise=0.0, q_gains=None, seed=0):
     """Plant + observers; returns times and (T1hat - T1), (qhat - q) histories, shape (steps, N)."""
     plant = ThermalPlant(rc, AMB, AMB)
     obs = T1Observer(rc, *gains)
@@ -58,7 +57,7 @@ def test_t1_observer_bounded_with_half_degree_noise():
     assert abs(np.mean(settled)) < 1.0
     assert np.std(settled) < 5.0
     assert np.max(np.abs(settled)) < 20.0
-    first, last = np.std(settled[: len(settled) // 2]), np.std(settled[len(settled) // 2:])
+    first, last = np.std(settled[: len(settled) // 2]), np.std(settled[len(settled) // 2 :])
     assert last < 1.5 * first
 
 
@@ -70,8 +69,9 @@ def test_t1_observer_vectorised_matches_single_slice_runs():
     t, e_all, _ = _run(rc, lambda _: q, 0.1, 90.0, gains=gains)
     assert np.max(np.abs(e_all[t >= 60.0])) < 0.1  # every slice converges
     for i, row in enumerate(rows):
-        _, e_one, _ = _run(SliceRC.from_values([row]), lambda _: q[i:i + 1], 0.1, 90.0,
-                           gains=(gains[0][i], 0.02, gains[2][i]))
+        _, e_one, _ = _run(
+            SliceRC.from_values([row]), lambda _: q[i : i + 1], 0.1, 90.0, gains=(gains[0][i], 0.02, gains[2][i])
+        )
         np.testing.assert_allclose(e_all[:, i], e_one[:, 0], rtol=0, atol=1e-9)
 
 
@@ -115,8 +115,7 @@ def test_rise_stability_returns_per_sample_gain():
 
 def test_heat_rate_observer_converges_and_tracks_a_step():
     rc = SliceRC.from_values([THESIS])
-    t, e1, eq = _run(rc, lambda s: 100.0 if s < 60.0 else 150.0, 0.1, 120.0,
-                     q_gains=(1.0, 0.0, 2.0))
+    t, e1, eq = _run(rc, lambda s: 100.0 if s < 60.0 else 150.0, 0.1, 120.0, q_gains=(1.0, 0.0, 2.0))
     assert abs(eq[0, 0]) > 50.0  # starts at qhat = 0
     assert np.max(np.abs(eq[(t >= 40.0) & (t < 60.0)])) < 0.5
     assert np.max(np.abs(eq[t >= 90.0])) < 0.5  # the 50 W step is tracked
@@ -125,20 +124,21 @@ def test_heat_rate_observer_converges_and_tracks_a_step():
 
 def test_thesis_slice_at_one_second_sampling():
     rc = SliceRC.from_values([THESIS])
-    t, e1, eq = _run(rc, lambda _: 100.0, 1.0, 120.0, gains=(0.0, 0.0, 4.0),
-                     q_gains=(0.0, 0.0, 4.0))
+    t, e1, eq = _run(rc, lambda _: 100.0, 1.0, 120.0, gains=(0.0, 0.0, 4.0), q_gains=(0.0, 0.0, 4.0))
     assert np.max(np.abs(e1[t >= 80.0])) < 0.2
     assert np.max(np.abs(eq[t >= 80.0])) < 0.5
 
 
+@pytest.mark.slow
 def test_physical_lab_slice_with_recommended_gains():
     """Hours-long R1 C2: a < 1/s (k1 < 0) and tau of ~1000 s; dt = 1 s, 0.1 degC noise."""
     rc = SliceRC.from_values([LAB])
     k1, tau = critically_damped_gains(1e-3)
     k11, tau_q = critically_damped_gains(5e-4)
     assert -1.0 < k1 < 0.0
-    t, e1, eq = _run(rc, lambda _: 800.0, 1.0, 5 * 3600.0, gains=(k1, 0.0, tau), t1_guess=AMB,
-                     q_gains=(k11, 0.0, tau_q), noise=0.1)
+    t, e1, eq = _run(
+        rc, lambda _: 800.0, 1.0, 5 * 3600.0, gains=(k1, 0.0, tau), t1_guess=AMB, q_gains=(k11, 0.0, tau_q), noise=0.1
+    )
     late = t >= 3 * 3600.0
     # T1 is still rising (by ~1000 degC over the run); noise gain R1 C2 (k1+1) = 30
     assert abs(np.mean(e1[late])) < 2.5 and np.std(e1[late]) < 5.0

@@ -7,11 +7,11 @@ import statistics
 import pytest
 
 from kilnd.algorithms.pi import PI, CascadeSpeedController, speed_pi_gains
+from kilnd.algorithms.profile import Profile
 from kilnd.algorithms.rise import critically_damped_gains
 from kilnd.algorithms.speed_estimator import EncoderSpeedEstimator
 from kilnd.algorithms.torque_observer import LoadTorqueObserver
 from sim_hardware.plant.drive import AmplifierParams, DrivePlant, MotorParams, lab_kiln_load
-from kilnd.algorithms.profile import Profile
 
 DT = 1e-3
 OMEGA = 1.9  # rad/s at the motor: ~1.9 kiln rpm through 112/12

@@ -8,8 +8,21 @@ import math
 import pytest
 
 from drivers.mfc.alicat_framing import (
-    GAS_INDEX, GASES, MAX_LINE, FrameError, LineSplitter, Rejected, Reply, ReplyDecoder, Request,
-    decode_reply, decode_request, encode_gas, encode_poll, encode_reply, encode_setpoint,
+    GAS_INDEX,
+    GASES,
+    MAX_LINE,
+    FrameError,
+    LineSplitter,
+    Rejected,
+    Reply,
+    ReplyDecoder,
+    Request,
+    decode_reply,
+    decode_request,
+    encode_gas,
+    encode_poll,
+    encode_reply,
+    encode_setpoint,
     format_number,
 )
 
@@ -30,8 +43,9 @@ def test_request_bytes():
     assert encode_gas("C", 255) == b"CG255\r"
 
 
-@pytest.mark.parametrize("value, text", [(18.5, "18.5"), (20.0, "20"), (0.0, "0"), (1e-5, "0"),
-                                         (123456.789, "123456.789"), (-2.5, "-2.5")])
+@pytest.mark.parametrize(
+    "value, text", [(18.5, "18.5"), (20.0, "20"), (0.0, "0"), (1e-5, "0"), (123456.789, "123456.789"), (-2.5, "-2.5")]
+)
 def test_format_number_is_plain_decimal(value, text):
     assert format_number(value) == text
 
@@ -60,14 +74,18 @@ def test_decode_request_as_a_device_reads_it():
     assert decode_request(b"as 18.5 ") == Request("A", "setpoint", 18.5)  # case, spaces
     assert decode_request(b"ag8") == Request("A", "gas", 8)
     assert decode_request(b"BG 13") == Request("B", "gas", 13)
-    for req, expect in [(encode_poll("Q"), Request("Q", "poll")),
-                        (encode_setpoint("Q", 7.25), Request("Q", "setpoint", 7.25)),
-                        (encode_gas("Q", 36), Request("Q", "gas", 36))]:
+    for req, expect in [
+        (encode_poll("Q"), Request("Q", "poll")),
+        (encode_setpoint("Q", 7.25), Request("Q", "setpoint", 7.25)),
+        (encode_gas("Q", 36), Request("Q", "gas", 36)),
+    ]:
         assert decode_request(req.rstrip(b"\r")) == expect
 
 
-@pytest.mark.parametrize("line", [b"", b"  ", b"1S3", b"AS", b"ASx", b"AS1e3", b"AG", b"AG1.5",
-                                  b"AG256", b"AX", b"A$$L", b"A49408", b"A\xffS1"])
+@pytest.mark.parametrize(
+    "line",
+    [b"", b"  ", b"1S3", b"AS", b"ASx", b"AS1e3", b"AG", b"AG1.5", b"AG256", b"AX", b"A$$L", b"A49408", b"A\xffS1"],
+)
 def test_decode_request_malformed(line):
     with pytest.raises(FrameError):
         decode_request(line)
@@ -109,23 +127,26 @@ def test_question_mark_replies():
         decode_reply(b"B ?", "A")
 
 
-@pytest.mark.parametrize("line, match", [
-    (FRAME.replace(b"A ", b"B ", 1), r"reply from unit 'B', expected 'A'"),
-    (b"a" + FRAME[1:], "unit id"),
-    (b"+014.70 +025.00 +018.10 +018.00 +018.00 CH4", "unit id"),
-    (b"A +014.70 +025.00 +018.10 +018.00    CH4", "wrong field count: 6"),  # a meter: no set point
-    (b"A +014.70 +025.00 +018.10 +018.00 +018.00 +000123.4 CH4", "wrong field count: numeric"),
-    (b"A +014.70", "wrong field count: 2"),
-    (b"", "empty"),
-    (b"A +014.7O +025.00 +018.10 +018.00 +018.00 CH4", "non-numeric pressure"),
-    (b"A +014.70 +025.00 nan +018.00 +018.00 CH4", "non-numeric volumetric_flow"),
-    (b"A +014.70 +025.00 +018.10 1e3 +018.00 CH4", "non-numeric mass_flow"),
-    (b"A +014.70 +025.00 +018.10 +018.00 1_8 CH4", "non-numeric setpoint"),
-    (b"A +014.70 -- +018.10 +018.00 +018.00 CH4", "non-numeric temperature"),
-    (FRAME + b" MOV XYZ", "unknown status word 'XYZ'"),
-    (FRAME[:20] + b"\xb0" + FRAME[21:], "non-ASCII byte 0xb0 at 20"),
-    (FRAME[:5] + b"\x00" + FRAME[6:], "control character 0x00"),
-])
+@pytest.mark.parametrize(
+    "line, match",
+    [
+        (FRAME.replace(b"A ", b"B ", 1), r"reply from unit 'B', expected 'A'"),
+        (b"a" + FRAME[1:], "unit id"),
+        (b"+014.70 +025.00 +018.10 +018.00 +018.00 CH4", "unit id"),
+        (b"A +014.70 +025.00 +018.10 +018.00    CH4", "wrong field count: 6"),  # a meter: no set point
+        (b"A +014.70 +025.00 +018.10 +018.00 +018.00 +000123.4 CH4", "wrong field count: numeric"),
+        (b"A +014.70", "wrong field count: 2"),
+        (b"", "empty"),
+        (b"A +014.7O +025.00 +018.10 +018.00 +018.00 CH4", "non-numeric pressure"),
+        (b"A +014.70 +025.00 nan +018.00 +018.00 CH4", "non-numeric volumetric_flow"),
+        (b"A +014.70 +025.00 +018.10 1e3 +018.00 CH4", "non-numeric mass_flow"),
+        (b"A +014.70 +025.00 +018.10 +018.00 1_8 CH4", "non-numeric setpoint"),
+        (b"A +014.70 -- +018.10 +018.00 +018.00 CH4", "non-numeric temperature"),
+        (FRAME + b" MOV XYZ", "unknown status word 'XYZ'"),
+        (FRAME[:20] + b"\xb0" + FRAME[21:], "non-ASCII byte 0xb0 at 20"),
+        (FRAME[:5] + b"\x00" + FRAME[6:], "control character 0x00"),
+    ],
+)
 def test_malformed_replies(line, match):
     with pytest.raises(FrameError, match=match):
         decode_reply(line, "A")
@@ -139,7 +160,7 @@ def test_partial_feeds_byte_by_byte():
     wire = FRAME + b"\r" + b"?\r" + FRAME + b" OPL\r"
     got = []
     for i in range(len(wire)):
-        got += dec.feed(wire[i:i + 1])
+        got += dec.feed(wire[i : i + 1])
         if i < len(FRAME):
             assert got == [] and dec.pending == i + 1
     assert got[0].mass_flow == 18.0 and got[1] == Rejected(None) and got[2].status == {"OPL"}

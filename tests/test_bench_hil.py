@@ -14,9 +14,11 @@ from pathlib import Path
 
 import pytest
 import zenoh
-
 from conftest import wait_until
+
 from sim_hardware.bench import free_port, isolated_bench_config
+
+pytestmark = pytest.mark.hil  # the protocol emulators, on real sockets / a pty
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -25,10 +27,15 @@ class Proc:
     """A child process whose output lines are collected by a thread (so pipes never fill)."""
 
     def __init__(self, args: list[str], stdin: bool = False) -> None:
-        self.p = subprocess.Popen([sys.executable, "-m", "kilnd.cli", *args], cwd=ROOT, text=True,
-                                  stdin=subprocess.PIPE if stdin else subprocess.DEVNULL,
-                                  stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                  env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        self.p = subprocess.Popen(
+            [sys.executable, "-m", "kilnd.cli", *args],
+            cwd=ROOT,
+            text=True,
+            stdin=subprocess.PIPE if stdin else subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )
         self.lines: queue.Queue[str] = queue.Queue()
         self.log: list[str] = []
         threading.Thread(target=self._pump, daemon=True).start()
@@ -68,8 +75,7 @@ class Proc:
 @pytest.fixture
 def bench(tmp_path, key_prefix):
     zport = free_port()
-    cfg = isolated_bench_config(tmp_path, key_prefix, zport,
-                                "[drive]\nspeed_ref_profile = [[0.0, 1.8], [8.0, 2.0]]\n")
+    cfg = isolated_bench_config(tmp_path, key_prefix, zport, "[drive]\nspeed_ref_profile = [[0.0, 1.8], [8.0, 2.0]]\n")
     sim = Proc(["sim-hardware", str(cfg)], stdin=True)
     daemon = None
     try:
@@ -105,18 +111,26 @@ def test_every_signal_flows_over_the_wire_and_the_drive_follows_a_step(bench):
     session, sub, latest, history = subscribe(endpoint, f"{prefix}/**")
     try:
         measured = [f"thermal/slice/{n}/{q}" for n in range(1, 11) for q in ("t1", "t2", "t3", "t4")]
-        measured += ["pyrometer/1/temperature", "pyrometer/2/temperature", "burner/fuel_flow",
-                     "burner/air_flow", "drive/speed", "drive/armature_current"]
+        measured += [
+            "pyrometer/1/temperature",
+            "pyrometer/2/temperature",
+            "burner/fuel_flow",
+            "burner/air_flow",
+            "drive/speed",
+            "drive/armature_current",
+        ]
         virtual = [f"thermal/slice/{n}/{q}" for n in range(1, 11) for q in ("t1_hat", "q_hat")]
         virtual += ["drive/torque_hat"]
         keys = [f"{prefix}/{k}" for k in measured + virtual]
 
         def all_good():
-            return all(k in latest and latest[k]["quality"] == "good" for k in keys[: len(measured)]) and \
-                all(k in latest and latest[k]["quality"] in ("good", "uncertain") for k in keys[len(measured):])
+            return all(k in latest and latest[k]["quality"] == "good" for k in keys[: len(measured)]) and all(
+                k in latest and latest[k]["quality"] in ("good", "uncertain") for k in keys[len(measured) :]
+            )
 
-        assert wait_until(all_good, 40.0), {k: latest.get(k, {}).get("quality") for k in keys
-                                            if latest.get(k, {}).get("quality") != "good"}
+        assert wait_until(all_good, 40.0), {
+            k: latest.get(k, {}).get("quality") for k in keys if latest.get(k, {}).get("quality") != "good"
+        }
         for task in ("drive", "thermal"):
             assert wait_until(lambda: latest.get(f"{prefix}/status/devices/{task}", {}).get("ok") is True, 5.0)
         # Plausible values through the wire: the lab kiln starts hot (slice 3's T2 is ~710 degC).
@@ -131,11 +145,17 @@ def test_every_signal_flows_over_the_wire_and_the_drive_follows_a_step(bench):
             # makes a 100 Hz loop over three TCP transactions jittery, not unstable).
             h = history.get(f"{prefix}/drive/speed", [])
             recent = [p["value"] for t, p in h if t > time.monotonic() - 2.0]
-            return len(recent) > 10 and abs(sum(recent) / len(recent) - target) < 0.02 * target and \
-                all(abs(v - target) < 0.1 * target for v in recent)
+            return (
+                len(recent) > 10
+                and abs(sum(recent) / len(recent) - target) < 0.02 * target
+                and all(abs(v - target) < 0.1 * target for v in recent)
+            )
 
-        assert wait_until(lambda: speed_settled(2.0), 40.0), (history.get(f"{prefix}/drive/speed", [])[-5:],
-                                                               latest.get(f"{prefix}/status/drive"), daemon.log[-15:])
+        assert wait_until(lambda: speed_settled(2.0), 40.0), (
+            history.get(f"{prefix}/drive/speed", [])[-5:],
+            latest.get(f"{prefix}/status/drive"),
+            daemon.log[-15:],
+        )
         assert latest[f"{prefix}/drive/speed_ref"]["value"] == pytest.approx(2.0)
 
         # Unplug the T7: its signals go bad, the NI's stay good, the loop keeps running.

@@ -12,10 +12,12 @@ import zenoh
 from pydantic import ValidationError
 
 from kilnd.bus.encoding import SignalEncoder, decode, dumps
-from kilnd.bus.publisher import SignalPublisher
 from kilnd.bus.errors import BusError
+from kilnd.bus.publisher import SignalPublisher
 from kilnd.bus.session import build_config, declare_alive, open_session
 from kilnd.config.zenoh import ZenohSettings
+
+pytestmark = pytest.mark.integration  # real zenoh sessions over loopback
 
 
 class Inbox:
@@ -27,8 +29,7 @@ class Inbox:
 
     def __call__(self, sample: zenoh.Sample) -> None:
         with self.lock:
-            self.samples.append((str(sample.key_expr), sample.payload.to_bytes(),
-                                 str(sample.encoding), sample.kind))
+            self.samples.append((str(sample.key_expr), sample.payload.to_bytes(), str(sample.encoding), sample.kind))
 
     def keys(self) -> set[str]:
         with self.lock:
@@ -51,8 +52,10 @@ def test_default_settings_are_valid() -> None:
     assert s.config_file is None and s.json5 == {}
 
 
-@pytest.mark.parametrize("prefix", ["kiln/*", "kiln/**", "/kiln/lab", "kiln/lab/", "kiln//lab",
-                                    "kiln/l$*b", "kiln/#", "kiln/a?b", "kiln/a b", ""])
+@pytest.mark.parametrize(
+    "prefix",
+    ["kiln/*", "kiln/**", "/kiln/lab", "kiln/lab/", "kiln//lab", "kiln/l$*b", "kiln/#", "kiln/a?b", "kiln/a b", ""],
+)
 def test_bad_prefix_is_a_validation_error_naming_prefix(prefix: str) -> None:
     with pytest.raises(ValidationError) as ei:
         ZenohSettings(prefix=prefix)
@@ -66,17 +69,28 @@ def test_good_prefixes_are_concrete_zenoh_keys(prefix: str) -> None:
 
 
 @pytest.mark.parametrize("field", ["listen", "connect"])
-@pytest.mark.parametrize("endpoint", ["127.0.0.1:7447", "tcp/", "tcp/127.0.0.1", "tcp/host:99999",
-                                      "tcp/127.0.0.1:74a7", "TCP 127.0.0.1:7447", ""])
+@pytest.mark.parametrize(
+    "endpoint",
+    ["127.0.0.1:7447", "tcp/", "tcp/127.0.0.1", "tcp/host:99999", "tcp/127.0.0.1:74a7", "TCP 127.0.0.1:7447", ""],
+)
 def test_bad_endpoint_shape_names_the_field(field: str, endpoint: str) -> None:
     with pytest.raises(ValidationError) as ei:
         ZenohSettings(**{field: [endpoint]})
     assert _error_fields(ei.value) == {field}
 
 
-@pytest.mark.parametrize("endpoint", ["tcp/127.0.0.1:7447", "tcp/[::1]:7447", "udp/0.0.0.0:7448",
-                                      "tls/kiln-pc.local:7447", "tcp/10.0.0.2:7447#iface=eth0",
-                                      "unixsock-stream//tmp/kilnd.sock", "quic/localhost:7447"])
+@pytest.mark.parametrize(
+    "endpoint",
+    [
+        "tcp/127.0.0.1:7447",
+        "tcp/[::1]:7447",
+        "udp/0.0.0.0:7448",
+        "tls/kiln-pc.local:7447",
+        "tcp/10.0.0.2:7447#iface=eth0",
+        "unixsock-stream//tmp/kilnd.sock",
+        "quic/localhost:7447",
+    ],
+)
 def test_good_endpoints(endpoint: str) -> None:
     assert ZenohSettings(connect=[endpoint]).connect == [endpoint]
 
@@ -112,8 +126,7 @@ def test_unknown_protocol_is_a_bus_error_naming_listen() -> None:
 
 
 def test_client_without_router_is_a_bus_error_naming_connect(free_tcp_port: int) -> None:
-    settings = ZenohSettings(mode="client", connect=[f"tcp/127.0.0.1:{free_tcp_port}"],
-                             multicast_scouting=False)
+    settings = ZenohSettings(mode="client", connect=[f"tcp/127.0.0.1:{free_tcp_port}"], multicast_scouting=False)
     with pytest.raises(BusError, match=r"zenoh\.connect"):
         open_session(settings)
 
@@ -155,10 +168,11 @@ def test_config_file_is_loaded_and_only_explicit_fields_override(tmp_path) -> No
 
 def test_config_file_endpoints_really_apply(tmp_path, zenoh_endpoint, key_prefix, wait_for) -> None:
     f = tmp_path / "zenoh.json5"
-    f.write_text(json.dumps({"listen": {"endpoints": [zenoh_endpoint]},
-                             "scouting": {"multicast": {"enabled": False}}}))
-    with open_session(ZenohSettings(config_file=str(f))) as server, \
-            open_session(ZenohSettings(connect=[zenoh_endpoint], multicast_scouting=False)) as client:
+    f.write_text(json.dumps({"listen": {"endpoints": [zenoh_endpoint]}, "scouting": {"multicast": {"enabled": False}}}))
+    with (
+        open_session(ZenohSettings(config_file=str(f))) as server,
+        open_session(ZenohSettings(connect=[zenoh_endpoint], multicast_scouting=False)) as client,
+    ):
         inbox = Inbox()
         client.declare_subscriber(f"{key_prefix}/**", inbox)
         pub = SignalPublisher(server, key_prefix)
@@ -186,8 +200,17 @@ def test_encoder_extras_units_and_value_kinds() -> None:
 
     enc = SignalEncoder("%")  # '%' must not break the bytes template
     b = enc.encode(np.float32(0.5), "uncertain", 2, std=math.nan, n=3, ok=True, src="ai-3", arr=np.arange(2))
-    assert json.loads(b) == {"value": 0.5, "unit": "%", "quality": "uncertain", "ts": 2.0,
-                             "std": None, "n": 3, "ok": True, "src": "ai-3", "arr": [0, 1]}
+    assert json.loads(b) == {
+        "value": 0.5,
+        "unit": "%",
+        "quality": "uncertain",
+        "ts": 2.0,
+        "std": None,
+        "n": 3,
+        "ok": True,
+        "src": "ai-3",
+        "arr": [0, 1],
+    }
     assert json.loads(SignalEncoder('°C "x"').encode(7, "good", 1.0))["unit"] == '°C "x"'
     assert json.loads(enc.encode(True, "good", 1.0))["value"] is True
     # floats round-trip exactly
@@ -212,7 +235,7 @@ def test_encoder_rejects_programming_errors() -> None:
 def test_str_enum_quality_is_accepted() -> None:
     import enum
 
-    class Q(str, enum.Enum):
+    class Q(enum.StrEnum):
         GOOD = "good"
 
     assert json.loads(SignalEncoder("K").encode(1.0, Q.GOOD, 1.0))["quality"] == "good"
@@ -221,8 +244,12 @@ def test_str_enum_quality_is_accepted() -> None:
 def test_decode_tolerant_and_strict_about_json() -> None:
     assert decode(b'{"value":1,"unit":"K","quality":"good","ts":1,"future":{"x":1}}')["future"] == {"x": 1}
     assert decode(memoryview(b'{"a":1}')) == {"a": 1}
-    for bad, reason in [(b'{"value":', "not valid JSON"), (b"\xff\xfe", "UTF-8"),
-                        (b"[1,2]", "not an object"), (b"", "not valid JSON")]:
+    for bad, reason in [
+        (b'{"value":', "not valid JSON"),
+        (b"\xff\xfe", "UTF-8"),
+        (b"[1,2]", "not an object"),
+        (b"", "not valid JSON"),
+    ]:
         with pytest.raises(ValueError, match=reason):
             decode(bad)
 
@@ -230,8 +257,14 @@ def test_decode_tolerant_and_strict_about_json() -> None:
 def test_dumps_status_objects_strict_json() -> None:
     import numpy as np
 
-    b = dumps({"cycles": 3, "latency": {"mean": math.nan, "max": np.float64(1e-4)},
-               "hist": np.array([1, 2]), "x": np.float32(math.inf)})
+    b = dumps(
+        {
+            "cycles": 3,
+            "latency": {"mean": math.nan, "max": np.float64(1e-4)},
+            "hist": np.array([1, 2]),
+            "x": np.float32(math.inf),
+        }
+    )
     assert json.loads(b) == {"cycles": 3, "latency": {"mean": None, "max": 1e-4}, "hist": [1, 2], "x": None}
     assert b"NaN" not in b and b"Infinity" not in b
 
@@ -246,8 +279,11 @@ def test_signals_arrive_with_documented_fields(zenoh_pair, key_prefix, wait_for)
         spd = pub.declare("drive/speed", "rpm")
         st = pub.declare("status/loop/drive")
         assert pub.declare("thermal/slice/3/t1_hat", "degC") == t1  # idempotent
-        k_t1, k_spd, k_st = (f"{key_prefix}/thermal/slice/3/t1_hat", f"{key_prefix}/drive/speed",
-                             f"{key_prefix}/status/loop/drive")
+        k_t1, k_spd, k_st = (
+            f"{key_prefix}/thermal/slice/3/t1_hat",
+            f"{key_prefix}/drive/speed",
+            f"{key_prefix}/status/loop/drive",
+        )
 
         def all_arrived() -> bool:
             pub.put(t1, 812.5, "good", 1700000000.5, std=1.25)
@@ -323,13 +359,17 @@ def test_liveliness_token_seen_then_gone_when_session_closes(zenoh_endpoint, key
     try:
         events: list[tuple[str, object]] = []
         watcher.liveliness().declare_subscriber(
-            f"{key_prefix}/**", lambda s: events.append((str(s.key_expr), s.kind)), history=True)
+            f"{key_prefix}/**", lambda s: events.append((str(s.key_expr), s.kind)), history=True
+        )
         token = declare_alive(daemon, key_prefix)
         alive_key = f"{key_prefix}/status/alive"
 
         def queried() -> list[str]:
-            return [str(r.ok.key_expr) for r in watcher.liveliness().get(f"{key_prefix}/**", timeout=1.0)
-                    if r.ok is not None]
+            return [
+                str(r.ok.key_expr)
+                for r in watcher.liveliness().get(f"{key_prefix}/**", timeout=1.0)
+                if r.ok is not None
+            ]
 
         assert wait_for(lambda: queried() == [alive_key], 5.0, poll=0.05)
         assert wait_for(lambda: (alive_key, zenoh.SampleKind.PUT) in events, 5.0)
@@ -346,8 +386,10 @@ def test_liveliness_token_seen_then_gone_when_session_closes(zenoh_endpoint, key
 def test_clients_through_a_python_router(zenoh_endpoint, key_prefix, wait_for) -> None:
     router = open_session(ZenohSettings(mode="router", listen=[zenoh_endpoint], multicast_scouting=False))
     try:
-        with open_session(ZenohSettings(mode="client", connect=[zenoh_endpoint], multicast_scouting=False)) as a, \
-                open_session(ZenohSettings(mode="client", connect=[zenoh_endpoint], multicast_scouting=False)) as b:
+        with (
+            open_session(ZenohSettings(mode="client", connect=[zenoh_endpoint], multicast_scouting=False)) as a,
+            open_session(ZenohSettings(mode="client", connect=[zenoh_endpoint], multicast_scouting=False)) as b,
+        ):
             inbox = Inbox()
             b.declare_subscriber(f"{key_prefix}/**", inbox)
             pub = SignalPublisher(a, key_prefix)

@@ -9,16 +9,30 @@ import threading
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from kilnd.operator.commands import (MAX_PAYLOAD, MODES, AlarmAck, CommandLimits, CommandQueue, ModeCommand, RateLimiter,
-                            Rejection, SpeedCommand, TuneCommand, parse_command)
+from kilnd.operator.commands import (
+    MAX_PAYLOAD,
+    MODES,
+    AlarmAck,
+    CommandLimits,
+    CommandQueue,
+    ModeCommand,
+    RateLimiter,
+    Rejection,
+    SpeedCommand,
+    TuneCommand,
+    parse_command,
+)
 
 
 def _ramp_check(v: float) -> str | None:
     return None if 0.01 <= v <= 5.0 else f"value: {v} out of bounds"
 
 
-LIMITS = CommandLimits(speed_max_rpm=5.0, alarm_names=frozenset({"bzt_high", "sensor/thermal/slice/1/t2"}),
-                       tunables={"drive.speed_ramp_rpm_per_s": _ramp_check})
+LIMITS = CommandLimits(
+    speed_max_rpm=5.0,
+    alarm_names=frozenset({"bzt_high", "sensor/thermal/slice/1/t2"}),
+    tunables={"drive.speed_ramp_rpm_per_s": _ramp_check},
+)
 ACCEPTED = (SpeedCommand, ModeCommand, AlarmAck, TuneCommand)
 
 json_values = st.recursive(
@@ -26,13 +40,20 @@ json_values = st.recursive(
     lambda children: st.lists(children, max_size=4) | st.dictionaries(st.text(max_size=8), children, max_size=4),
     max_leaves=12,
 )
-keys = st.sampled_from(["drive/speed", "drive/mode", "alarm/ack", "tune", "", "drive", "drive/speed/x"]) | st.text(max_size=20)
+keys = st.sampled_from(["drive/speed", "drive/mode", "alarm/ack", "tune", "", "drive", "drive/speed/x"]) | st.text(
+    max_size=20
+)
 command_like = st.fixed_dictionaries(
     {"id": st.text(max_size=70)},
-    optional={"speed_rpm": st.floats() | st.integers() | st.text(max_size=5), "mode": st.sampled_from(MODES) | st.text(max_size=8),
-              "alarm": st.sampled_from(["all", "bzt_high", "nope"]) | st.text(max_size=10),
-              "name": st.sampled_from(["drive.speed_ramp_rpm_per_s", "thermal.x"]) | st.text(max_size=10),
-              "value": st.floats() | st.integers() | st.none(), "extra": st.integers()})
+    optional={
+        "speed_rpm": st.floats() | st.integers() | st.text(max_size=5),
+        "mode": st.sampled_from(MODES) | st.text(max_size=8),
+        "alarm": st.sampled_from(["all", "bzt_high", "nope"]) | st.text(max_size=10),
+        "name": st.sampled_from(["drive.speed_ramp_rpm_per_s", "thermal.x"]) | st.text(max_size=10),
+        "value": st.floats() | st.integers() | st.none(),
+        "extra": st.integers(),
+    },
+)
 
 
 def _payload(obj: object) -> bytes:
@@ -101,7 +122,7 @@ def test_each_refusal_says_why():
         return r.reason
 
     assert reason("drive/speed", b"{not json") == "malformed JSON"
-    assert reason("drive/speed", b"") .startswith("empty payload")
+    assert reason("drive/speed", b"").startswith("empty payload")
     assert "unknown command key" in reason("drive/warp", b'{"id": "a", "speed_rpm": 1}')
     assert reason("drive/speed", b'{"id": "a", "speed_rpm": 1, "force": true}') == "force: unknown field"
     assert reason("drive/speed", b'{"id": "a"}') == "speed_rpm: missing field"
@@ -117,8 +138,11 @@ def test_each_refusal_says_why():
 
 
 @settings(max_examples=300)
-@given(st.floats(min_value=0.0, max_value=50.0), st.integers(1, 20),
-       st.lists(st.floats(min_value=0.0, max_value=10.0), max_size=200))
+@given(
+    st.floats(min_value=0.0, max_value=50.0),
+    st.integers(1, 20),
+    st.lists(st.floats(min_value=0.0, max_value=10.0), max_size=200),
+)
 def test_rate_limiter_bound_over_any_window(rate, burst, gaps):
     lim = RateLimiter(rate, burst)
     times, t = [], 0.0

@@ -7,7 +7,6 @@ import json
 import time
 
 import pytest
-
 from conftest import wait_until
 from daemon_process import Collector, subscriber_session
 
@@ -57,9 +56,16 @@ def test_speed_commands_over_zenoh(daemon):
         values = [v for _, v in ramp]
         assert all(b >= a - 1e-9 for a, b in zip(values, values[1:]))
         status_key = f"{prefix}/status/commands"
-        assert wait_until(lambda: status_key in got.keys() and (got.last(status_key)["last"] or {}).get("id") == "up-1", 3.0)
-        assert got.last(status_key)["last"] == {"id": "up-1", "kind": "drive/speed", "speed_rpm": 2.4,
-                                            "result": "applied", "reason": None}
+        assert wait_until(
+            lambda: status_key in got.keys() and (got.last(status_key)["last"] or {}).get("id") == "up-1", 3.0
+        )
+        assert got.last(status_key)["last"] == {
+            "id": "up-1",
+            "kind": "drive/speed",
+            "speed_rpm": 2.4,
+            "result": "applied",
+            "reason": None,
+        }
 
         bad = _send(session, key, b'{"id": "too-fast", "speed_rpm": 7.0}')
         assert bad == {"id": "too-fast", "accepted": False, "reason": bad["reason"]}
@@ -74,8 +80,7 @@ def test_speed_commands_over_zenoh(daemon):
 
         # A burst beyond the rate limit (burst 5, 2/s): some are refused as rate-limited.
         time.sleep(2.5)  # refill the bucket
-        replies = [_send(session, key, json.dumps({"id": f"b{i}", "speed_rpm": 2.4}).encode())
-                   for i in range(12)]
+        replies = [_send(session, key, json.dumps({"id": f"b{i}", "speed_rpm": 2.4}).encode()) for i in range(12)]
         accepted = [r for r in replies if r["accepted"]]
         limited = [r for r in replies if not r["accepted"]]
         assert 5 <= len(accepted) < 12 and limited

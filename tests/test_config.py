@@ -41,8 +41,7 @@ def test_geometry_gives_eqs_1_and_2():
     assert rc.r2[0] == pytest.approx(r2, rel=1e-12)
     assert rc.c2[0] == pytest.approx(c2, rel=1e-12)
     # Layer 1 adds the alumina tube and the inner potting in series.
-    r1 = (math.log(0.0508 / 0.04445) / (2 * math.pi * L * 6.0)
-          + math.log(0.090 / 0.0508) / (2 * math.pi * L * 0.5))
+    r1 = math.log(0.0508 / 0.04445) / (2 * math.pi * L * 6.0) + math.log(0.090 / 0.0508) / (2 * math.pi * L * 0.5)
     assert rc.r1[0] == pytest.approx(r1, rel=1e-12)
     assert rc.r_air[0] == pytest.approx(1 / (15.0 * 2 * math.pi * 0.16193 * L), rel=1e-12)
     assert 2 * 3600 < rc.r1[0] * rc.c2[0] < 6 * 3600  # 'R1*C2 of a few hours' (design notes §6.11)
@@ -86,8 +85,11 @@ def test_cross_references_are_checked():
     assert "thermal.slices[1].geometry: unknown geometry 'nope'" in errs
     assert "thermal.slices[1].t3.device: unknown device 't8' (not in [devices])" in errs
     assert "pyrometers[0].slice: 11 but there are 10 slices" in errs
-    assert [e for e in errs if e.startswith("thermal.slices[2].t4.channel: t7:AIN")
-            and "already used by thermal.slices[2].t3" in e]
+    assert [
+        e
+        for e in errs
+        if e.startswith("thermal.slices[2].t4.channel: t7:AIN") and "already used by thermal.slices[2].t3" in e
+    ]
     assert len(errs) == 4
 
 
@@ -141,14 +143,19 @@ def test_span_and_radii_must_be_ordered():
 
 
 def run_cli(*args):
-    return subprocess.run([sys.executable, "-m", "kilnd.cli", *args], capture_output=True, text=True,
-                          cwd=ROOT, timeout=60)
+    return subprocess.run(
+        [sys.executable, "-m", "kilnd.cli", *args], capture_output=True, text=True, cwd=ROOT, timeout=60
+    )
 
 
+@pytest.mark.integration
 def test_check_config_prints_every_error_and_exits_2_without_traceback(tmp_path):
     bad = tmp_path / "bad.toml"
-    text = DEFAULT_CONFIG.read_text().replace("gear_ratio =", "gear_ratoi =").replace(
-        "rate_hz = 1000.0", "rate_hz = \"fast\"")
+    text = (
+        DEFAULT_CONFIG.read_text()
+        .replace("gear_ratio =", "gear_ratoi =")
+        .replace("rate_hz = 1000.0", 'rate_hz = "fast"')
+    )
     bad.write_text(text)
     r = run_cli("check-config", str(bad))
     assert r.returncode == 2
@@ -157,6 +164,7 @@ def test_check_config_prints_every_error_and_exits_2_without_traceback(tmp_path)
     assert "Traceback" not in r.stderr + r.stdout
 
 
+@pytest.mark.integration
 def test_check_config_reports_toml_syntax_and_missing_files(tmp_path):
     bad = tmp_path / "syntax.toml"
     bad.write_text("[drive\nx = 1\n")
@@ -167,12 +175,14 @@ def test_check_config_reports_toml_syntax_and_missing_files(tmp_path):
     assert "Traceback" not in r.stderr
 
 
+@pytest.mark.integration
 def test_check_config_accepts_the_shipped_configs():
     r = run_cli("check-config", "config/lab-kiln.toml")
     assert r.returncode == 0, r.stderr
     assert "10 slices" in r.stdout
 
 
+@pytest.mark.integration
 def test_run_refuses_an_invalid_file_the_same_way(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text(DEFAULT_CONFIG.read_text().replace("[sim]", "[simulation]"))
@@ -185,8 +195,8 @@ def test_run_refuses_an_invalid_file_the_same_way(tmp_path):
 def test_a_config_can_extend_another_and_override_tables(tmp_path):
     (tmp_path / "base.toml").write_text(DEFAULT_CONFIG.read_text())
     (tmp_path / "site.toml").write_text(
-        'extends = "base.toml"\n[loop.drive]\nrate_hz = 250.0\npublish_hz = 25.0\n'
-        '[zenoh]\nprefix = "kiln/site2"\n')
+        'extends = "base.toml"\n[loop.drive]\nrate_hz = 250.0\npublish_hz = 25.0\n[zenoh]\nprefix = "kiln/site2"\n'
+    )
     cfg = load_config(tmp_path / "site.toml")
     assert cfg.loop.drive.rate_hz == 250.0 and cfg.zenoh.prefix == "kiln/site2"
     assert cfg.zenoh.listen == ["tcp/127.0.0.1:7447"]  # the rest of [zenoh] comes from the base
@@ -198,6 +208,7 @@ def test_a_config_can_extend_another_and_override_tables(tmp_path):
     assert "loop of extends" in str(exc.value)
 
 
+@pytest.mark.integration
 def test_run_on_virtual_time_without_a_bus_prints_the_last_values():
     r = run_cli("run", "--virtual", "--duration", "5", "--no-bus")
     assert r.returncode == 0, r.stderr
@@ -218,12 +229,16 @@ def test_labjack_t7_wiring_rules():
 
 def test_sim_faults_must_name_an_input_of_the_config():
     data = tomllib.loads(DEFAULT_CONFIG.read_text())
-    data["sim"]["faults"] = [{"signal": "thermal/slice/3/t2", "mode": "open"},
-                             {"signal": "thermal/slice/99/t2", "mode": "open"},
-                             {"device": "t7", "channel": "AIN200", "mode": "freeze"}]
+    data["sim"]["faults"] = [
+        {"signal": "thermal/slice/3/t2", "mode": "open"},
+        {"signal": "thermal/slice/99/t2", "mode": "open"},
+        {"device": "t7", "channel": "AIN200", "mode": "freeze"},
+    ]
     with pytest.raises(ConfigError) as exc:
         parse_config(data)
-    assert exc.value.errors == ["sim.faults[1].signal: no input 'thermal/slice/99/t2' in this config",
-                                "sim.faults[2].channel: t7:AIN200 is not an input of this config"]
+    assert exc.value.errors == [
+        "sim.faults[1].signal: no input 'thermal/slice/99/t2' in this config",
+        "sim.faults[2].channel: t7:AIN200 is not an input of this config",
+    ]
     data["sim"]["faults"] = data["sim"]["faults"][:1]
     assert parse_config(data).sim.faults[0].mode == "open"

@@ -14,12 +14,18 @@ from kilnd.config import DEFAULT_CONFIG, ConfigError, parse_config
 BASE = tomllib.loads(DEFAULT_CONFIG.read_text())
 # The safety tables, written out, so that mutations reach them too.
 BASE["signals"] = {"frozen_s": 30.0, "thermocouple": {"low": -50.0, "high": 2400.0}}
-BASE["alarms"] = {"bzt_high": {"limit": 1500.0, "deadband": 10.0, "delay_s": 5.0},
-                  "sensor": {"delay_s": 2.0}}
+BASE["alarms"] = {"bzt_high": {"limit": 1500.0, "deadband": 10.0, "delay_s": 5.0}, "sensor": {"delay_s": 2.0}}
 BASE["drive"]["safe_state"] = {"creep_rpm": 0.3, "hot_above_c": 150.0, "stale_s": 0.2, "max_overrun_s": 1.0}
 
-scalars = (st.none() | st.booleans() | st.integers(-10**6, 10**6) | st.floats(allow_nan=True, allow_infinity=True)
-           | st.text(max_size=12) | st.lists(st.integers(-5, 5), max_size=3) | st.dictionaries(st.text(max_size=4), st.integers(), max_size=2))
+scalars = (
+    st.none()
+    | st.booleans()
+    | st.integers(-(10**6), 10**6)
+    | st.floats(allow_nan=True, allow_infinity=True)
+    | st.text(max_size=12)
+    | st.lists(st.integers(-5, 5), max_size=3)
+    | st.dictionaries(st.text(max_size=4), st.integers(), max_size=2)
+)
 
 
 def _paths(obj, prefix=()):

@@ -10,8 +10,8 @@ import pytest
 
 from kilnd.bus.memory import MemoryPublisher
 from kilnd.config import DEFAULT_CONFIG, parse_config
-from kilnd.runtime.daemon import Daemon
 from kilnd.loop.clock import VirtualClock
+from kilnd.runtime.daemon import Daemon
 
 
 def lab(**sim):
@@ -86,8 +86,12 @@ def test_every_slice_publishes_virtual_sensors_close_to_ground_truth(lab_run):
 
 def test_measured_signals_are_good_and_carry_units(lab_run):
     _, pub = lab_run
-    for key, unit in (("thermal/slice/3/t2", "degC"), ("burner/fuel_flow", "SLPM"),
-                      ("drive/armature_current", "A"), ("drive/speed", "rpm")):
+    for key, unit in (
+        ("thermal/slice/3/t2", "degC"),
+        ("burner/fuel_flow", "SLPM"),
+        ("drive/armature_current", "A"),
+        ("drive/speed", "rpm"),
+    ):
         s = pub.latest[key]
         assert s["quality"] == "good" and s["unit"] == unit, key
     fuel = pub.value("burner/fuel_flow")
@@ -107,9 +111,9 @@ def test_loop_statistics_are_published_for_both_tasks(lab_run):
 def test_a_cold_start_heats_up_and_the_observer_follows():
     # Ambient start with the burner on: T1 rises fastest; T1 hat must follow from the outer
     # thermocouples. Only the thermal task runs, so that four hours of virtual time take seconds.
-    from kilnd.runtime.backends import load_backend
     from kilnd.loop.runner import TaskRunner
     from kilnd.loop.scheduler import VirtualScheduler
+    from kilnd.runtime.backends import load_backend
     from kilnd.tasks.thermal import ThermalTask
 
     data = lab(start="ambient", tc_noise_c=0.0)
@@ -143,8 +147,11 @@ def test_ground_truth_can_be_left_off_the_bus():
 
 def test_the_daemon_closing_the_current_loop_also_follows_the_reference():
     data = lab()
-    data["drive"].update(current_loop="daemon", current_crossover_hz=50.0, command={
-        "device": "t7", "channel": "DAC0", "full_scale": 90.0, "full_scale_v": 2.5, "zero_v": 2.5})
+    data["drive"].update(
+        current_loop="daemon",
+        current_crossover_hz=50.0,
+        command={"device": "t7", "channel": "DAC0", "full_scale": 90.0, "full_scale_v": 2.5, "zero_v": 2.5},
+    )
     daemon, pub = run(data, 12.0)
     assert not daemon.backend.drive.plant.current_mode  # the simulated amplifier takes volts
     t, true_speed = series(pub, "sim/drive/speed")
@@ -165,9 +172,9 @@ def test_the_drive_follows_a_speed_reference_profile():
 
 
 def test_a_restart_on_a_turning_kiln_is_bumpless():
-    from kilnd.runtime.backends import load_backend
     from kilnd.loop.runner import TaskRunner
     from kilnd.loop.scheduler import VirtualScheduler
+    from kilnd.runtime.backends import load_backend
     from kilnd.tasks.drive import DriveTask
 
     cfg = parse_config(lab())
@@ -191,15 +198,16 @@ def test_a_restart_on_a_turning_kiln_is_bumpless():
     assert speed.min() > 1.5 and speed[-1] == pytest.approx(1.9, abs=0.05)
 
 
+@pytest.mark.slow
 def test_the_kalman_alternative_tracks_the_plant_and_publishes_its_std():
     data = lab(start="ambient")
     data["thermal"].update(method="kalman", kalman={"q_heat": 3.0, "sigma_tc_c": 0.5}, settle_s=0.0)
     data["drive"].update(torque_method="kalman", torque_kalman={"sigma_omega": 0.02, "q_torque": 0.05})
     data["loop"]["thermal"]["rate_hz"] = 0.1
     # Only the thermal task for a long heat-up, on virtual time.
-    from kilnd.runtime.backends import load_backend
     from kilnd.loop.runner import TaskRunner
     from kilnd.loop.scheduler import VirtualScheduler
+    from kilnd.runtime.backends import load_backend
     from kilnd.tasks.drive import DriveTask
     from kilnd.tasks.thermal import ThermalTask
 
@@ -207,8 +215,14 @@ def test_the_kalman_alternative_tracks_the_plant_and_publishes_its_std():
     backend = load_backend(cfg)
     pub = MemoryPublisher(keep_history=True)
     clock = VirtualClock()
-    VirtualScheduler([TaskRunner(ThermalTask(cfg.thermal_part(), backend.hardware("thermal", cfg.thermal_points(), []), pub),
-                                 clock)], clock).run(3 * 3600.0)
+    VirtualScheduler(
+        [
+            TaskRunner(
+                ThermalTask(cfg.thermal_part(), backend.hardware("thermal", cfg.thermal_points(), []), pub), clock
+            )
+        ],
+        clock,
+    ).run(3 * 3600.0)
     t, t1_hat = series(pub, "thermal/slice/3/t1_hat")
     _, t1 = series(pub, "sim/thermal/slice/3/t1")
     late = t > t[0] + 1800.0  # the filter's own target: within 20 degC in 30 min of a cold start
@@ -220,8 +234,9 @@ def test_the_kalman_alternative_tracks_the_plant_and_publishes_its_std():
     d_in, d_out = cfg.drive_points()
     pub = MemoryPublisher(keep_history=True)
     clock = VirtualClock()
-    VirtualScheduler([TaskRunner(DriveTask(cfg.drive_part(), backend.hardware("drive", d_in, d_out), pub), clock)],
-                     clock).run(12.0)
+    VirtualScheduler(
+        [TaskRunner(DriveTask(cfg.drive_part(), backend.hardware("drive", d_in, d_out), pub), clock)], clock
+    ).run(12.0)
     t, hat = series(pub, "drive/torque_hat")
     _, true = series(pub, "sim/drive/torque")
     steady = t > t[0] + 8.0

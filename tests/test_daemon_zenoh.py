@@ -28,13 +28,33 @@ def test_a_separate_subscriber_sees_every_documented_signal(daemon):
     try:
         sub = session.declare_subscriber(f"{prefix}/**", got)
         slices = range(1, N_SLICES + 1)
-        wanted = {f"{prefix}/thermal/slice/{n}/{q}" for n in slices for q in ("t1_hat", "q_hat", "t1", "t2", "t3", "t4")}
-        wanted |= {f"{prefix}/{k}" for k in (
-            "drive/speed", "drive/speed_ref", "drive/armature_current", "drive/torque_hat",
-            "drive/kiln_torque_hat", "drive/motor_speed", "drive/current_ref", "drive/command",
-            "pyrometer/1/temperature", "pyrometer/2/temperature", "burner/fuel_flow", "burner/air_flow",
-            "burner/heat_rate", "status/loop/drive", "status/loop/thermal",
-            "sim/drive/torque", "sim/drive/speed", "sim/thermal/slice/3/t1", "sim/thermal/slice/3/q")}
+        wanted = {
+            f"{prefix}/thermal/slice/{n}/{q}" for n in slices for q in ("t1_hat", "q_hat", "t1", "t2", "t3", "t4")
+        }
+        wanted |= {
+            f"{prefix}/{k}"
+            for k in (
+                "drive/speed",
+                "drive/speed_ref",
+                "drive/armature_current",
+                "drive/torque_hat",
+                "drive/kiln_torque_hat",
+                "drive/motor_speed",
+                "drive/current_ref",
+                "drive/command",
+                "pyrometer/1/temperature",
+                "pyrometer/2/temperature",
+                "burner/fuel_flow",
+                "burner/air_flow",
+                "burner/heat_rate",
+                "status/loop/drive",
+                "status/loop/thermal",
+                "sim/drive/torque",
+                "sim/drive/speed",
+                "sim/thermal/slice/3/t1",
+                "sim/thermal/slice/3/q",
+            )
+        }
         assert wait_until(lambda: wanted <= got.keys(), 10.0), f"missing: {sorted(wanted - got.keys())}"
         time.sleep(3.0)  # let the rates show
 

@@ -7,7 +7,6 @@ separate processes, watched through Zenoh).
 from __future__ import annotations
 
 import json
-
 import time
 from pathlib import Path
 
@@ -15,24 +14,26 @@ import grpc
 import nidaqmx
 import numpy as np
 import pytest
+from conftest import wait_until
 from nidaqmx.constants import AngleUnits, EncoderType
 from nidaqmx.stream_readers import CounterReader
 from nidaqmx.stream_writers import AnalogSingleChannelWriter
+from test_bench_hil import Proc, subscribe
 
-from conftest import wait_until
 from drivers.base import DeviceError
 from drivers.ni.daqmx import Ni9203Driver, NiDaqmxDriver
 from drivers.registry import HardwareBackend, driver_class
-from kilnd.runtime.backends import BackendError
 from kilnd.config import load_config
 from kilnd.io import scaling
+from kilnd.runtime.backends import BackendError
 from kilnd.signals.points import Point
 from sim_hardware.bench import free_port, isolated_bench_config
 from sim_hardware.emulators.daqmx_grpc import DaqmxGrpcEmulator, Ni9263
 from sim_hardware.emulators.faults import Faults
 from sim_hardware.kiln import SimDrive, SimThermal
 from sim_hardware.wiring import WallClockKiln
-from test_bench_hil import Proc, subscribe
+
+pytestmark = pytest.mark.hil  # the protocol emulators, on real sockets / a pty
 
 ROOT = Path(__file__).resolve().parents[1]
 NI_DRIVE = ROOT / "config" / "bench-ni-drive.toml"
@@ -49,8 +50,9 @@ def cfg():
 @pytest.fixture
 def kiln(cfg) -> WallClockKiln:
     """A fresh plant per test: the motor at rest, no command."""
-    return WallClockKiln(cfg, SimThermal(cfg, np.random.default_rng(1)),
-                         SimDrive(cfg, np.random.default_rng(2)), time.monotonic())
+    return WallClockKiln(
+        cfg, SimThermal(cfg, np.random.default_rng(1)), SimDrive(cfg, np.random.default_rng(2)), time.monotonic()
+    )
 
 
 @pytest.fixture
@@ -93,8 +95,7 @@ def points(cfg) -> tuple[list[Point], list[Point]]:
 
 
 def driver(cfg, emulator, timeout_s: float = 0.2) -> NiDaqmxDriver:
-    settings = cfg.devices["ni_drive"].model_copy(update={"grpc_address": emulator.endpoint,
-                                                          "timeout_s": timeout_s})
+    settings = cfg.devices["ni_drive"].model_copy(update={"grpc_address": emulator.endpoint, "timeout_s": timeout_s})
     return NiDaqmxDriver("ni_drive", settings, *points(cfg))
 
 
@@ -121,8 +122,9 @@ def test_real_client_ao_write_reaches_the_drive_command(kiln, emulator, tasks):
 def test_real_client_counter_advances_as_the_motor_turns(kiln, emulator, tasks):
     ao, ci = tasks(), tasks()
     ao.ao_channels.add_ao_voltage_chan(f"{MODULE}/ao0")
-    enc = ci.ci_channels.add_ci_ang_encoder_chan(f"{MODULE}/ctr0", decoding_type=EncoderType.X_4,
-                                                 units=AngleUnits.TICKS, pulses_per_rev=CPR // 4)
+    enc = ci.ci_channels.add_ci_ang_encoder_chan(
+        f"{MODULE}/ctr0", decoding_type=EncoderType.X_4, units=AngleUnits.TICKS, pulses_per_rev=CPR // 4
+    )
     assert enc.ci_encoder_decoding_type == EncoderType.X_4 and enc.ci_ang_encoder_pulses_per_rev == 2048
     ci.start()
     # The plant advances only when a request syncs it, so this is its count at the start.
@@ -146,8 +148,9 @@ def test_real_client_counter_advances_as_the_motor_turns(kiln, emulator, tasks):
 
 def test_real_client_negative_count_is_a_twos_complement_u32(kiln, emulator, tasks):
     ci = tasks()
-    ci.ci_channels.add_ci_ang_encoder_chan(f"{MODULE}/ctr0", units=AngleUnits.TICKS,
-                                           pulses_per_rev=2048, initial_angle=-100.0)
+    ci.ci_channels.add_ci_ang_encoder_chan(
+        f"{MODULE}/ctr0", units=AngleUnits.TICKS, pulses_per_rev=2048, initial_angle=-100.0
+    )
     ci.start()
     plant = kiln.wiring.drive.plant
     start = plant.encoder_count(CPR)
@@ -155,11 +158,14 @@ def test_real_client_negative_count_is_a_twos_complement_u32(kiln, emulator, tas
     assert raw == (-100 + plant.encoder_count(CPR) - start) % (1 << 32) and raw > 1 << 31
 
 
-@pytest.mark.parametrize("kwargs, code", [
-    ({"min_val": -10.0, "max_val": 12.0}, -200077),   # beyond the 9263's +-10 V
-    ({"min_val": -10.5, "max_val": 10.0}, -200077),
-    ({"min_val": 5.0, "max_val": -5.0}, -200082),
-])
+@pytest.mark.parametrize(
+    "kwargs, code",
+    [
+        ({"min_val": -10.0, "max_val": 12.0}, -200077),  # beyond the 9263's +-10 V
+        ({"min_val": -10.5, "max_val": 10.0}, -200077),
+        ({"min_val": 5.0, "max_val": -5.0}, -200082),
+    ],
+)
 def test_unsupported_ao_range_is_a_daqmx_error(tasks, kwargs, code):
     task = tasks()
     with pytest.raises(nidaqmx.DaqError) as err:
@@ -177,9 +183,11 @@ def test_other_daqmx_errors(kiln, tasks):
     with pytest.raises(nidaqmx.DaqError) as err:
         ao.ci_channels.add_ci_ang_encoder_chan(f"{MODULE}/ctr0")  # one channel type per task
     assert err.value.error_code == -200559
-    for add, code in [(lambda t: t.ao_channels.add_ao_voltage_chan(f"{MODULE}/ao4"), -200170),
-                      (lambda t: t.ai_channels.add_ai_current_chan(f"{MODULE}/ai0"), -200170),
-                      (lambda t: t.ci_channels.add_ci_ang_encoder_chan("cDAQ1Mod7/ctr0"), -200220)]:
+    for add, code in [
+        (lambda t: t.ao_channels.add_ao_voltage_chan(f"{MODULE}/ao4"), -200170),
+        (lambda t: t.ai_channels.add_ai_current_chan(f"{MODULE}/ai0"), -200170),
+        (lambda t: t.ci_channels.add_ci_ang_encoder_chan("cDAQ1Mod7/ctr0"), -200220),
+    ]:
         with pytest.raises(nidaqmx.DaqError) as err:
             add(tasks())
         assert err.value.error_code == code
@@ -227,8 +235,9 @@ def test_driver_closes_the_wire_path_one_rpc_each_way(kiln, emulator, cfg):
 
 def test_driver_writes_several_outputs_in_one_rpc(kiln, emulator, cfg):
     _, outs = points(cfg)
-    spare = Point("spare/ao1", "analog_out", "ni_drive", "ao1", "V",
-                  {"full_scale": 10.0, "full_scale_v": 10.0, "zero_v": 0.0})
+    spare = Point(
+        "spare/ao1", "analog_out", "ni_drive", "ao1", "V", {"full_scale": 10.0, "full_scale_v": 10.0, "zero_v": 0.0}
+    )
     settings = cfg.devices["ni_drive"].model_copy(update={"grpc_address": emulator.endpoint})
     drv = NiDaqmxDriver("ni_drive", settings, [], outs + [spare])
     drv.open()
@@ -258,10 +267,12 @@ def test_driver_reads_a_negative_count_signed(kiln, emulator, cfg):
 def test_driver_counter_on_its_own_module(cfg, free_tcp_port):
     # The 9401 in another slot than the 9263: the channel names its module.
     d = cfg.drive
-    cfg2 = cfg.model_copy(update={"drive": d.model_copy(update={
-        "encoder": d.encoder.model_copy(update={"channel": "cDAQ1Mod3/ctr0"})})})
-    kiln = WallClockKiln(cfg2, SimThermal(cfg2, np.random.default_rng(1)),
-                         SimDrive(cfg2, np.random.default_rng(2)), time.monotonic())
+    cfg2 = cfg.model_copy(
+        update={"drive": d.model_copy(update={"encoder": d.encoder.model_copy(update={"channel": "cDAQ1Mod3/ctr0"})})}
+    )
+    kiln = WallClockKiln(
+        cfg2, SimThermal(cfg2, np.random.default_rng(1)), SimDrive(cfg2, np.random.default_rng(2)), time.monotonic()
+    )
     with DaqmxGrpcEmulator(kiln, "ni_drive", module=MODULE, port=free_tcp_port) as emu:
         drv = driver(cfg2, emu)
         drv.open()
@@ -276,8 +287,9 @@ def test_driver_counter_on_its_own_module(cfg, free_tcp_port):
 def test_driver_rejects_what_it_cannot_serve(cfg):
     s = cfg.devices["ni_drive"]
     enc = Point("drive/encoder_count", "encoder", "ni_drive", "ctr0", "count", {"counts_per_rev": 8192})
-    cmd = Point("drive/command", "analog_out", "ni_drive", "ao0", "A",
-                {"full_scale": 5.0, "full_scale_v": 10.0, "zero_v": 0.0})
+    cmd = Point(
+        "drive/command", "analog_out", "ni_drive", "ao0", "A", {"full_scale": 5.0, "full_scale_v": 10.0, "zero_v": 0.0}
+    )
     NiDaqmxDriver("ni_drive", s, [enc], [cmd])
     bad = [
         ([Point("drive/armature_current", "analog", "ni_drive", "ai0", "A", {})], []),
@@ -300,15 +312,15 @@ def test_registry_dispatches_on_the_model(cfg):
     assert isinstance(hw.slots["ni_drive"].driver, NiDaqmxDriver)
     # The base file's T7 command (zero_v = 2.5) on +-10 V would leave the range: refused.
     d = cfg.drive
-    cfg2 = cfg.model_copy(update={"drive": d.model_copy(update={
-        "command": d.command.model_copy(update={"zero_v": 2.5})})})
+    cfg2 = cfg.model_copy(
+        update={"drive": d.model_copy(update={"command": d.command.model_copy(update={"zero_v": 2.5})})}
+    )
     with pytest.raises(BackendError, match="ni_drive"):
         HardwareBackend(cfg2).hardware("drive", *cfg2.drive_points())
 
 
 def test_local_driver_without_native_library_is_a_device_error(cfg):
-    drv = NiDaqmxDriver("ni_drive", cfg.devices["ni_drive"].model_copy(update={"grpc_address": None}),
-                        *points(cfg))
+    drv = NiDaqmxDriver("ni_drive", cfg.devices["ni_drive"].model_copy(update={"grpc_address": None}), *points(cfg))
     with pytest.raises(DeviceError):
         drv.open()
     with pytest.raises(DeviceError, match="not open"):
@@ -398,13 +410,19 @@ def test_daemon_closes_the_drive_loop_through_daqmx(tmp_path, key_prefix):
             h = history.get(speed, [])
             recent = [p for t, p in h if t > time.monotonic() - 2.0]
             target = latest.get(ref, {}).get("value")
-            return target and len(recent) > 10 and all(p["quality"] == "good" for p in recent) and \
-                abs(sum(p["value"] for p in recent) / len(recent) - target) < 0.02 * target and \
-                all(abs(p["value"] - target) < 0.1 * target for p in recent)
+            return (
+                target
+                and len(recent) > 10
+                and all(p["quality"] == "good" for p in recent)
+                and abs(sum(p["value"] for p in recent) / len(recent) - target) < 0.02 * target
+                and all(abs(p["value"] - target) < 0.1 * target for p in recent)
+            )
 
         assert wait_until(settled, 30.0), history.get(speed, [])[-5:]
-        assert latest[ref]["value"] == pytest.approx(1.9), (latest.get(f"{key_prefix}/status/drive"),
-                                                            daemon.log[-15:])  # lab-kiln's speed_ref_rpm
+        assert latest[ref]["value"] == pytest.approx(1.9), (
+            latest.get(f"{key_prefix}/status/drive"),
+            daemon.log[-15:],
+        )  # lab-kiln's speed_ref_rpm
         assert latest[f"{key_prefix}/drive/command"]["quality"] == "good"
         assert wait_until(lambda: latest.get(f"{key_prefix}/status/devices/drive", {}).get("ok") is True, 5.0)
 
@@ -419,12 +437,19 @@ def test_daemon_closes_the_drive_loop_through_daqmx(tmp_path, key_prefix):
         sim.send("start ni_drive")
         sim.expect("ok ni_drive", 5)
         assert wait_until(lambda: latest[speed]["quality"] == "good", 10.0)
-        assert wait_until(lambda: latest[status]["mode"] == "creep" and latest[ref]["value"] == pytest.approx(0.3), 15.0)
+        assert wait_until(
+            lambda: latest[status]["mode"] == "creep" and latest[ref]["value"] == pytest.approx(0.3), 15.0
+        )
         assert latest[status]["safe_state"] == "encoder bad"  # latched
         reply = None
         for _ in range(20):  # the daemon's queryable answers once it is reachable
-            replies = [r.ok for r in session.get(f"{key_prefix}/cmd/drive/mode", payload=b'{"id": "op", "mode": "auto"}',
-                                                 timeout=2.0) if r.ok is not None]
+            replies = [
+                r.ok
+                for r in session.get(
+                    f"{key_prefix}/cmd/drive/mode", payload=b'{"id": "op", "mode": "auto"}', timeout=2.0
+                )
+                if r.ok is not None
+            ]
             if replies:
                 reply = json.loads(replies[0].payload.to_bytes())
                 break

@@ -27,6 +27,8 @@ from sim_hardware.emulators.faults import Faults
 from sim_hardware.kiln import SimDrive, SimThermal
 from sim_hardware.wiring import WallClockKiln
 
+pytestmark = pytest.mark.hil  # the protocol emulators, on real sockets / a pty
+
 GOOD, BAD = int(Quality.GOOD), int(Quality.BAD)
 LSB_UNIPOLAR_A = Ni9203.FULL_SCALE_A / 65536
 
@@ -35,8 +37,9 @@ LSB_UNIPOLAR_A = Ni9203.FULL_SCALE_A / 65536
 def kiln() -> WallClockKiln:
     cfg = kilnd.config.load_config()
     cfg = cfg.model_copy(update={"sim": cfg.sim.model_copy(update={"dropout_rate_per_h": 0.0})})
-    return WallClockKiln(cfg, SimThermal(cfg, np.random.default_rng(1)),
-                         SimDrive(cfg, np.random.default_rng(2)), time.monotonic())
+    return WallClockKiln(
+        cfg, SimThermal(cfg, np.random.default_rng(1)), SimDrive(cfg, np.random.default_rng(2)), time.monotonic()
+    )
 
 
 @pytest.fixture
@@ -69,8 +72,9 @@ def ni_points(kiln) -> list[Point]:
 
 
 def settings(emulator, timeout_s: float = 0.5) -> Device:
-    return Device(model="ni-9203", transport="nidaqmx", module="cDAQ1Mod1",
-                  grpc_address=emulator.endpoint, timeout_s=timeout_s)
+    return Device(
+        model="ni-9203", transport="nidaqmx", module="cDAQ1Mod1", grpc_address=emulator.endpoint, timeout_s=timeout_s
+    )
 
 
 def truth(kiln, signal: str) -> float:
@@ -90,7 +94,7 @@ def test_real_client_reads_pyrometer_current_in_amps(kiln, emulator, task):
     assert (ch.ai_min, ch.ai_max, ch.ai_rng_low, ch.ai_rng_high) == (0.0, 0.02, 0.0, 0.02)
     assert ch.ai_current_shunt_loc == CurrentShuntResistorLocation.INTERNAL
     with pytest.raises(nidaqmx.DaqError) as err:
-        ch.ai_current_shunt_resistance  # only for an external shunt
+        _ = ch.ai_current_shunt_resistance  # only for an external shunt
     assert err.value.error_code == -200452
 
     src = kiln.wiring.source("ni", "ai0")
@@ -135,13 +139,18 @@ def test_reads_are_quantised_and_clipped_to_the_module_range():
 
 
 # -- (2) DAQmx errors -----------------------------------------------------------------------------
-@pytest.mark.parametrize("kwargs, code", [
-    ({"min_val": 0.0, "max_val": 0.03}, -200077),   # beyond 20 mA: not a 9203 range
-    ({"min_val": -0.025, "max_val": 0.02}, -200077),
-    ({"min_val": 0.0, "max_val": 0.02, "shunt_resistor_loc": CurrentShuntResistorLocation.EXTERNAL},
-     -200077),  # the 9203's shunt is internal only
-    ({"min_val": 0.02, "max_val": 0.0}, -200082),
-])
+@pytest.mark.parametrize(
+    "kwargs, code",
+    [
+        ({"min_val": 0.0, "max_val": 0.03}, -200077),  # beyond 20 mA: not a 9203 range
+        ({"min_val": -0.025, "max_val": 0.02}, -200077),
+        (
+            {"min_val": 0.0, "max_val": 0.02, "shunt_resistor_loc": CurrentShuntResistorLocation.EXTERNAL},
+            -200077,
+        ),  # the 9203's shunt is internal only
+        ({"min_val": 0.02, "max_val": 0.0}, -200082),
+    ],
+)
 def test_unsupported_range_is_a_daqmx_error(task, kwargs, code):
     with pytest.raises(nidaqmx.DaqError) as err:
         task.ai_channels.add_ai_current_chan("cDAQ1Mod1/ai1", **kwargs)
@@ -149,11 +158,14 @@ def test_unsupported_range_is_a_daqmx_error(task, kwargs, code):
     assert task.number_of_channels == 0  # nothing half-added
 
 
-@pytest.mark.parametrize("physical, code", [
-    ("cDAQ1Mod1/ai8", -200170),   # PHYSICAL_CHAN_DOES_NOT_EXIST: the 9203 has ai0..ai7
-    ("cDAQ1Mod1/ao0", -200170),
-    ("cDAQ1Mod7/ai0", -200220),   # INVALID_DEVICE_ID: no such module
-])
+@pytest.mark.parametrize(
+    "physical, code",
+    [
+        ("cDAQ1Mod1/ai8", -200170),  # PHYSICAL_CHAN_DOES_NOT_EXIST: the 9203 has ai0..ai7
+        ("cDAQ1Mod1/ao0", -200170),
+        ("cDAQ1Mod7/ai0", -200220),  # INVALID_DEVICE_ID: no such module
+    ],
+)
 def test_invalid_physical_channel_is_a_daqmx_error(task, physical, code):
     with pytest.raises(nidaqmx.DaqError) as err:
         task.ai_channels.add_ai_current_chan(physical, min_val=0.0, max_val=0.02)
@@ -188,8 +200,12 @@ def test_driver_reads_all_ni_points_good_and_near_truth(kiln, emulator):
         assert dict(emulator.calls) == {"ReadAnalogF64": n}  # all four channels: one RPC a cycle
         assert quality == [GOOD] * 4
         # 5 sigma of the simulated noise: pyrometers 2 degC; flows 0.005 mA over 16 mA.
-        tol = {"pyrometer/1/temperature": 10.0, "pyrometer/2/temperature": 10.0,
-               "burner/fuel_flow": 0.1, "burner/air_flow": 1.0}
+        tol = {
+            "pyrometer/1/temperature": 10.0,
+            "pyrometer/2/temperature": 10.0,
+            "burner/fuel_flow": 0.1,
+            "burner/air_flow": 1.0,
+        }
         for p, v in zip(pts, values):
             assert abs(v - truth(kiln, p.signal)) < tol[p.signal], p.signal
         assert per_read < 0.02

@@ -22,13 +22,19 @@ import urllib.request
 from pathlib import Path
 
 import pytest
-
 from conftest import wait_until
 from daemon_process import ROOT, Collector, daemon_config, start_daemon, stop_daemon, subscriber_session
 
 CHROMIUM = os.environ.get("KILND_CHROMIUM", "/usr/bin/chromium")
-CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+CHROMIUM_ARGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -64,7 +70,7 @@ class SSEReader:
         while not self._stop:
             try:
                 chunk = self.sock.recv(65536)
-            except socket.timeout:
+            except TimeoutError:
                 continue
             except OSError:
                 return
@@ -235,7 +241,11 @@ def test_the_ack_endpoint_forwards_only_same_origin_json(dashboard_on, key_prefi
         assert _http(base + "api/ack", b'{"alarm": "x"}', {**js, "Origin": "http://evil.example"})[0] == 403
         assert _http(base + "api/ack", b'{"alarm": "x"}', {"Content-Type": "text/plain"})[0] == 415
         # a DNS-rebinding page is same-origin to itself, but not localhost
-        rebound = {**js, "Host": f"evil.example:{host.split(':')[1]}", "Origin": f"http://evil.example:{host.split(':')[1]}"}
+        rebound = {
+            **js,
+            "Host": f"evil.example:{host.split(':')[1]}",
+            "Origin": f"http://evil.example:{host.split(':')[1]}",
+        }
         status, r = _http(base + "api/ack", b'{"alarm": "x"}', rebound)
         assert status == 403 and "Host" in r["error"]
         assert _http(base + "api/snapshot", headers={"Host": "evil.example"})[0] == 403
@@ -255,10 +265,16 @@ def test_the_ack_endpoint_forwards_only_same_origin_json(dashboard_on, key_prefi
 
 
 def _cli(*args: str, timeout: float = 30.0) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "kilnd.cli", "dashboard", *args], cwd=ROOT,
-                          capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "kilnd.cli", "dashboard", *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
 
 
+@pytest.mark.integration
 def test_user_mistakes_are_clear_errors(tmp_path):
     r = _cli("--history", str(tmp_path / "missing.csv"), "--connect", "tcp/127.0.0.1:9")
     assert r.returncode == 2 and "missing.csv: cannot open" in r.stderr and "Traceback" not in r.stderr
@@ -292,8 +308,14 @@ class Proc:
     """A subprocess whose output is drained by a thread (so its pipe never fills)."""
 
     def __init__(self, args: list[str]) -> None:
-        self.p = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                  text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        self.p = subprocess.Popen(
+            args,
+            cwd=ROOT,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )
         self.lines: list[str] = []
         threading.Thread(target=self._drain, daemon=True).start()
 
@@ -319,13 +341,17 @@ def _browser():
     try:
         from playwright.sync_api import sync_playwright
     except ImportError:
-        pytest.fail("playwright is not installed: `pip install -e '.[test]'` (or `pip install playwright`); "
-                    "the browser itself is Debian's chromium, not `playwright install`")
+        pytest.fail(
+            "playwright is not installed: `pip install -e '.[test]'` (or `pip install playwright`); "
+            "the browser itself is Debian's chromium, not `playwright install`"
+        )
     if not (Path(CHROMIUM).exists() or shutil.which(CHROMIUM)):
         pytest.fail(f"no Chromium at {CHROMIUM}: `apt-get install chromium` (or set KILND_CHROMIUM)")
     return sync_playwright
 
 
+@pytest.mark.browser
+@pytest.mark.slow
 def test_dashboard_in_a_browser(alarm_daemon, tmp_path):
     sync_playwright = _browser()
     proc, prefix, endpoint = alarm_daemon
@@ -333,13 +359,28 @@ def test_dashboard_in_a_browser(alarm_daemon, tmp_path):
 
     # An hour-old recording preloads the trends (`kilnd record` output format).
     t_rec = time.time() - 3600
-    write_history(tmp_path / "earlier.csv",
-                  {"thermal/slice/1/t1_hat": [(t_rec + i, 900.0 + i, "good") for i in range(600)]})
+    write_history(
+        tmp_path / "earlier.csv", {"thermal/slice/1/t1_hat": [(t_rec + i, 900.0 + i, "good") for i in range(600)]}
+    )
 
     got = Collector()
     bus = subscriber_session(endpoint)
-    dash = Proc([sys.executable, "-m", "kilnd.cli", "dashboard", "--listen", "127.0.0.1:0", "--connect", endpoint,
-                 "--prefix", prefix, "--history", str(tmp_path / "earlier.csv")])
+    dash = Proc(
+        [
+            sys.executable,
+            "-m",
+            "kilnd.cli",
+            "dashboard",
+            "--listen",
+            "127.0.0.1:0",
+            "--connect",
+            endpoint,
+            "--prefix",
+            prefix,
+            "--history",
+            str(tmp_path / "earlier.csv"),
+        ]
+    )
     try:
         bus.declare_subscriber(f"{prefix}/**", got)
         assert wait_until(lambda: re.search(r"http://127\.0\.0\.1:\d+/", dash.output()), 30.0), dash.output()
@@ -365,18 +406,23 @@ def test_dashboard_in_a_browser(alarm_daemon, tmp_path):
             cell = '.slice[data-slice="1"] .s-t1 .val'
             assert wait_until(lambda: re.fullmatch(r"\d+\.\d", text(cell)), 30.0), text(cell)
             first = {n: text(f'.slice[data-slice="{n}"] .s-t1 .val') for n in range(1, 11)}
-            assert wait_until(lambda: any(text(f'.slice[data-slice="{n}"] .s-t1 .val') != v
-                                          for n, v in first.items()), 30.0)
+            assert wait_until(
+                lambda: any(text(f'.slice[data-slice="{n}"] .s-t1 .val') != v for n, v in first.items()), 30.0
+            )
             # what the page shows is what the bus says (within a sample or two)
-            assert wait_until(lambda: text(cell) == f"{got.last(t1_key)['value']:.1f}", 10.0), \
-                (text(cell), got.last(t1_key))
+            assert wait_until(lambda: text(cell) == f"{got.last(t1_key)['value']:.1f}", 10.0), (
+                text(cell),
+                got.last(t1_key),
+            )
 
             # quality badges: the slice's and the table's, as the bus has them
             def badge(sel: str) -> str | None:
                 loc = page.locator(sel)
                 return loc.first.get_attribute("data-quality") if loc.count() else None
 
-            assert wait_until(lambda: badge('.slice[data-slice="1"] .s-head .qbadge') == got.last(t1_key)["quality"], 10.0)
+            assert wait_until(
+                lambda: badge('.slice[data-slice="1"] .s-head .qbadge') == got.last(t1_key)["quality"], 10.0
+            )
             assert got.last(t1_key)["quality"] == "uncertain"  # settling (thermal.settle_s)
             t2 = f"{prefix}/thermal/slice/1/t2"
             assert badge('tr[data-key="thermal/slice/1/t2"] .qbadge') == got.last(t2)["quality"] == "good"
@@ -391,8 +437,9 @@ def test_dashboard_in_a_browser(alarm_daemon, tmp_path):
 
             # trends: five uPlot charts; the preloaded hour-old samples are served as well
             assert wait_until(lambda: page.locator(".chart .uplot").count() == 5, 20.0)
-            trend = json.loads(urllib.request.urlopen(url + "api/trend?key=thermal/slice/1/t1_hat&window=7200",
-                                                      timeout=10).read())["series"]["thermal/slice/1/t1_hat"]
+            trend = json.loads(
+                urllib.request.urlopen(url + "api/trend?key=thermal/slice/1/t1_hat&window=7200", timeout=10).read()
+            )["series"]["thermal/slice/1/t1_hat"]
             assert min(trend["t"]) < t_rec + 600 and max(trend["t"]) > time.time() - 60
             assert "earlier.csv" in text("#history")
 
@@ -407,8 +454,17 @@ def test_dashboard_in_a_browser(alarm_daemon, tmp_path):
             assert text(f"{row} .a-state") == "ACKED"
 
             # a picture for people (and for the README with KILND_SCREENSHOT=docs/dashboard.png)
-            wait_until(lambda: len(json.loads(urllib.request.urlopen(
-                url + "api/trend?key=drive/speed&window=60", timeout=10).read())["series"]["drive/speed"]["t"]) >= 120, 60.0)
+            wait_until(
+                lambda: (
+                    len(
+                        json.loads(
+                            urllib.request.urlopen(url + "api/trend?key=drive/speed&window=60", timeout=10).read()
+                        )["series"]["drive/speed"]["t"]
+                    )
+                    >= 120
+                ),
+                60.0,
+            )
             page.wait_for_timeout(1000)
             shot = tmp_path / "dashboard.png"
             page.screenshot(path=str(shot), full_page=True)

@@ -5,6 +5,7 @@ import threading
 import time
 
 from conftest import wait_until
+
 from drivers.base import DeviceError
 from drivers.hardware import DeviceHardware
 from kilnd.io.image import IOImage
@@ -45,8 +46,11 @@ class ScriptedDriver:
 
 
 def build(backoff=(0.05, 0.2)):
-    inputs = [Point("a/1", "analog", "dev_a", "AIN0", "V"), Point("b/1", "analog", "dev_b", "ai0", "V"),
-              Point("a/2", "analog", "dev_a", "AIN1", "V")]
+    inputs = [
+        Point("a/1", "analog", "dev_a", "AIN0", "V"),
+        Point("b/1", "analog", "dev_b", "ai0", "V"),
+        Point("a/2", "analog", "dev_a", "AIN1", "V"),
+    ]
     outputs = [Point("a/out", "analog_out", "dev_a", "DAC0", "V")]
     drivers = {}
 

@@ -7,14 +7,15 @@ from __future__ import annotations
 import threading
 import tomllib
 
+import pytest
 from test_tasks_faults import Breaking
 
-from kilnd.runtime.backends import load_backend
 from kilnd.bus.memory import MemoryPublisher
-from kilnd.operator.commands import ModeCommand, SpeedCommand
 from kilnd.config import DEFAULT_CONFIG, parse_config
 from kilnd.loop.clock import VirtualClock
 from kilnd.loop.runner import TaskRunner
+from kilnd.operator.commands import ModeCommand, SpeedCommand
+from kilnd.runtime.backends import load_backend
 from kilnd.tasks.drive import DriveTask
 
 CREEP = 0.3
@@ -64,6 +65,7 @@ class Window(Breaking):
         self.hw.read(t, dt, image)
 
 
+@pytest.mark.slow
 def test_a_lost_encoder_coasts_the_kiln_and_a_hot_kiln_creeps_once_it_is_back():
     task, plant, sched = setup(temperature=900.0)
     task.hw = Window(task.hw.hw, {"drive/encoder_count"}, 8.0, 30.0)
@@ -83,6 +85,7 @@ def test_a_lost_encoder_coasts_the_kiln_and_a_hot_kiln_creeps_once_it_is_back():
     assert task.modes.safe_reason == "encoder bad"  # latched until an operator says otherwise
 
 
+@pytest.mark.slow
 def test_a_lost_encoder_on_a_cold_kiln_coasts_it():
     task, plant, sched = setup({"drive/encoder_count"}, t_fail=5.0, temperature=40.0)
     sched.run(25.0)
@@ -131,6 +134,7 @@ def test_an_operator_stop_on_a_hot_kiln_in_safe_state_is_obeyed():
     assert task.modes.mode == "stop" and abs(plant.kiln_rpm) < 0.05
 
 
+@pytest.mark.slow
 def test_modes_stop_then_manual_is_bumpless_and_creep_refuses_setpoints():
     task, plant, sched = setup(temperature=900.0)
     sched.run(6.0)

@@ -8,9 +8,13 @@ from __future__ import annotations
 
 import time
 
+import pytest
 from conftest import wait_until
-from sim_hardware.bench import free_port, isolated_bench_config
 from test_bench_hil import Proc, subscribe
+
+from sim_hardware.bench import free_port, isolated_bench_config
+
+pytestmark = pytest.mark.hil  # the protocol emulators, on real sockets / a pty
 
 
 def _cycles(latest, prefix):
@@ -31,8 +35,15 @@ def test_sensor_faults_degrade_only_their_signals_and_raise_alarms(tmp_path, key
         def q(sig):
             return latest.get(f"{p}/{sig}", {}).get("quality")
 
-        assert wait_until(lambda: q("thermal/slice/3/t2") == "good" and q("pyrometer/1/temperature") == "good"
-                          and q("drive/speed") == "good" and q("thermal/slice/3/t1_hat") == "good", 40.0), daemon.log[-20:]
+        assert wait_until(
+            lambda: (
+                q("thermal/slice/3/t2") == "good"
+                and q("pyrometer/1/temperature") == "good"
+                and q("drive/speed") == "good"
+                and q("thermal/slice/3/t1_hat") == "good"
+            ),
+            40.0,
+        ), daemon.log[-20:]
         cycles0, t0 = _cycles(latest, p), time.monotonic()
 
         # Open thermocouple: the T7 returns -9999; that signal is bad (device), its slice's
@@ -58,8 +69,15 @@ def test_sensor_faults_degrade_only_their_signals_and_raise_alarms(tmp_path, key
         assert wait_until(lambda: q("thermal/slice/5/t1_hat") == "uncertain", 3.0)
 
         # Everything else stays good: other slices, the other NI channel, the drive.
-        for sig in ("thermal/slice/1/t2", "thermal/slice/3/t3", "thermal/slice/1/t1_hat",
-                    "pyrometer/2/temperature", "burner/fuel_flow", "drive/speed", "drive/torque_hat"):
+        for sig in (
+            "thermal/slice/1/t2",
+            "thermal/slice/3/t3",
+            "thermal/slice/1/t1_hat",
+            "pyrometer/2/temperature",
+            "burner/fuel_flow",
+            "drive/speed",
+            "drive/torque_hat",
+        ):
             assert q(sig) == "good", (sig, latest.get(f"{p}/{sig}"))
         # The drive task (on the same T7) kept its rate through it all.
         assert wait_until(lambda: _cycles(latest, p) > cycles0, 3.0)
@@ -71,8 +89,15 @@ def test_sensor_faults_degrade_only_their_signals_and_raise_alarms(tmp_path, key
         # Cleared: qualities recover; the (unlatched) sensor alarm returns to normal.
         sim.send("sensor clear-all")
         sim.expect("ok", 5)
-        assert wait_until(lambda: q("thermal/slice/3/t2") == "good" and q("pyrometer/1/temperature") == "good"
-                          and q("thermal/slice/5/t3") == "good" and q("thermal/slice/2/t4") == "good", 10.0)
+        assert wait_until(
+            lambda: (
+                q("thermal/slice/3/t2") == "good"
+                and q("pyrometer/1/temperature") == "good"
+                and q("thermal/slice/5/t3") == "good"
+                and q("thermal/slice/2/t4") == "good"
+            ),
+            10.0,
+        )
         assert wait_until(lambda: latest[alarm]["state"] == "normal", 5.0)
         assert wait_until(lambda: q("thermal/slice/3/t1_hat") == "good", 5.0)
     finally:

@@ -8,19 +8,20 @@ import time
 
 import numpy as np
 import pytest
-
 import serial  # pyserial, a test dependency
 
-from drivers.base import DeviceError  # noqa: E402
-from drivers.mfc.alicat import AlicatDriver  # noqa: E402
-from kilnd.config import load_config, parse_config  # noqa: E402
-from kilnd.config.base import Device  # noqa: E402
-from kilnd.signals.points import Point  # noqa: E402
-from kilnd.io.scaling import BAD, GOOD, UNCERTAIN  # noqa: E402
-from sim_hardware.emulators.faults import Faults  # noqa: E402
-from sim_hardware.emulators.mfc_serial import MfcSerialEmulator  # noqa: E402
-from sim_hardware.kiln import SimDrive, SimThermal  # noqa: E402
-from sim_hardware.wiring import WallClockKiln  # noqa: E402
+from drivers.base import DeviceError
+from drivers.mfc.alicat import AlicatDriver
+from kilnd.config import load_config, parse_config
+from kilnd.config.base import Device
+from kilnd.io.scaling import BAD, GOOD, UNCERTAIN
+from kilnd.signals.points import Point
+from sim_hardware.emulators.faults import Faults
+from sim_hardware.emulators.mfc_serial import MfcSerialEmulator
+from sim_hardware.kiln import SimDrive, SimThermal
+from sim_hardware.wiring import WallClockKiln
+
+pytestmark = pytest.mark.hil  # the protocol emulators, on real sockets / a pty
 
 TIMEOUT = 0.2
 TAU = 0.2  # the lab MFC's 2 s time constant, shortened so a set point settles in ~1 s
@@ -39,8 +40,9 @@ def cfg():
 
 @pytest.fixture
 def kiln(cfg):
-    return WallClockKiln(cfg, SimThermal(cfg, np.random.default_rng(1)),
-                         SimDrive(cfg, np.random.default_rng(2)), time.monotonic())
+    return WallClockKiln(
+        cfg, SimThermal(cfg, np.random.default_rng(1)), SimDrive(cfg, np.random.default_rng(2)), time.monotonic()
+    )
 
 
 @pytest.fixture
@@ -50,19 +52,18 @@ def faults():
 
 @pytest.fixture
 def emu(kiln, faults, tmp_path):
-    e = MfcSerialEmulator(kiln, "fuel", unit_id="A", gas_index=2, faults=faults,
-                          link=str(tmp_path / "ttyMFC"))
+    e = MfcSerialEmulator(kiln, "fuel", unit_id="A", gas_index=2, faults=faults, link=str(tmp_path / "ttyMFC"))
     e.start()
     yield e
     e.stop()
 
 
 def make_driver(path, unit="A", outputs=True, timeout=TIMEOUT):
-    dev = Device(model="mfc-serial", transport="serial", serial_port=path, unit_id=unit,
-                 timeout_s=timeout)
+    dev = Device(model="mfc-serial", transport="serial", serial_port=path, unit_id=unit, timeout_s=timeout)
     ins = [Point(f"burner/fuel/{c}", "mfc", "mfc", c, "") for c in CHANNELS]
-    outs = [Point("burner/fuel/setpoint_cmd", "mfc", "mfc", "setpoint", "SLPM",
-                  {"full_scale": 50.0})] if outputs else []
+    outs = (
+        [Point("burner/fuel/setpoint_cmd", "mfc", "mfc", "setpoint", "SLPM", {"full_scale": 50.0})] if outputs else []
+    )
     return AlicatDriver("mfc", dev, ins, outs)
 
 
@@ -169,8 +170,13 @@ def test_malformed_commands_get_a_question_mark(emu):
 def test_status_words_set_quality(drv, emu):
     emu.status_words = ("MOV",)
     _, q = read(drv)
-    assert q == {"mass_flow": UNCERTAIN, "volumetric_flow": UNCERTAIN, "pressure": GOOD,
-                 "temperature": GOOD, "setpoint": GOOD}
+    assert q == {
+        "mass_flow": UNCERTAIN,
+        "volumetric_flow": UNCERTAIN,
+        "pressure": GOOD,
+        "temperature": GOOD,
+        "setpoint": GOOD,
+    }
     emu.status_words = ("HLD", "LCK")  # control state, not measurement quality
     assert set(read(drv)[1].values()) == {GOOD}
     emu.status_words = ("ADC",)
@@ -210,9 +216,9 @@ def test_a_late_partial_reply_does_not_extend_the_timeout(drv, faults):
     assert time.monotonic() - t0 < TIMEOUT + SLACK  # the wait after the partial is what is left
 
 
-@pytest.mark.parametrize("mode, match", [("garbage", "bad reply"),
-                                         ("truncated", "partial line"),
-                                         ("error", "rejected")])
+@pytest.mark.parametrize(
+    "mode, match", [("garbage", "bad reply"), ("truncated", "partial line"), ("error", "rejected")]
+)
 def test_bad_replies_are_device_errors_and_the_line_recovers(drv, faults, mode, match):
     faults.mode = mode
     with pytest.raises(DeviceError, match=match):

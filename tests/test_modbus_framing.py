@@ -31,8 +31,9 @@ def adu(tid: int, pdu: bytes, unit: int = 1, proto: int = 0, length: int | None 
 # ------------------------------------------------------------------------------ encoding
 def test_read_request_bytes():
     assert framing.read_holding_request(7096, 112) == bytes.fromhex("03 1bb8 0070")
-    assert framing.encode_frame(0x1234, 1, framing.read_holding_request(0, 2)) == \
-        bytes.fromhex("1234 0000 0006 01 03 0000 0002")
+    assert framing.encode_frame(0x1234, 1, framing.read_holding_request(0, 2)) == bytes.fromhex(
+        "1234 0000 0006 01 03 0000 0002"
+    )
 
 
 def test_write_request_bytes():
@@ -142,42 +143,51 @@ def test_exception_reply_raises_with_code():
     assert err.value.code == 4
 
 
-@pytest.mark.parametrize("pdu,error", [
-    (b"", FrameError),  # empty
-    (b"\x04\x02\x00\x00", FrameError),  # reply to another function
-    (b"\x03", TruncatedFrame),  # no byte count
-    (b"\x03\x04\x00\x00", TruncatedFrame),  # fewer data bytes than announced
-    (b"\x03\x02\x00\x00", FrameError),  # byte count does not fit the request
-    (b"\x03\x04\x00\x00\x00\x00\x00", FrameError),  # bytes after the data
-    (b"\x83", TruncatedFrame),  # exception without its code
-    (b"\x83\x02\x00", FrameError),  # exception with extra bytes
-])
+@pytest.mark.parametrize(
+    "pdu,error",
+    [
+        (b"", FrameError),  # empty
+        (b"\x04\x02\x00\x00", FrameError),  # reply to another function
+        (b"\x03", TruncatedFrame),  # no byte count
+        (b"\x03\x04\x00\x00", TruncatedFrame),  # fewer data bytes than announced
+        (b"\x03\x02\x00\x00", FrameError),  # byte count does not fit the request
+        (b"\x03\x04\x00\x00\x00\x00\x00", FrameError),  # bytes after the data
+        (b"\x83", TruncatedFrame),  # exception without its code
+        (b"\x83\x02\x00", FrameError),  # exception with extra bytes
+    ],
+)
 def test_malformed_read_responses(pdu, error):
     with pytest.raises(error):
         framing.decode_read_response(pdu, 2)
 
 
-@pytest.mark.parametrize("pdu,error", [
-    (b"\x10\x03\xe8", TruncatedFrame),
-    (b"\x10\x03\xe8\x00\x02\x00", FrameError),
-    (b"\x10\x03\xea\x00\x02", FrameError),  # echoes another address
-    (b"\x10\x03\xe8\x00\x01", FrameError),  # echoes another count
-    (b"\x03\x03\xe8\x00\x02", FrameError),
-])
+@pytest.mark.parametrize(
+    "pdu,error",
+    [
+        (b"\x10\x03\xe8", TruncatedFrame),
+        (b"\x10\x03\xe8\x00\x02\x00", FrameError),
+        (b"\x10\x03\xea\x00\x02", FrameError),  # echoes another address
+        (b"\x10\x03\xe8\x00\x01", FrameError),  # echoes another count
+        (b"\x03\x03\xe8\x00\x02", FrameError),
+    ],
+)
 def test_malformed_write_responses(pdu, error):
     with pytest.raises(error):
         framing.decode_write_response(pdu, 1000, 2)
 
 
-@pytest.mark.parametrize("pdu,error", [
-    (b"", FrameError),
-    (b"\x03\x00\x00\x00", TruncatedFrame),
-    (b"\x03\x00\x00\x00\x02\x00", FrameError),
-    (b"\x10\x00\x00\x00", TruncatedFrame),
-    (b"\x10\x00\x00\x00\x02\x03\x00\x00\x00", FrameError),  # byte count 3 for 2 registers
-    (b"\x10\x00\x00\x00\x02\x04\x00\x00", TruncatedFrame),
-    (b"\x10\x00\x00\x00\x01\x02\x00\x00\x00", FrameError),
-])
+@pytest.mark.parametrize(
+    "pdu,error",
+    [
+        (b"", FrameError),
+        (b"\x03\x00\x00\x00", TruncatedFrame),
+        (b"\x03\x00\x00\x00\x02\x00", FrameError),
+        (b"\x10\x00\x00\x00", TruncatedFrame),
+        (b"\x10\x00\x00\x00\x02\x03\x00\x00\x00", FrameError),  # byte count 3 for 2 registers
+        (b"\x10\x00\x00\x00\x02\x04\x00\x00", TruncatedFrame),
+        (b"\x10\x00\x00\x00\x01\x02\x00\x00\x00", FrameError),
+    ],
+)
 def test_malformed_requests(pdu, error):
     with pytest.raises(error):
         framing.decode_request(pdu)
@@ -214,8 +224,9 @@ def test_integer_types():
     assert framing.from_registers("UINT16", (65535,)) == 65535
 
 
-@pytest.mark.parametrize("dtype,value", [("UINT16", 65536), ("UINT16", -1), ("UINT32", -1),
-                                         ("INT32", 2**31), ("FLOAT32", 1e39)])
+@pytest.mark.parametrize(
+    "dtype,value", [("UINT16", 65536), ("UINT16", -1), ("UINT32", -1), ("INT32", 2**31), ("FLOAT32", 1e39)]
+)
 def test_out_of_range_values(dtype, value):
     with pytest.raises((ValueError, OverflowError)):
         framing.encode_value(dtype, value)
@@ -358,7 +369,7 @@ def test_client_slow_reply_counts_against_one_deadline(peer_factory):
     # Each piece comes within the timeout, but the whole reply does not: still a timeout.
     def script(frame):
         raw = good_read_reply(frame)
-        return [(raw[i:i + 1], 0.05) for i in range(len(raw))]
+        return [(raw[i : i + 1], 0.05) for i in range(len(raw))]
 
     _, client = peer_factory(script)
     t0 = time.monotonic()
@@ -401,6 +412,7 @@ def test_client_extra_bytes_after_reply(peer_factory):
         client.read_holding(0, 1)
 
 
+@pytest.mark.integration
 def test_client_connect_refused():
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

@@ -7,12 +7,12 @@ import tomllib
 
 import pytest
 
-from kilnd.runtime.backends import load_backend
 from kilnd.bus.memory import MemoryPublisher
 from kilnd.config import DEFAULT_CONFIG, parse_config
 from kilnd.loop.clock import VirtualClock
 from kilnd.loop.runner import TaskRunner
 from kilnd.loop.scheduler import VirtualScheduler
+from kilnd.runtime.backends import load_backend
 from kilnd.tasks.thermal import ThermalTask
 
 THESIS = dict(r1=4.0, r2=1.5, r3=0.1, c1=0.4, c2=0.8, c3=0.2, r_air=2.0)
@@ -27,9 +27,11 @@ def thesis_kiln(fuel_profile):
         sl["rc"] = dict(THESIS)
         sl["heat_share"] = 1.0
     data["pyrometers"] = []
-    data["thermal"].update(estimator={"enabled": True, "q_source": "burner", "beta": 2.0, "sigma_tc_c": 0.01},
-                           t1_observer={"k1": 1.0, "k2": 0.0, "tau_s": 2.0},
-                           q_observer={"k1": 1.0, "k2": 0.0, "tau_s": 2.0})
+    data["thermal"].update(
+        estimator={"enabled": True, "q_source": "burner", "beta": 2.0, "sigma_tc_c": 0.01},
+        t1_observer={"k1": 1.0, "k2": 0.0, "tau_s": 2.0},
+        q_observer={"k1": 1.0, "k2": 0.0, "tau_s": 2.0},
+    )
     data["burner"]["wall_fraction"] = 0.1  # ~100 W into each slice, as in the thesis
     data["loop"]["thermal"] = {"rate_hz": 10.0}
     data["sim"].update(tc_noise_c=0.0, fuel_profile=fuel_profile, mfc_time_constant_s=0.5)
@@ -47,6 +49,7 @@ def run(cfg, seconds):
     return pub
 
 
+@pytest.mark.slow
 def test_an_excited_heat_rate_identifies_all_four_parameters():
     steps = [[float(t), 15.0 if (t // 20) % 2 == 0 else 21.0] for t in range(0, 400, 20)]
     pub = run(thesis_kiln(steps), 300.0)
@@ -59,6 +62,7 @@ def test_an_excited_heat_rate_identifies_all_four_parameters():
         assert got["c2_hat"]["value"] == pytest.approx(0.8, rel=0.02)
 
 
+@pytest.mark.slow
 def test_a_constant_heat_rate_identifies_r1_but_not_c1():
     pub = run(thesis_kiln([[0.0, 18.0]]), 200.0)
     r1 = pub.latest["thermal/slice/1/r1_hat"]

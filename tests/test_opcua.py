@@ -17,23 +17,24 @@ import sys
 import threading
 import time
 import uuid
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import pytest
 from asyncua import Client, ua
 from asyncua.crypto import cert_gen
 from asyncua.crypto.security_policies import SecurityPolicyBasic256Sha256
+from conftest import _free_port, wait_until
 from cryptography import x509
 from cryptography.hazmat.primitives import serialization
 from cryptography.x509.oid import ExtendedKeyUsageOID
-
-from conftest import _free_port, wait_until
 from daemon_process import ROOT, daemon_config
 
 from kilnd.apps.opcua import mapping
 from kilnd.apps.opcua.bridge import CommandOutcome
 from kilnd.apps.opcua.writes import status_of
+
+pytestmark = pytest.mark.integration  # the gateway and a daemon as processes, OPC UA over TCP
 
 OPERATOR, OPERATOR_PW = "alice", "operator-password"
 VIEWER, VIEWER_PW = "victor", "viewer-password"
@@ -48,8 +49,15 @@ class Proc:
 
     def __init__(self, args: list[str], **kw) -> None:
         self.lines: list[str] = []
-        self.p = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                  text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"}, **kw)
+        self.p = subprocess.Popen(
+            args,
+            cwd=ROOT,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            **kw,
+        )
         self._t = threading.Thread(target=self._read, daemon=True)
         self._t.start()
 
@@ -72,8 +80,14 @@ class Proc:
 
 
 def _kilnd(*args: str, stdin: str | None = None) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "kilnd.cli", "opcua", *args], cwd=ROOT, input=stdin,
-                          capture_output=True, text=True, timeout=120)
+    return subprocess.run(
+        [sys.executable, "-m", "kilnd.cli", "opcua", *args],
+        cwd=ROOT,
+        input=stdin,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
 
 
 def _client_cert(folder: Path, name: str) -> tuple[Path, Path]:
@@ -81,8 +95,13 @@ def _client_cert(folder: Path, name: str) -> tuple[Path, Path]:
     folder.mkdir(parents=True, exist_ok=True)
     key = cert_gen.generate_private_key()
     cert = cert_gen.generate_self_signed_app_certificate(
-        key, name, {}, [x509.UniformResourceIdentifier(CLIENT_URI), x509.DNSName("localhost")],
-        extended=[ExtendedKeyUsageOID.CLIENT_AUTH], days=30)
+        key,
+        name,
+        {},
+        [x509.UniformResourceIdentifier(CLIENT_URI), x509.DNSName("localhost")],
+        extended=[ExtendedKeyUsageOID.CLIENT_AUTH],
+        days=30,
+    )
     (folder / "key.pem").write_bytes(cert_gen.dump_private_key_as_pem(key))
     (folder / "cert.der").write_bytes(cert.public_bytes(serialization.Encoding.DER))
     return folder / "cert.der", folder / "key.pem"
@@ -125,8 +144,21 @@ def env(tmp_path_factory):
     assert r.returncode == 0 and e.server_cert.exists(), r.stderr
     shutil.copy(e.cert, e.state / "pki" / "trusted" / "test-dcs.der")
     e.daemon = Proc([sys.executable, "-m", "kilnd.cli", "run", str(cfg), "--duration", "600"])
-    e.gateway = Proc([sys.executable, "-m", "kilnd.cli", "opcua", str(cfg), "--endpoint", e.url,
-                      "--state-dir", str(e.state), "--stale", str(STALE_S)])
+    e.gateway = Proc(
+        [
+            sys.executable,
+            "-m",
+            "kilnd.cli",
+            "opcua",
+            str(cfg),
+            "--endpoint",
+            e.url,
+            "--state-dir",
+            str(e.state),
+            "--stale",
+            str(STALE_S),
+        ]
+    )
     try:
         assert wait_until(lambda: "serving" in e.gateway.text() or e.gateway.p.poll() is not None, 60.0)
         assert e.gateway.p.poll() is None, e.gateway.text()
@@ -139,13 +171,19 @@ def env(tmp_path_factory):
     assert "Traceback" not in e.gateway.text()  # every refusal above is a status code, not a crash
 
 
-async def _connect(e: Env, user: str | None, password: str | None, cert: Path | None = None,
-                   key: Path | None = None) -> Client:
+async def _connect(
+    e: Env, user: str | None, password: str | None, cert: Path | None = None, key: Path | None = None
+) -> Client:
     c = Client(e.url, timeout=20)
     c.application_uri = CLIENT_URI
     # The DCS side of the trust exchange: it encrypts to the gateway certificate it was given.
-    await c.set_security(SecurityPolicyBasic256Sha256, str(cert or e.cert), str(key or e.key),
-                         server_certificate=str(e.server_cert), mode=ua.MessageSecurityMode.SignAndEncrypt)
+    await c.set_security(
+        SecurityPolicyBasic256Sha256,
+        str(cert or e.cert),
+        str(key or e.key),
+        server_certificate=str(e.server_cert),
+        mode=ua.MessageSecurityMode.SignAndEncrypt,
+    )
     if user is not None:
         c.set_user(user)
         c.set_password(password)
@@ -215,9 +253,13 @@ def test_endpoints_are_encrypted_and_anonymous_is_refused(env):
         with pytest.raises(ua.uaerrors.BadIdentityTokenRejected):  # anonymous: not offered, and refused
             c = Client(env.url, timeout=20)
             c.application_uri = CLIENT_URI
-            await c.set_security(SecurityPolicyBasic256Sha256, str(env.cert), str(env.key),
-                                 server_certificate=str(env.server_cert),
-                                 mode=ua.MessageSecurityMode.SignAndEncrypt)
+            await c.set_security(
+                SecurityPolicyBasic256Sha256,
+                str(env.cert),
+                str(env.key),
+                server_certificate=str(env.server_cert),
+                mode=ua.MessageSecurityMode.SignAndEncrypt,
+            )
             await c.connect()
             await c.disconnect()
         with pytest.raises(ua.uaerrors.BadUserAccessDenied):
@@ -254,7 +296,7 @@ def test_browse_and_read_every_slice(env):
                 return {f"Slice{i:02d}" for i in range(1, SLICES + 1)} <= names
 
             assert await _poll(all_slices, 30.0)
-            now = datetime.now(timezone.utc)
+            now = datetime.now(UTC)
             for i in range(1, SLICES + 1):
                 node = await _child(thermal, [f"{env.ns}:Slice{i:02d}", f"{env.ns}:T1_hat"])
                 assert node.nodeid == env.nid(f"thermal/slice/{i}/t1_hat")
@@ -343,10 +385,13 @@ def test_forbidden_writes_are_refused(env):
             t1 = env.nid("thermal/slice/3/t1_hat")
             assert await _write(op, t1, ua.Variant(1500.0, ua.VariantType.Double)) == ua.StatusCodes.BadNotWritable
             # A viewer may not write even the writable nodes.
-            assert (await _write(viewer, sp, ua.Variant(1.0, ua.VariantType.Double))
-                    == ua.StatusCodes.BadUserAccessDenied)
-            assert (await _write(viewer, env.nid("cmd/alarm/ack"), ua.Variant(True, ua.VariantType.Boolean))
-                    == ua.StatusCodes.BadUserAccessDenied)
+            assert (
+                await _write(viewer, sp, ua.Variant(1.0, ua.VariantType.Double)) == ua.StatusCodes.BadUserAccessDenied
+            )
+            assert (
+                await _write(viewer, env.nid("cmd/alarm/ack"), ua.Variant(True, ua.VariantType.Boolean))
+                == ua.StatusCodes.BadUserAccessDenied
+            )
             await asyncio.sleep(1.5)
             assert (await _read(op, ref)).Value.Value == pytest.approx(before)  # nothing moved
             assert 300.0 < (await _read(op, t1)).Value.Value < 2000.0
@@ -401,8 +446,24 @@ def test_mode_and_alarm_acknowledge(env):
 def test_opt_in_anonymous_viewers_and_no_security(env):
     """Turned on explicitly, anonymous logins read (as viewers) over the None policy too."""
     url = f"opc.tcp://127.0.0.1:{_free_port()}/kilnd"
-    gw = Proc([sys.executable, "-m", "kilnd.cli", "opcua", "--prefix", env.prefix, "--connect", env.zenoh,
-               "--endpoint", url, "--state-dir", str(env.state), "--allow-anonymous", "--allow-no-security"])
+    gw = Proc(
+        [
+            sys.executable,
+            "-m",
+            "kilnd.cli",
+            "opcua",
+            "--prefix",
+            env.prefix,
+            "--connect",
+            env.zenoh,
+            "--endpoint",
+            url,
+            "--state-dir",
+            str(env.state),
+            "--allow-anonymous",
+            "--allow-no-security",
+        ]
+    )
 
     async def main():
         probe = Client(url, timeout=20)
@@ -439,6 +500,7 @@ def test_daemon_gone_commands_fail_and_values_go_stale(env):
     async def main():
         c = await _connect(env, OPERATOR, OPERATOR_PW)
         try:
+
             async def gone():
                 dv = await _read(c, env.nid("status/alive"))
                 return dv.Value.Value is False
@@ -461,8 +523,14 @@ def test_daemon_gone_commands_fail_and_values_go_stale(env):
 
 # --------------------------------------------------------------------------------------------
 def test_gateway_refuses_to_start_without_users(tmp_path):
-    r = _kilnd("--state-dir", str(tmp_path / "state"), "--endpoint", f"opc.tcp://127.0.0.1:{_free_port()}/kilnd",
-               "--connect", f"tcp/127.0.0.1:{_free_port()}")
+    r = _kilnd(
+        "--state-dir",
+        str(tmp_path / "state"),
+        "--endpoint",
+        f"opc.tcp://127.0.0.1:{_free_port()}/kilnd",
+        "--connect",
+        f"tcp/127.0.0.1:{_free_port()}",
+    )
     assert r.returncode == 2, r.stderr
     assert "no users" in r.stderr and "--add-user" in r.stderr and "Traceback" not in r.stderr
     r = _kilnd("--state-dir", str(tmp_path / "state"), "--add-user", "bob", stdin="short\n")
@@ -471,8 +539,15 @@ def test_gateway_refuses_to_start_without_users(tmp_path):
 
 def test_naming_and_status_rules():
     assert mapping.browse_path("thermal/slice/3/t1_hat") == [
-        ("thermal", "Thermal"), ("thermal/slice/3", "Slice03"), ("thermal/slice/3/t1_hat", "T1_hat")]
-    assert [n for _, n in mapping.browse_path("pyrometer/2/temperature")] == ["Pyrometers", "Pyrometer02", "Temperature"]
+        ("thermal", "Thermal"),
+        ("thermal/slice/3", "Slice03"),
+        ("thermal/slice/3/t1_hat", "T1_hat"),
+    ]
+    assert [n for _, n in mapping.browse_path("pyrometer/2/temperature")] == [
+        "Pyrometers",
+        "Pyrometer02",
+        "Temperature",
+    ]
     assert [n for _, n in mapping.browse_path("drive/kiln_torque_hat")] == ["Drive", "KilnTorque_hat"]
     assert [n for _, n in mapping.browse_path("sim/thermal/slice/10/q")] == ["Simulation", "Thermal", "Slice10", "Q"]
     assert mapping.split_key("kiln/lab/drive/speed", None) == ("kiln/lab", "drive/speed")
@@ -486,7 +561,9 @@ def test_naming_and_status_rules():
     assert mapping.eu_information("SLPM").UnitId == -1
     rejected = CommandOutcome(answered=True, accepted=False, reason="speed_rpm: 7.0 out of bounds 0 .. 5.0 rpm")
     assert status_of(rejected, 2.0)[0] == ua.StatusCodes.BadOutOfRange
-    assert status_of(CommandOutcome(answered=True, accepted=False, reason="rate-limited"), 2.0)[0] \
+    assert (
+        status_of(CommandOutcome(answered=True, accepted=False, reason="rate-limited"), 2.0)[0]
         == ua.StatusCodes.BadTooManyOperations
+    )
     assert status_of(CommandOutcome(answered=False, timed_out=True), 2.0)[0] == ua.StatusCodes.BadTimeout
     assert status_of(CommandOutcome(answered=False), 2.0)[0] == ua.StatusCodes.BadCommunicationError

@@ -8,10 +8,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from kilnd.algorithms.profile import Profile
 from sim_hardware.plant.drive import (
-    G,
     AmplifierParams,
     DrivePlant,
+    G,
     KilnLoadParams,
     MotorParams,
     lab_kiln_estimate,
@@ -19,14 +20,12 @@ from sim_hardware.plant.drive import (
     table1_amplifier,
     table1_kiln_load,
 )
-from kilnd.algorithms.profile import Profile
 
 MOTOR = MotorParams()
 
 
 def _plant(mode="voltage", kiln=None, seed=0, **amp):
-    return DrivePlant(MOTOR, kiln or lab_kiln_load(), AmplifierParams(mode=mode, **amp),
-                      np.random.default_rng(seed))
+    return DrivePlant(MOTOR, kiln or lab_kiln_load(), AmplifierParams(mode=mode, **amp), np.random.default_rng(seed))
 
 
 def _run(p: DrivePlant, seconds: float, cmd: float, dt: float = 1e-3):
@@ -39,15 +38,16 @@ def test_parameters_and_equivalent_inertia():
     assert (m.j_m, m.b, m.l_a, m.r_a, m.k_e, m.k_t) == (0.1590, 3.9323e-4, 3.5e-3, 1.65, 3.0291, 3.0291)
     t1 = table1_kiln_load()
     assert t1.j_eq(0.159) == pytest.approx(6.1805, abs=5e-4)  # erratum 6 (not 6.108)
-    want = (0.4 * 580e3 * G * math.cos(math.radians(35)) * 2.17
-            + 2 * 0.001 * 16.512e6 / 2 * math.cos(math.pi / 6) * (0.7155 + 0.5475) / 2) / 1076.5
+    want = (
+        0.4 * 580e3 * G * math.cos(math.radians(35)) * 2.17
+        + 2 * 0.001 * 16.512e6 / 2 * math.cos(math.pi / 6) * (0.7155 + 0.5475) / 2
+    ) / 1076.5
     assert t1.coulomb_torque_motor_nm() == pytest.approx(want, rel=1e-12)
     lab = lab_kiln_load()
     est = lab_kiln_estimate()
     assert 300.0 <= est["mass_kg"] <= 400.0
     assert lab.gear_ratio == pytest.approx(112 / 12)
-    assert DrivePlant(MOTOR, lab, AmplifierParams()).j_eq == pytest.approx(
-        0.159 + est["j_kiln"] / (112 / 12) ** 2)
+    assert DrivePlant(MOTOR, lab, AmplifierParams()).j_eq == pytest.approx(0.159 + est["j_kiln"] / (112 / 12) ** 2)
 
 
 @pytest.mark.parametrize("volts", [20.0, -35.0])

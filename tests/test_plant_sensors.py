@@ -52,8 +52,7 @@ def test_pyrometer_span_mapping_and_clamps():
 
 def test_pyrometer_dropout_statistics():
     rate_h, dur, dt, hours = 60.0, 5.0, 1.0, 20.0
-    p = Pyrometer((600.0, 1600.0), 0.0, rng(11), dropout_rate_per_h=rate_h,
-                  dropout_duration_s=dur, dropout_ma=3.9)
+    p = Pyrometer((600.0, 1600.0), 0.0, rng(11), dropout_rate_per_h=rate_h, dropout_duration_s=dur, dropout_ma=3.9)
     n = int(hours * 3600 / dt)
     blind = np.zeros(n, dtype=bool)
     currents = np.zeros(n)

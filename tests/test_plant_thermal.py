@@ -8,9 +8,9 @@ import math
 import numpy as np
 import pytest
 
+from kilnd.algorithms.profile import Profile
 from kilnd.algorithms.rc_model import SliceRC
 from sim_hardware.plant.burner import METHANE_LHV_W_PER_SLPM, Burner, MassFlowController
-from kilnd.algorithms.profile import Profile
 from sim_hardware.plant.thermal import ThermalPlant
 
 THESIS = dict(r1=4.0, r2=1.5, r3=0.1, c1=0.4, c2=0.8, c3=0.2, r_air=2.0)
@@ -35,8 +35,7 @@ def _rk4(p: dict, t_amb: float, q: float, x, h: float, n: int):
         k2 = _rhs(p, t_amb, q, tuple(a + 0.5 * h * k for a, k in zip(x, k1)))
         k3 = _rhs(p, t_amb, q, tuple(a + 0.5 * h * k for a, k in zip(x, k2)))
         k4 = _rhs(p, t_amb, q, tuple(a + h * k for a, k in zip(x, k3)))
-        x = tuple(a + h / 6.0 * (b1 + 2 * b2 + 2 * b3 + b4)
-                  for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4))
+        x = tuple(a + h / 6.0 * (b1 + 2 * b2 + 2 * b3 + b4) for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4))
     return x
 
 
@@ -106,7 +105,7 @@ def test_energy_balance():
     plant = ThermalPlant(rc, AMB, AMB)
     e0 = plant.stored_energy_j()
     dt = 0.01
-    q_of = lambda k: np.array([100.0 if k < 1000 else 30.0, 600.0 if k < 1500 else 0.0])  # noqa: E731
+    q_of = lambda k: np.array([100.0 if k < 1000 else 30.0, 600.0 if k < 1500 else 0.0])
     e_in = np.zeros(2)
     losses = [plant.heat_loss_w]
     for k in range(3000):  # 30 s; q changes only at even step counts -> Simpson pairs are smooth
@@ -185,8 +184,14 @@ def test_burner_heat_to_slices_and_thermal_plant():
     np.testing.assert_allclose(q, 0.5 * 596.6667 * 10.0 * np.array([0.25, 0.5, 0.25]), rtol=1e-5)
     assert q.sum() == pytest.approx(0.5 * burner.heat_release_w)
     # oxygen-limited combustion when asked for: 50 SLPM air burns 50/9.52 SLPM methane
-    lean = Burner(fuel, MassFlowController(Profile([(0.0, 50.0)]), 0.0, 200.0),
-                  METHANE_LHV_W_PER_SLPM, 0.5, np.ones(3), stoich_air_fuel=9.52)
+    lean = Burner(
+        fuel,
+        MassFlowController(Profile([(0.0, 50.0)]), 0.0, 200.0),
+        METHANE_LHV_W_PER_SLPM,
+        0.5,
+        np.ones(3),
+        stoich_air_fuel=9.52,
+    )
     lean.step(0.0, 1.0)
     assert lean.heat_release_w == pytest.approx(596.6667 * 50.0 / 9.52, rel=1e-5)
     # feeds the thermal plant

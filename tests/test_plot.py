@@ -14,13 +14,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import _free_port, wait_until
 from daemon_process import daemon_config
+
 from kilnd.config import load_config
-from kilnd.tools.plot import FIGURES, draw_t1, main as plot_main, pyrometer_slices
-from kilnd.tools.figures import Sources, decimate, time_axis
 from kilnd.tools.csv_format import BAD, GOOD, Recording, read_recording, write_history
+from kilnd.tools.figures import Sources, decimate, time_axis
+from kilnd.tools.plot import FIGURES, draw_t1, pyrometer_slices
+from kilnd.tools.plot import main as plot_main
 
 pytest.importorskip("matplotlib", reason="the plot extra")  # part of the test extra: CI has it
 
@@ -67,17 +68,24 @@ def live_recording(tmp_path_factory) -> Path:
     cfg = daemon_config(tmp, prefix, daemon_ep, rec_ep)
     out, log = tmp / "run.csv", tmp / "record.log"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    recorder = subprocess.Popen([sys.executable, "-m", "kilnd.cli", "record", str(out), f"{prefix}/**",
-                                 "--listen", rec_ep], cwd=ROOT, stderr=log.open("w"), env=env)
+    recorder = subprocess.Popen(
+        [sys.executable, "-m", "kilnd.cli", "record", str(out), f"{prefix}/**", "--listen", rec_ep],
+        cwd=ROOT,
+        stderr=log.open("w"),
+        env=env,
+    )
     daemon = None
     try:
-        assert wait_until(lambda: "recording" in log.read_text() or recorder.poll() is not None, 30), \
-            log.read_text()
+        assert wait_until(lambda: "recording" in log.read_text() or recorder.poll() is not None, 30), log.read_text()
         assert recorder.poll() is None, log.read_text()
-        daemon = subprocess.Popen([sys.executable, "-m", "kilnd.cli", "run", str(cfg), "--duration", "60"],
-                                  cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
-        assert wait_until(lambda: recorded_span(out) >= 8.0 or daemon.poll() is not None, 60, 0.1), \
-            log.read_text()
+        daemon = subprocess.Popen(
+            [sys.executable, "-m", "kilnd.cli", "run", str(cfg), "--duration", "60"],
+            cwd=ROOT,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            env=env,
+        )
+        assert wait_until(lambda: recorded_span(out) >= 8.0 or daemon.poll() is not None, 60, 0.1), log.read_text()
         assert daemon.poll() is None
         recorder.send_signal(signal.SIGTERM)
         assert recorder.wait(20) == 0, log.read_text()
@@ -91,14 +99,16 @@ def live_recording(tmp_path_factory) -> Path:
 
 
 def run_cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "kilnd.cli", "plot", *args], cwd=ROOT, capture_output=True,
-                          text=True, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-m", "kilnd.cli", "plot", *args], cwd=ROOT, capture_output=True, text=True, timeout=300
+    )
 
 
 def notices(err: str) -> list[str]:
     return [line for line in err.splitlines() if "notice:" in line]
 
 
+@pytest.mark.integration
 def test_a_live_recording_gives_every_documented_figure(live_recording, tmp_path):
     out = tmp_path / "figs"  # created by kilnd plot
     r = run_cli(str(live_recording), "--out", str(out))
@@ -123,14 +133,20 @@ def test_figures_are_labelled_with_units_and_show_the_signals_they_name(live_rec
     pyro = pyrometer_slices(load_config())
     assert pyro == {3: [("pyrometer/1/temperature", "MY 46", 1)], 4: [("pyrometer/2/temperature", "MY 311", 2)]}
     expected = {  # figure: (y labels, labels of the lines drawn in its first axes)
-        "temperatures.png": ({"°C"}, {"T2 refractory (measured)", "T3 shell inside (measured)",
-                                      "T4 shell outside (measured)"}),
+        "temperatures.png": (
+            {"°C"},
+            {"T2 refractory (measured)", "T3 shell inside (measured)", "T4 shell outside (measured)"},
+        ),
         "t1.png": ({"°C"}, {"T1 hat (observer)", "T1 validation TC", "T1 ground truth (sim)"}),
         "heat_rate.png": ({"W"}, {"q_w hat (observer)", "q_w ground truth (sim)"}),
-        "torque.png": ({"load torque, motor shaft (N·m)", "observer error (N·m)"},
-                       {"torque hat (observer)", "load torque (sim truth)"}),
-        "speed.png": ({"kiln speed (rpm)", "armature current (A)"},
-                      {"kiln speed (encoder)", "speed reference (ramped)", "kiln speed (sim truth)"}),
+        "torque.png": (
+            {"load torque, motor shaft (N·m)", "observer error (N·m)"},
+            {"torque hat (observer)", "load torque (sim truth)"},
+        ),
+        "speed.png": (
+            {"kiln speed (rpm)", "armature current (A)"},
+            {"kiln speed (encoder)", "speed reference (ramped)", "kiln speed (sim truth)"},
+        ),
     }
     for spec in FIGURES:
         fig = spec.draw(src, axis, pyro)
@@ -185,8 +201,9 @@ def test_a_figure_without_its_signals_is_skipped_with_one_notice(live_recording,
 def test_a_signal_that_is_all_bad_counts_as_absent(tmp_path, capsys):
     t = np.arange(0.0, 30.0)
     path = tmp_path / "bad.csv"
-    write_history(path, {"thermal/slice/1/t2": [(x, 500.0, "good") for x in t],
-                         "drive/speed": [(x, None, "bad") for x in t]})
+    write_history(
+        path, {"thermal/slice/1/t2": [(x, 500.0, "good") for x in t], "drive/speed": [(x, None, "bad") for x in t]}
+    )
     assert plot_main([str(path), "--out", str(tmp_path / "o")]) == 0
     err = capsys.readouterr().err
     assert len(notices(err)) == 4 and "speed.png skipped" in err
@@ -202,16 +219,22 @@ def test_a_vendor_export_is_plotted_through_a_column_map(tmp_path, capsys):
     path = tmp_path / "export.csv"
     path.write_text("\n".join(lines) + "\n")
     cmap = tmp_path / "map.toml"
-    cmap.write_text('[columns]\nMinutes = "t[min]"\nTC2_S1 = "thermal/slice/1/t2"\n'
-                    'T1obs_S1 = "thermal/slice/1/t1_hat"\nT1obs_S1_sd = "thermal/slice/1/t1_hat#std"\n'
-                    'Pyro_A = "pyrometer/1/temperature"\n')
+    cmap.write_text(
+        '[columns]\nMinutes = "t[min]"\nTC2_S1 = "thermal/slice/1/t2"\n'
+        'T1obs_S1 = "thermal/slice/1/t1_hat"\nT1obs_S1_sd = "thermal/slice/1/t1_hat#std"\n'
+        'Pyro_A = "pyrometer/1/temperature"\n'
+    )
     cfg = tmp_path / "one-pyro.toml"  # the config says which slice pyrometer 1 looks at
     cfg.write_text((ROOT / "config" / "lab-kiln.toml").read_text().replace("slice = 3", "slice = 1", 1))
     assert plot_main([str(path), str(cfg), "--out", str(tmp_path / "o"), "--column-map", str(cmap)]) == 0
     assert sorted(p.name for p in (tmp_path / "o").iterdir()) == ["t1.png", "temperatures.png"]
     capsys.readouterr()
-    names = {"Minutes": "t[min]", "T1obs_S1": "thermal/slice/1/t1_hat", "T1obs_S1_sd": "thermal/slice/1/t1_hat#std",
-             "Pyro_A": "pyrometer/1/temperature"}
+    names = {
+        "Minutes": "t[min]",
+        "T1obs_S1": "thermal/slice/1/t1_hat",
+        "T1obs_S1_sd": "thermal/slice/1/t1_hat#std",
+        "Pyro_A": "pyrometer/1/temperature",
+    }
     rec = read_recording(path, names, columns=list(names.values())[1:])  # not Junk: not numbers
     src = Sources(rec)
     axis = time_axis(src)
@@ -227,6 +250,7 @@ def test_a_vendor_export_is_plotted_through_a_column_map(tmp_path, capsys):
     assert x[0] == 0.0 and x[-1] == pytest.approx(239.5 / 60.0)
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize("case", ["missing", "binary", "not-csv", "no-known-columns", "bad-map", "out-is-a-file"])
 def test_a_user_mistake_exits_2_with_one_clear_line(tmp_path, case):
     good = tmp_path / "good.csv"

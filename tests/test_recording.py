@@ -53,8 +53,10 @@ def test_round_trip_keeps_values_exactly_with_qualities_and_empty_cells(tmp_path
         w.add(b, T0 + 1.0, 1288.0, "uncertain")
         w.add("drive/torque_hat", T0 + 1.02, np.float64(0.75), "good")  # another task's row
         w.add(a, T0 + 2.0, float("nan"), "good")  # NaN is bad whatever the label
-    assert lines_of(path)[0] == ("t,thermal/slice/1/t2,thermal/slice/1/t2#quality,sim/thermal/slice/1/t1,"
-                                 "sim/thermal/slice/1/t1#quality,drive/torque_hat,drive/torque_hat#quality")
+    assert lines_of(path)[0] == (
+        "t,thermal/slice/1/t2,thermal/slice/1/t2#quality,sim/thermal/slice/1/t1,"
+        "sim/thermal/slice/1/t1#quality,drive/torque_hat,drive/torque_hat#quality"
+    )
     rec = read_recording(path)
     np.testing.assert_array_equal(rec.t, [T0, T0 + 1.0, T0 + 1.02, T0 + 2.0])  # ts exactly (repr)
     assert rec.values[a][0] == 812.2512345678901
@@ -78,8 +80,10 @@ def test_a_file_without_quality_columns_is_good_where_it_has_values(tmp_path):
 
 def test_std_columns_round_trip(tmp_path):
     path = tmp_path / "std.csv"
-    history = {"thermal/slice/1/t1_hat": [(T0, 900.0, "good"), (T0 + 1, 901.0, "uncertain")],
-               "thermal/slice/1/t1_hat#std": [(T0, 2.5, "good"), (T0 + 1, 2.4, "uncertain")]}
+    history = {
+        "thermal/slice/1/t1_hat": [(T0, 900.0, "good"), (T0 + 1, 901.0, "uncertain")],
+        "thermal/slice/1/t1_hat#std": [(T0, 2.5, "good"), (T0 + 1, 2.4, "uncertain")],
+    }
     assert write_history(path, history) == 2
     assert lines_of(path)[0] == "t,thermal/slice/1/t1_hat,thermal/slice/1/t1_hat#quality,thermal/slice/1/t1_hat#std"
     rec = read_recording(path)
@@ -171,23 +175,26 @@ def test_names_the_format_cannot_hold_are_refused(tmp_path):
 GOOD_HEAD = "t,a,a#quality\n"
 
 
-@pytest.mark.parametrize("body, match", [
-    (GOOD_HEAD + "0,1,good\n1,2\n2,3,good\n", r"line 3: 2 fields, the header has 3"),
-    (GOOD_HEAD + "0,1,good\n1,2,good,extra\n", r"line 3: 4 fields"),
-    (GOOD_HEAD + "0,1,good\n1,abc,good\n", r"line 3: column 'a': 'abc' is not a number"),
-    (GOOD_HEAD + "0,1,good\n1,\"2,5\",good\n", r"line 3: .*decimal comma"),
-    (GOOD_HEAD + "0,1,good\n1,2,fine\n", r"line 3: column 'a#quality': quality 'fine'"),
-    (GOOD_HEAD + "5,1,good\n4,2,good\n", r"line 3: time goes backwards"),
-    (GOOD_HEAD + "0,1,good\n,2,good\n", r"line 3: column 't': empty time"),
-    (GOOD_HEAD + "0,1,good\nyesterday,2,good\n", r"line 3: .*neither seconds nor an ISO 8601"),
-    ("time,a\n0,1\n", r"line 1: no time column 't'"),
-    ("t,a,a\n0,1,2\n", r"line 1: columns 2 and 3 are both 'a'"),
-    ("t,a,b#quality\n0,1,good\n", r"line 1: quality column 'b#quality' has no value column 'b'"),
-    ("t;a;b\n0;1;2\n", r"semicolon-separated"),
-    ("t,a,,b\n0,1,2,3\n", r"line 1: column 3 has no name"),
-    (GOOD_HEAD, r"no data rows"),
-    ("", r"empty file"),
-])
+@pytest.mark.parametrize(
+    "body, match",
+    [
+        (GOOD_HEAD + "0,1,good\n1,2\n2,3,good\n", r"line 3: 2 fields, the header has 3"),
+        (GOOD_HEAD + "0,1,good\n1,2,good,extra\n", r"line 3: 4 fields"),
+        (GOOD_HEAD + "0,1,good\n1,abc,good\n", r"line 3: column 'a': 'abc' is not a number"),
+        (GOOD_HEAD + '0,1,good\n1,"2,5",good\n', r"line 3: .*decimal comma"),
+        (GOOD_HEAD + "0,1,good\n1,2,fine\n", r"line 3: column 'a#quality': quality 'fine'"),
+        (GOOD_HEAD + "5,1,good\n4,2,good\n", r"line 3: time goes backwards"),
+        (GOOD_HEAD + "0,1,good\n,2,good\n", r"line 3: column 't': empty time"),
+        (GOOD_HEAD + "0,1,good\nyesterday,2,good\n", r"line 3: .*neither seconds nor an ISO 8601"),
+        ("time,a\n0,1\n", r"line 1: no time column 't'"),
+        ("t,a,a\n0,1,2\n", r"line 1: columns 2 and 3 are both 'a'"),
+        ("t,a,b#quality\n0,1,good\n", r"line 1: quality column 'b#quality' has no value column 'b'"),
+        ("t;a;b\n0;1;2\n", r"semicolon-separated"),
+        ("t,a,,b\n0,1,2,3\n", r"line 1: column 3 has no name"),
+        (GOOD_HEAD, r"no data rows"),
+        ("", r"empty file"),
+    ],
+)
 def test_malformed_files_are_refused_with_the_line(tmp_path, body, match):
     path = tmp_path / "bad.csv"
     path.write_text(body)
@@ -217,12 +224,18 @@ def test_not_utf8_and_a_missing_file_are_clear_errors(tmp_path):
 # ---------------------------------------------------------------------------------------------
 def test_a_labview_export_is_read_through_a_column_map(tmp_path):
     path = tmp_path / "labview.csv"
-    path.write_text("\ufeffTime (min), Slice1_TC_N ,Slice1_TC_K,Slice1_TC_N_status,Comment\n"
-                    "0,812.5,300.1,good,x\n"
-                    "0.5,813.0,300.2,Uncertain,y\n")  # BOM, padded names, capitalised label
-    cmap = {"Time (min)": "t[min]", "Slice1_TC_N": "thermal/slice/1/t2",
-            "Slice1_TC_K": "thermal/slice/1/t3", "Slice1_TC_N_status": "thermal/slice/1/t2#quality",
-            "Slice2_TC_N": "thermal/slice/2/t2"}
+    path.write_text(
+        "\ufeffTime (min), Slice1_TC_N ,Slice1_TC_K,Slice1_TC_N_status,Comment\n"
+        "0,812.5,300.1,good,x\n"
+        "0.5,813.0,300.2,Uncertain,y\n"
+    )  # BOM, padded names, capitalised label
+    cmap = {
+        "Time (min)": "t[min]",
+        "Slice1_TC_N": "thermal/slice/1/t2",
+        "Slice1_TC_K": "thermal/slice/1/t3",
+        "Slice1_TC_N_status": "thermal/slice/1/t2#quality",
+        "Slice2_TC_N": "thermal/slice/2/t2",
+    }
     rec = read_recording(path, cmap, columns={"thermal/slice/1/t2", "thermal/slice/1/t3"})
     np.testing.assert_array_equal(rec.t, [0.0, 30.0])
     assert rec.signals == ["thermal/slice/1/t2", "thermal/slice/1/t3"]  # 'Comment' not asked for
@@ -233,8 +246,10 @@ def test_a_labview_export_is_read_through_a_column_map(tmp_path):
 
 def test_iso_8601_times_are_unix_seconds_utc_unless_given_an_offset(tmp_path):
     path = tmp_path / "iso.csv"
-    path.write_text("Timestamp,Slice1_TC_N\n2025-03-01T12:00:00,1\n2025-03-01 12:00:10.5,2\n"
-                    "2025-03-01T13:00:20+01:00,3\n2025-03-01T12:00:30Z,4\n")
+    path.write_text(
+        "Timestamp,Slice1_TC_N\n2025-03-01T12:00:00,1\n2025-03-01 12:00:10.5,2\n"
+        "2025-03-01T13:00:20+01:00,3\n2025-03-01T12:00:30Z,4\n"
+    )
     rec = read_recording(path, {"Timestamp": "t", "Slice1_TC_N": "thermal/slice/1/t2"})
     np.testing.assert_allclose(rec.t - 1740830400.0, [0.0, 10.5, 20.0, 30.0])
 
@@ -290,8 +305,12 @@ def test_the_sink_strips_the_prefix_skips_status_and_other_daemons(tmp_path):
     assert sum("thermal/slice/1/t4" in n and "ts" in n for n in notes) == 1
     w.close()
     rec = read_recording(tmp_path / "s.csv")
-    assert set(rec.signals) == {"thermal/slice/1/t1_hat", "thermal/slice/1/t1_hat#std",
-                                "sim/thermal/slice/1/t1", "thermal/slice/1/t2"}
+    assert set(rec.signals) == {
+        "thermal/slice/1/t1_hat",
+        "thermal/slice/1/t1_hat#std",
+        "sim/thermal/slice/1/t1",
+        "thermal/slice/1/t2",
+    }
     assert rec.quality["thermal/slice/1/t2"].tolist() == [BAD]
     assert rec.values["thermal/slice/1/t1_hat#std"].tolist() == [2.5]
 

@@ -16,20 +16,21 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import _free_port
 from daemon_process import daemon_config
+
 from kilnd.bus.memory import MemoryPublisher
 from kilnd.config import DEFAULT_CONFIG, load_config, parse_config
-from kilnd.runtime.daemon import Daemon
-from kilnd.tools.estimate import main as estimate_main
 from kilnd.io.image import IOImage
-from kilnd.signals.points import Point
 from kilnd.loop.clock import VirtualClock
 from kilnd.loop.scheduler import VirtualScheduler
+from kilnd.runtime.daemon import Daemon
+from kilnd.signals.points import Point
 from kilnd.signals.quality import LABELS
 from kilnd.tools.csv_format import BAD, GOOD, UNCERTAIN, Recording, read_recording, write_history
-from kilnd.tools.replay import RecordedHardware, ReplayError, main as replay_main, replay
+from kilnd.tools.estimate import main as estimate_main
+from kilnd.tools.replay import RecordedHardware, ReplayError, replay
+from kilnd.tools.replay import main as replay_main
 
 ROOT = Path(__file__).resolve().parents[1]
 N_SLICES = 10
@@ -78,6 +79,7 @@ def recorded_span(path: Path) -> float:
     return float(lines[-1].split(",", 1)[0]) - float(lines[1].split(",", 1)[0])
 
 
+@pytest.mark.integration
 def test_record_a_daemon_kill_the_recorder_and_replay_reproduces_the_live_observers(tmp_path, key_prefix):
     rec_ep, daemon_ep = f"tcp/127.0.0.1:{_free_port()}", f"tcp/127.0.0.1:{_free_port()}"
     cfg_path = daemon_config(tmp_path, key_prefix, daemon_ep, rec_ep)
@@ -86,16 +88,25 @@ def test_record_a_daemon_kill_the_recorder_and_replay_reproduces_the_live_observ
     rec_log = tmp_path / "record.log"
     # The recorder listens and the daemon connects to it: it is subscribed before the daemon's
     # first cycle, which the replay needs to start its observers where the live ones started.
-    recorder = subprocess.Popen([sys.executable, "-m", "kilnd.tools.record", str(out), f"{key_prefix}/**",
-                                 "--listen", rec_ep], cwd=ROOT, stderr=rec_log.open("w"), env=env)
+    recorder = subprocess.Popen(
+        [sys.executable, "-m", "kilnd.tools.record", str(out), f"{key_prefix}/**", "--listen", rec_ep],
+        cwd=ROOT,
+        stderr=rec_log.open("w"),
+        env=env,
+    )
     daemon = None
     try:
         deadline = time.monotonic() + 20
         while "recording" not in rec_log.read_text():
             assert recorder.poll() is None and time.monotonic() < deadline, rec_log.read_text()
             time.sleep(0.02)
-        daemon = subprocess.Popen([sys.executable, "-m", "kilnd.cli", "run", str(cfg_path), "--duration", "15"],
-                                  cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+        daemon = subprocess.Popen(
+            [sys.executable, "-m", "kilnd.cli", "run", str(cfg_path), "--duration", "15"],
+            cwd=ROOT,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            env=env,
+        )
         deadline = time.monotonic() + 20
         while recorded_span(out) < 4.5:
             assert daemon.poll() is None and time.monotonic() < deadline, rec_log.read_text()
@@ -142,6 +153,7 @@ def test_record_a_daemon_kill_the_recorder_and_replay_reproduces_the_live_observ
             np.testing.assert_array_equal(q, live_q)
 
 
+@pytest.mark.integration
 def test_record_stops_cleanly_on_sigterm_with_everything_written(tmp_path, key_prefix):
     from kilnd.bus.publisher import SignalPublisher
     from kilnd.bus.session import open_session
@@ -149,9 +161,24 @@ def test_record_stops_cleanly_on_sigterm_with_everything_written(tmp_path, key_p
 
     ep = f"tcp/127.0.0.1:{_free_port()}"
     out, log = tmp_path / "term.csv", tmp_path / "term.log"
-    recorder = subprocess.Popen([sys.executable, "-m", "kilnd.tools.record", str(out), f"{key_prefix}/**", "--listen",
-                                 ep, "--prefix", key_prefix, "--warmup", "0.3"], cwd=ROOT,
-                                stderr=log.open("w"), env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    recorder = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "kilnd.tools.record",
+            str(out),
+            f"{key_prefix}/**",
+            "--listen",
+            ep,
+            "--prefix",
+            key_prefix,
+            "--warmup",
+            "0.3",
+        ],
+        cwd=ROOT,
+        stderr=log.open("w"),
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
     session = None
     try:
         deadline = time.monotonic() + 20
@@ -202,13 +229,15 @@ def test_a_thermal_only_recording_replays_the_thermal_observers_with_one_notice_
     assert set(result.tasks) == {"thermal"}
     assert result.tasks["thermal"].period_s == pytest.approx(1.0)
     assert result.tasks["thermal"].cycles == 121
-    assert sorted(notices) == sorted([
-        "drive: not run: the recording lacks drive/encoder_count, drive/armature_current (the drive "
-        "task's inputs; the bus carries no encoder count, so a recording made by 'kilnd record' never "
-        "has them)",
-        "pyrometer/1/temperature: not in the recording; read as bad (the observers do not use it)",
-        "pyrometer/2/temperature: not in the recording; read as bad (the observers do not use it)",
-    ])
+    assert sorted(notices) == sorted(
+        [
+            "drive: not run: the recording lacks drive/encoder_count, drive/armature_current (the drive "
+            "task's inputs; the bus carries no encoder count, so a recording made by 'kilnd record' never "
+            "has them)",
+            "pyrometer/1/temperature: not in the recording; read as bad (the observers do not use it)",
+            "pyrometer/2/temperature: not in the recording; read as bad (the observers do not use it)",
+        ]
+    )
     out = read_recording(tmp_path / "out.csv")
     assert out.signals == [f"thermal/slice/{n}/{k}" for n in range(1, 11) for k in ("t1_hat", "q_hat")]
     for n in (1, 10):
@@ -224,8 +253,9 @@ def test_a_slice_without_its_observer_inputs_is_left_out_with_a_notice(tmp_path,
     write_history(path, hist)
     notices = []
     replay(load_config(), read_recording(path), tmp_path / "out.csv", on_notice=notices.append)
-    assert any(n.startswith("thermal/slice/4/t3: not in the recording; slice 4's observers do not run")
-               for n in notices)
+    assert any(
+        n.startswith("thermal/slice/4/t3: not in the recording; slice 4's observers do not run") for n in notices
+    )
     out = read_recording(tmp_path / "out.csv")
     assert "thermal/slice/4/t1_hat" not in out and "thermal/slice/5/t1_hat" in out
 
@@ -270,7 +300,8 @@ def test_recorded_hardware_reads_the_latest_row_and_says_what_is_missing():
     rec = Recording.from_arrays(
         [0.0, 1.0, 2.0004, 5.3, 6.0],
         {"a": [10.0, 11.0, 12.0, 15.0, 16.0], "b": [20.0, np.nan, 22.0, 25.0, np.nan]},
-        {"a": [GOOD, GOOD, UNCERTAIN, GOOD, GOOD], "b": [GOOD, -1, GOOD, GOOD, -1]})
+        {"a": [GOOD, GOOD, UNCERTAIN, GOOD, GOOD], "b": [GOOD, -1, GOOD, GOOD, -1]},
+    )
     points = [Point(s, "thermocouple", "dev", s, "degC") for s in ("a", "b", "c")]
     image = IOImage(points, [])
     hw = RecordedHardware(rec, points, period=1.0, t_offset=0.0)
@@ -294,8 +325,11 @@ def test_a_config_that_cannot_run_at_the_recordings_interval_is_refused(tmp_path
     data = lab()
     data["thermal"]["t1_observer"] = {"k1": 0.0, "k2": 0.0, "tau_s": 4.0}  # stable at 1 s, not at 10 s
     t = np.arange(0.0, 200.0, 10.0)
-    cols = {f"thermal/slice/{n}/{k}": np.full(t.size, 500.0 if k == "t2" else 100.0)
-            for n in range(1, 11) for k in ("t2", "t3")}
+    cols = {
+        f"thermal/slice/{n}/{k}": np.full(t.size, 500.0 if k == "t2" else 100.0)
+        for n in range(1, 11)
+        for k in ("t2", "t3")
+    }
     with pytest.raises(ReplayError, match=r"sample interval \(10 s\).*thermal\.t1_observer.*unstable"):
         replay(parse_config(data), Recording.from_arrays(t, cols), tmp_path / "out.csv", on_notice=lambda m: None)
 
@@ -305,6 +339,7 @@ class Tty(io.StringIO):
         return True
 
 
+@pytest.mark.slow
 def test_the_command_line_plots_and_shows_progress_on_a_terminal(tmp_path, thermal_run, capsys):
     _, pub = thermal_run
     path = tmp_path / "run.csv"
@@ -355,6 +390,7 @@ def simulated_recording(tmp_path: Path, name: str, data: dict, seconds: float) -
     return path
 
 
+@pytest.mark.slow
 def test_estimate_identifies_r1_and_c1_from_an_excited_heat_rate(tmp_path, capsys):
     fuel = [[0.0, 1.0], [25.0, 3.0], [50.0, 1.5], [75.0, 2.5], [100.0, 0.8]]
     path = simulated_recording(tmp_path, "steps.csv", thesis_kiln("ambient", fuel), 120.0)
@@ -370,8 +406,7 @@ def test_estimate_identifies_r1_and_c1_from_an_excited_heat_rate(tmp_path, capsy
         assert (rc["r3"], rc["c3"], rc["r_air"]) == (0.1, 0.2, 2.0)  # the config's
     assert "NOT identified" not in out and "= nan" not in out
     # The burner's fuel flow split over the slices gives the same heat (up to transmitter noise).
-    assert estimate_main([str(path), str(estimate_config(tmp_path)), "--q-source", "burner",
-                          "--slices", "3"]) == 0
+    assert estimate_main([str(path), str(estimate_config(tmp_path)), "--q-source", "burner", "--slices", "3"]) == 0
     out = capsys.readouterr().out
     assert "heat rate q_w: the burner: burner/fuel_flow x 597" in out
     rc = tomllib.loads(out)["thermal"]["slices"][0]["rc"]

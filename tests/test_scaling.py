@@ -10,9 +10,24 @@ from kilnd.signals.quality import Quality
 G, U, B = int(Quality.GOOD), int(Quality.UNCERTAIN), int(Quality.BAD)
 
 
-@pytest.mark.parametrize("ma, quality", [
-    (3.59, B), (3.6, U), (3.79, U), (3.8, G), (4.0, G), (12.0, G), (20.0, G), (20.5, G),
-    (20.51, U), (21.0, U), (21.01, B), (0.0, B), (float("nan"), B)])
+@pytest.mark.parametrize(
+    "ma, quality",
+    [
+        (3.59, B),
+        (3.6, U),
+        (3.79, U),
+        (3.8, G),
+        (4.0, G),
+        (12.0, G),
+        (20.0, G),
+        (20.5, G),
+        (20.51, U),
+        (21.0, U),
+        (21.01, B),
+        (0.0, B),
+        (float("nan"), B),
+    ],
+)
 def test_ne43_quality_bands(ma, quality):
     assert scaling.current_to_value(ma, 600.0, 1800.0)[1] == quality
 

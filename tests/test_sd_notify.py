@@ -10,7 +10,11 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
 from kilnd.config import DEFAULT_CONFIG
+
+pytestmark = pytest.mark.integration  # a daemon process and a notify socket
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -23,10 +27,21 @@ def test_ready_then_watchdog_pings_that_stop_when_the_loop_hangs(tmp_path):
     cfg = tmp_path / "kiln.toml"
     cfg.write_text(DEFAULT_CONFIG.read_text().replace('kind = "sim"', 'kind = "hanging_backend:create"'))
     hang = tmp_path / "hang"
-    env = {**os.environ, "NOTIFY_SOCKET": sock_path, "WATCHDOG_USEC": "2000000",
-           "KILND_TEST_HANG": str(hang), "PYTHONPATH": f"{ROOT / 'tests'}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
-    proc = subprocess.Popen([sys.executable, "-m", "kilnd.cli", "run", str(cfg), "--no-bus", "--duration", "60"],
-                            cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    env = {
+        **os.environ,
+        "NOTIFY_SOCKET": sock_path,
+        "WATCHDOG_USEC": "2000000",
+        "KILND_TEST_HANG": str(hang),
+        "PYTHONPATH": f"{ROOT / 'tests'}{os.pathsep}{os.environ.get('PYTHONPATH', '')}",
+    }
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "kilnd.cli", "run", str(cfg), "--no-bus", "--duration", "60"],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     messages: list[tuple[float, str]] = []
 
     def collect(seconds: float) -> None:
@@ -34,7 +49,7 @@ def test_ready_then_watchdog_pings_that_stop_when_the_loop_hangs(tmp_path):
         while time.monotonic() < end:
             try:
                 messages.append((time.monotonic(), listener.recv(4096).decode()))
-            except socket.timeout:
+            except TimeoutError:
                 pass
 
     try:

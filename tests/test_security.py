@@ -27,9 +27,10 @@ from types import SimpleNamespace
 
 import pytest
 import zenoh
-
 from conftest import _free_port, wait_until
 from daemon_process import ROOT, Collector, daemon_config
+
+pytestmark = pytest.mark.integration  # daemons and clients over TLS
 
 CONFIG_DIR = ROOT / "config" / "zenoh"
 MAKE_CERTS = ROOT / "scripts" / "make-certs.sh"
@@ -42,8 +43,12 @@ REFUSED_WINDOW = 4.0  # how long a refused client is watched (a good one connect
 def _make_certs(out: Path, *clients: str) -> None:
     if shutil.which("openssl") is None:
         pytest.fail("openssl is needed to make the test certificates (apt-get install openssl)")
-    res = subprocess.run(["bash", str(MAKE_CERTS), "-o", str(out), "-n", "127.0.0.1", "-n", "localhost",
-                          *clients], capture_output=True, text=True, timeout=60)
+    res = subprocess.run(
+        ["bash", str(MAKE_CERTS), "-o", str(out), "-n", "127.0.0.1", "-n", "localhost", *clients],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert res.returncode == 0, res.stdout + res.stderr
     for name in ("ca", "kilnd", *clients):
         assert (out / f"{name}.pem").is_file() and (out / f"{name}.key").is_file(), res.stdout
@@ -113,8 +118,9 @@ def _command(session: zenoh.Session, key: str, payload: dict, timeout: float = 1
     (zenoh then returns no reply at once), so the daemon sees exactly one command."""
     deadline = time.monotonic() + timeout
     while True:
-        replies = [r.ok for r in session.get(key, payload=json.dumps(payload).encode(), timeout=5.0)
-                   if r.ok is not None]
+        replies = [
+            r.ok for r in session.get(key, payload=json.dumps(payload).encode(), timeout=5.0) if r.ok is not None
+        ]
         if replies:
             assert len(replies) == 1, replies
             return json.loads(replies[0].payload.to_bytes())
@@ -136,11 +142,15 @@ def tls_daemon(tmp_path_factory):
     cfg = daemon_config(tmp, prefix, endpoint, zenoh_config=_daemon_json5(tmp, tls))
     log = tmp / "daemon.log"
     with log.open("w") as out:
-        proc = subprocess.Popen([sys.executable, "-m", "kilnd.cli", "run", str(cfg), "--duration", "90"],
-                                cwd=ROOT, stdout=out, stderr=subprocess.STDOUT, text=True,
-                                env={**os.environ, "PYTHONUNBUFFERED": "1"})
-    d = SimpleNamespace(proc=proc, prefix=prefix, port=port, endpoint=endpoint, tmp=tmp, tls=tls,
-                        rogue=rogue, log=log)
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "kilnd.cli", "run", str(cfg), "--duration", "90"],
+            cwd=ROOT,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            text=True,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )
+    d = SimpleNamespace(proc=proc, prefix=prefix, port=port, endpoint=endpoint, tmp=tmp, tls=tls, rogue=rogue, log=log)
     try:
         # Up and publishing, seen through an operator certificate: only then can the refusals
         # below mean anything.
@@ -178,8 +188,9 @@ def test_operator_certificate_commands_the_drive(tls_daemon):
         assert wait_until(lambda: got.last(ref_key)["value"] > start + 0.05, 10.0)
         assert wait_until(lambda: abs(got.last(ref_key)["value"] - target) < 1e-6, 10.0)
         status = f"{d.prefix}/status/commands"
-        assert wait_until(lambda: (got.last(status).get("last") or {}).get("id") == "op-1"
-                          if status in got.keys() else False, 5.0)
+        assert wait_until(
+            lambda: (got.last(status).get("last") or {}).get("id") == "op-1" if status in got.keys() else False, 5.0
+        )
     finally:
         session.close()
     assert d.proc.poll() is None
@@ -211,8 +222,7 @@ def test_other_common_name_reads_but_cannot_command(tls_daemon):
         t_sent = time.monotonic()
         replies = []
         while time.monotonic() - t_sent < 2.0:
-            replies += [r for r in viewer.get(cmd, payload=b'{"id": "intruder-1", "speed_rpm": 1.0}',
-                                              timeout=2.0)]
+            replies += [r for r in viewer.get(cmd, payload=b'{"id": "intruder-1", "speed_rpm": 1.0}', timeout=2.0)]
             time.sleep(0.2)
         assert replies == []
         # The operator's next command is the very next one applied: the viewer's never was.
@@ -287,13 +297,40 @@ def test_tail_and_record_connect_with_a_client_certificate(tls_daemon):
     cli = [sys.executable, "-m", "kilnd.cli"]
     run = dict(cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     csv = d.tmp / "tls-record.csv"
-    tail = subprocess.Popen([*cli, "tail", f"{d.prefix}/drive/speed_ref", "--zenoh-config", str(viewer),
-                             "--count", "3", "--duration", "30"], **run)
-    record = subprocess.Popen([*cli, "record", str(csv), f"{d.prefix}/**", "--zenoh-config", str(viewer),
-                               "--duration", "5", "--warmup", "1", "--force"], **run)
+    tail = subprocess.Popen(
+        [
+            *cli,
+            "tail",
+            f"{d.prefix}/drive/speed_ref",
+            "--zenoh-config",
+            str(viewer),
+            "--count",
+            "3",
+            "--duration",
+            "30",
+        ],
+        **run,
+    )
+    record = subprocess.Popen(
+        [
+            *cli,
+            "record",
+            str(csv),
+            f"{d.prefix}/**",
+            "--zenoh-config",
+            str(viewer),
+            "--duration",
+            "5",
+            "--warmup",
+            "1",
+            "--force",
+        ],
+        **run,
+    )
     # A refused handshake is a clear error and exit 2, not a traceback nor a silent wait.
-    bad = subprocess.run([*cli, "tail", "--zenoh-config", str(wrong_ca), "--once"],
-                         capture_output=True, text=True, cwd=ROOT, timeout=60)
+    bad = subprocess.run(
+        [*cli, "tail", "--zenoh-config", str(wrong_ca), "--once"], capture_output=True, text=True, cwd=ROOT, timeout=60
+    )
     out, err = tail.communicate(timeout=60)
     assert tail.returncode == 0, err
     lines = out.splitlines()

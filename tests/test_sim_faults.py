@@ -17,14 +17,13 @@ import grpc
 import nidaqmx
 import numpy as np
 import pytest
-
 from conftest import wait_until
+
 from drivers.labjack import registers as rm
 from drivers.labjack.t7 import T7Driver
 from drivers.modbus import framing
 from drivers.modbus.client import ModbusClient
 from drivers.ni.daqmx import Ni9203Driver
-from kilnd.runtime.backends import load_backend
 from kilnd.bus.memory import MemoryPublisher
 from kilnd.config import DEFAULT_CONFIG, ConfigError, load_config, parse_config
 from kilnd.config.base import Device
@@ -32,6 +31,7 @@ from kilnd.io.image import IOImage
 from kilnd.loop.clock import VirtualClock
 from kilnd.loop.runner import TaskRunner
 from kilnd.loop.scheduler import VirtualScheduler
+from kilnd.runtime.backends import load_backend
 from kilnd.signals.quality import Quality
 from kilnd.tasks.thermal import ThermalTask
 from sim_hardware.bench import Bench, free_port, isolated_bench_config
@@ -40,6 +40,8 @@ from sim_hardware.emulators.t7_modbus import T7ModbusEmulator
 from sim_hardware.kiln import SimDrive, SimThermal
 from sim_hardware.sensor_faults import FLOATING_INPUT_V, SensorFaultError
 from sim_hardware.wiring import WallClockKiln
+
+pytestmark = pytest.mark.hil  # the protocol emulators, on real sockets / a pty
 
 GOOD, UNCERTAIN, BAD = int(Quality.GOOD), int(Quality.UNCERTAIN), int(Quality.BAD)
 LSB_A = Ni9203.FULL_SCALE_A / 65536
@@ -62,8 +64,9 @@ def cfg():
 @pytest.fixture
 def kiln(cfg):
     s1, s2 = np.random.SeedSequence(5).spawn(2)
-    return WallClockKiln(cfg, SimThermal(cfg, np.random.default_rng(s1)),
-                         SimDrive(cfg, np.random.default_rng(s2)), time.monotonic())
+    return WallClockKiln(
+        cfg, SimThermal(cfg, np.random.default_rng(s1)), SimDrive(cfg, np.random.default_rng(s2)), time.monotonic()
+    )
 
 
 @pytest.fixture
@@ -113,8 +116,10 @@ def test_addressing_and_clear_errors(kiln):
     assert f.channel("ni", "ai0").signal == "pyrometer/1/temperature"
     for call, msg in [
         (lambda: f.set("t8", "AIN50", "open"), r"no simulated device 't8'.*devices: ni, t7"),
-        (lambda: f.set("t7", "AIN200", "open"),
-         r"t7 has no simulated sensor on 'AIN200' \(channels: AIN0, AIN48, AIN49"),
+        (
+            lambda: f.set("t7", "AIN200", "open"),
+            r"t7 has no simulated sensor on 'AIN200' \(channels: AIN0, AIN48, AIN49",
+        ),
         (lambda: f.set("t7", "AIN50", "melt"), r"unknown mode 'melt'"),
         (lambda: f.set("t7", "AIN50", "current", 2.0), r"'current' is for 4-20 mA loops"),
         (lambda: f.set("ni", "ai0", "current", 40.0), r"outside 0..30 mA"),
@@ -210,8 +215,9 @@ def test_forced_loop_currents_through_the_real_nidaqmx_client(ni, kiln):
     kiln.faults.clear_all()
     kiln.faults.set("ni", "ai0", "current", 2.0)
     points = [p for p in kiln.wiring.cfg.thermal_points() if p.device == "ni"]
-    drv = Ni9203Driver("ni", Device(model="ni-9203", transport="nidaqmx", grpc_address=ni.endpoint,
-                                    timeout_s=1.0), points, [])
+    drv = Ni9203Driver(
+        "ni", Device(model="ni-9203", transport="nidaqmx", grpc_address=ni.endpoint, timeout_s=1.0), points, []
+    )
     drv.open()
     try:
         values, quality = [math.nan] * len(points), [GOOD] * len(points)
@@ -240,7 +246,7 @@ def test_scheduled_faults_under_the_thermal_task_on_virtual_time(cfg):
         f.schedule("t7", "AIN52", "freeze", at_s=3.0)  # slice 2's validation T1
 
     h = run_thermal(cfg, 30.0, setup).history
-    q = lambda key: [s[2] for s in h[key]]  # noqa: E731
+    q = lambda key: [s[2] for s in h[key]]
     assert q("thermal/slice/1/t2")[:10] == ["good"] * 10 and set(q("thermal/slice/1/t2")[11:]) == {"bad"}
     assert set(q("thermal/slice/3/t2")) == {"good"}  # the others are untouched
     pyro = q("pyrometer/1/temperature")
@@ -288,17 +294,23 @@ def test_drive_inputs_open_encoder_stops_and_open_lem_floats_to_the_rail(cfg):
 
 
 def test_config_faults_are_scheduled_and_checked():
-    data = lab_data(faults=[
-        {"signal": "thermal/slice/1/t2", "mode": "open", "at_s": 2.0},
-        {"device": "ni", "channel": "ai0", "mode": "current", "value": 2.0, "at_s": 1.0, "until_s": 4.0}])
+    data = lab_data(
+        faults=[
+            {"signal": "thermal/slice/1/t2", "mode": "open", "at_s": 2.0},
+            {"device": "ni", "channel": "ai0", "mode": "current", "value": 2.0, "at_s": 1.0, "until_s": 4.0},
+        ]
+    )
     cfg = parse_config(data)
     backend = load_backend(cfg)
-    assert backend.faults.describe() == ("ni ai0 (pyrometer/1/temperature): current 2 @1..4s; "
-                                         "t7 AIN49 (thermal/slice/1/t2): open @2..s")
-    for bad, msg in [({"mode": "open"}, "needs signal, or device and channel"),
-                     ({"signal": "x", "device": "t7", "channel": "AIN1", "mode": "open"}, "not both"),
-                     ({"signal": "x", "mode": "offset"}, "needs a value"),
-                     ({"signal": "x", "mode": "open", "at_s": 5.0, "until_s": 1.0}, "must be after")]:
+    assert backend.faults.describe() == (
+        "ni ai0 (pyrometer/1/temperature): current 2 @1..4s; t7 AIN49 (thermal/slice/1/t2): open @2..s"
+    )
+    for bad, msg in [
+        ({"mode": "open"}, "needs signal, or device and channel"),
+        ({"signal": "x", "device": "t7", "channel": "AIN1", "mode": "open"}, "not both"),
+        ({"signal": "x", "mode": "offset"}, "needs a value"),
+        ({"signal": "x", "mode": "open", "at_s": 5.0, "until_s": 1.0}, "must be after"),
+    ]:
         with pytest.raises(ConfigError, match=rf"sim\.faults\[0\].*{msg}"):
             parse_config(lab_data(faults=[bad]))
     # A channel the config does not read is refused at load (check-config says so too).
@@ -310,20 +322,24 @@ def test_config_faults_are_scheduled_and_checked():
 def test_bench_control_lines(tmp_path):
     bench = Bench(load_config(isolated_bench_config(tmp_path, "kilntest/x", free_port())))
     assert bench.control("sensor t7 AIN50 open") == "ok sensor t7 AIN50 (thermal/slice/1/t3) open"
-    assert bench.control("sensor ni ai0 current 2.0") == \
-        "ok sensor ni ai0 (pyrometer/1/temperature) current 2"
-    assert bench.control("sensor thermal/slice/3/t2 offset -12.5") == \
-        "ok sensor t7 AIN65 (thermal/slice/3/t2) offset -12.5"
+    assert bench.control("sensor ni ai0 current 2.0") == "ok sensor ni ai0 (pyrometer/1/temperature) current 2"
+    assert (
+        bench.control("sensor thermal/slice/3/t2 offset -12.5")
+        == "ok sensor t7 AIN65 (thermal/slice/3/t2) offset -12.5"
+    )
     assert bench.control("sensor t7 AIN52 freeze") == "ok sensor t7 AIN52 (thermal/slice/2/t1) freeze"
     assert bench.control("sensor list").startswith("ok ni ai0 (pyrometer/1/temperature): current 2; t7 AIN50")
     assert bench.control("sensor t7 AIN50 clear") == "ok sensor t7 AIN50 (thermal/slice/1/t3) clear"
-    for line, msg in [("sensor", "expected: sensor DEVICE CHANNEL"), ("sensor t7 AIN50", "expected"),
-                      ("sensor t7 AIN50 value abc", "'abc' is not a number"),
-                      ("sensor t7 AIN50 open 1 2", "cannot parse"),
-                      ("sensor t7 AIN999 open", "no simulated sensor on 'AIN999'"),
-                      # the serial MFC answers from the plant, not through the sources
-                      ("sensor mfc_fuel mass_flow value 30", "no sensor faults here"),
-                      ("sensor burner/fuel_flow open", "`fault mfc_fuel ...` gives device faults")]:
+    for line, msg in [
+        ("sensor", "expected: sensor DEVICE CHANNEL"),
+        ("sensor t7 AIN50", "expected"),
+        ("sensor t7 AIN50 value abc", "'abc' is not a number"),
+        ("sensor t7 AIN50 open 1 2", "cannot parse"),
+        ("sensor t7 AIN999 open", "no simulated sensor on 'AIN999'"),
+        # the serial MFC answers from the plant, not through the sources
+        ("sensor mfc_fuel mass_flow value 30", "no sensor faults here"),
+        ("sensor burner/fuel_flow open", "`fault mfc_fuel ...` gives device faults"),
+    ]:
         assert bench.control(line).startswith("error: ") and msg in bench.control(line), line
     assert bench.control("sensor clear-all") == "ok no sensor faults"
     assert bench.control("watchdog t7") == "ok t7 watchdog off, 0 expiries"
@@ -333,9 +349,15 @@ def test_bench_control_lines(tmp_path):
 
 def test_sim_hardware_stdin_open_thermocouple_over_the_wire(tmp_path):
     cfg_path = isolated_bench_config(tmp_path, "kilntest/y", free_port())
-    proc = subprocess.Popen([sys.executable, "-m", "kilnd.cli", "sim-hardware", str(cfg_path)], cwd=ROOT,
-                            text=True, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "kilnd.cli", "sim-hardware", str(cfg_path)],
+        cwd=ROOT,
+        text=True,
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
     lines: queue.Queue[str] = queue.Queue()
     threading.Thread(target=lambda: [lines.put(x.strip()) for x in proc.stdout], daemon=True).start()
 
@@ -361,7 +383,7 @@ def test_sim_hardware_stdin_open_thermocouple_over_the_wire(tmp_path):
             c.write_multiple(ef.address, framing.encode_value("UINT32", 22))  # K type
             c.write_multiple(rm.lookup("AIN50_EF_CONFIG_A").address, framing.encode_value("UINT32", 1))
             reading = rm.lookup("AIN50_EF_READ_A")
-            ok = lambda: framing.decode_value("FLOAT32", c.read_holding(reading.address, 2))  # noqa: E731
+            ok = lambda: framing.decode_value("FLOAT32", c.read_holding(reading.address, 2))
             assert ok() > 0.0
             proc.stdin.write("sensor t7 AIN50 open\n")
             proc.stdin.flush()

@@ -30,6 +30,8 @@ from sim_hardware.emulators.t7_modbus import T7ModbusEmulator
 from sim_hardware.kiln import SimDrive, SimThermal
 from sim_hardware.wiring import WallClockKiln
 
+pytestmark = pytest.mark.hil  # the protocol emulators, on real sockets / a pty
+
 GOOD, BAD = scaling.GOOD, scaling.BAD
 TC_TOL_C = 3.0  # 6 sigma of the simulated thermocouple noise (0.5 degC)
 _SLICE = re.compile(r"^thermal/slice/(\d+)/(t[1-4])$")
@@ -37,8 +39,9 @@ _SLICE = re.compile(r"^thermal/slice/(\d+)/(t[1-4])$")
 
 def make_kiln(cfg, seed: int = 1) -> WallClockKiln:
     s1, s2 = np.random.SeedSequence(seed).spawn(2)
-    return WallClockKiln(cfg, SimThermal(cfg, np.random.default_rng(s1)),
-                         SimDrive(cfg, np.random.default_rng(s2)), time.monotonic())
+    return WallClockKiln(
+        cfg, SimThermal(cfg, np.random.default_rng(s1)), SimDrive(cfg, np.random.default_rng(s2)), time.monotonic()
+    )
 
 
 @pytest.fixture(scope="module")
@@ -103,7 +106,7 @@ def test_plain_pymodbus_client_reads_thermocouple(emulator, kiln):
         assert read_f32(55124) == -9999.0  # TEST_FLOAT32: the word order is big-endian
         assert read_f32(60000) == 7.0  # PRODUCT_ID
         n = 50  # slice 1 T3, a K-type on the Mux80
-        t3 = lambda: float(kiln.wiring.temps["t3"][0])  # noqa: E731
+        t3 = lambda: float(kiln.wiring.temps["t3"][0])
         assert read_f32(7000 + 2 * n) == -9999.0  # no extended feature yet
         write_u32(9000 + 2 * n, 22)  # AIN50_EF_INDEX = K; resets CONFIG_A to 0 = kelvin
         assert abs(read_f32(7000 + 2 * n) - (t3() + 273.15)) < TC_TOL_C
@@ -155,8 +158,9 @@ def test_driver_reads_all_lab_kiln_thermocouples(emulator, kiln, cfg):
         for _ in range(reads):
             drv.read(values, quality)
         per_read = (time.perf_counter() - t0) / reads
-        print(f"\nthermal read on loopback: {per_read * 1e3:.3f} ms per read, "
-              f"{per_read / 2 * 1e3:.3f} ms per transaction")
+        print(
+            f"\nthermal read on loopback: {per_read * 1e3:.3f} ms per read, {per_read / 2 * 1e3:.3f} ms per transaction"
+        )
         assert per_read < 0.05
     finally:
         drv.close()
@@ -245,14 +249,17 @@ def test_current_loop_on_t7(cfg):
             T7Driver("t7", modbus_settings(emu), [no_shunt], [])
 
 
-@pytest.mark.parametrize("point,match", [
-    (Point("x", "thermocouple", "t7", "AIN56", "degC", {"tc": "K"}), "Mux80"),
-    (Point("x", "thermocouple", "t7", "AIN30", "degC", {"tc": "X"}), "type"),
-    (Point("x", "thermocouple", "t7", "AIN14", "degC", {"tc": "K"}), "AIN0-13"),
-    (Point("x", "encoder", "t7", "DIO4", "count", {"counts_per_rev": 8}), "quadrature"),
-    (Point("x", "analog", "t7", "ai0", "V", {"scale": 1.0, "offset_v": 0.0}), "AIN"),
-    (Point("x", "strain", "t7", "AIN0", "V", {}), "kind"),
-])
+@pytest.mark.parametrize(
+    "point,match",
+    [
+        (Point("x", "thermocouple", "t7", "AIN56", "degC", {"tc": "K"}), "Mux80"),
+        (Point("x", "thermocouple", "t7", "AIN30", "degC", {"tc": "X"}), "type"),
+        (Point("x", "thermocouple", "t7", "AIN14", "degC", {"tc": "K"}), "AIN0-13"),
+        (Point("x", "encoder", "t7", "DIO4", "count", {"counts_per_rev": 8}), "quadrature"),
+        (Point("x", "analog", "t7", "ai0", "V", {"scale": 1.0, "offset_v": 0.0}), "AIN"),
+        (Point("x", "strain", "t7", "AIN0", "V", {}), "kind"),
+    ],
+)
 def test_config_errors_raise_when_built_naming_the_point(point, match):
     # Both a DeviceError and a ValueError: the hardware backend turns a ValueError raised while
     # building a driver into a start-up error instead of reopening it forever.
@@ -312,12 +319,15 @@ def test_latency_is_honoured(emulator, cfg):
         drv.close()
 
 
-@pytest.mark.parametrize("mode,match,at_timeout", [
-    ("silent", "no reply", True),
-    ("truncated", "truncated", True),
-    ("garbage", "protocol id", False),
-    ("error", "exception 4", False),
-])
+@pytest.mark.parametrize(
+    "mode,match,at_timeout",
+    [
+        ("silent", "no reply", True),
+        ("truncated", "truncated", True),
+        ("garbage", "protocol id", False),
+        ("error", "exception 4", False),
+    ],
+)
 def test_faults_raise_device_error_and_reopen_works(emulator, kiln, cfg, mode, match, at_timeout):
     timeout_s = 0.2
     drv = thermal_driver(emulator, cfg, timeout_s)
@@ -446,8 +456,7 @@ def fake_ljm(emulator, monkeypatch):
 
 
 def ljm_settings(timeout_s: float = 0.5) -> Device:
-    return Device(model="labjack-t7", transport="ljm", connection="WIFI", identifier="470012345",
-                  timeout_s=timeout_s)
+    return Device(model="labjack-t7", transport="ljm", connection="WIFI", identifier="470012345", timeout_s=timeout_s)
 
 
 def test_ljm_transport_reads_and_writes(fake_ljm, kiln, cfg):
@@ -474,7 +483,7 @@ def test_ljm_transport_reads_and_writes(fake_ljm, kiln, cfg):
         thermal.read(values, quality)
         bad = pts.index(next(p for p in pts if p.channel == "AIN50"))
         assert quality[bad] == BAD and math.isnan(values[bad])
-        assert quality[:bad] + quality[bad + 1:] == [GOOD] * 39
+        assert quality[:bad] + quality[bad + 1 :] == [GOOD] * 39
         # any other LJM error is a device fault
         fake_ljm.fail["AIN50_EF_READ_A"] = 1239
         with pytest.raises(DeviceError, match="1239"):
@@ -492,10 +501,13 @@ def test_ljm_transport_reads_and_writes(fake_ljm, kiln, cfg):
         drive.close()
 
 
-@pytest.mark.parametrize("name,value,match", [
-    ("TEST_FLOAT32", framing.decode_float32(0x3C00, 0xC61C), "word order"),
-    ("PRODUCT_ID", 4.0, "not a LabJack T7"),
-])
+@pytest.mark.parametrize(
+    "name,value,match",
+    [
+        ("TEST_FLOAT32", framing.decode_float32(0x3C00, 0xC61C), "word order"),
+        ("PRODUCT_ID", 4.0, "not a LabJack T7"),
+    ],
+)
 def test_ljm_identity_checks(fake_ljm, cfg, name, value, match):
     fake_ljm.override[name] = value
     drv = T7Driver("t7", ljm_settings(), t7_thermal(cfg), [])

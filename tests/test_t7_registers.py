@@ -45,8 +45,21 @@ def test_documented_addresses(name, address, dtype, writable):
     assert rm.covering(address + reg.width - 1) == reg
 
 
-@pytest.mark.parametrize("name", ["AIN150_EF_READ_A", "AIN250", "AIN050", "DAC2", "DIO23_EF_INDEX",
-                                  "AIN5_EF_CONFIG_C", "FOO", "ain5", "AIN", "DIO0_EF_READ_B"])
+@pytest.mark.parametrize(
+    "name",
+    [
+        "AIN150_EF_READ_A",
+        "AIN250",
+        "AIN050",
+        "DAC2",
+        "DIO23_EF_INDEX",
+        "AIN5_EF_CONFIG_C",
+        "FOO",
+        "ain5",
+        "AIN",
+        "DIO0_EF_READ_B",
+    ],
+)
 def test_unknown_names(name):
     with pytest.raises(rm.UnknownRegister):
         rm.lookup(name)
@@ -61,15 +74,15 @@ def test_reverse_lookup_of_gaps_and_second_words():
 
 
 def test_families_do_not_overlap():
-    spans = sorted([(f.base, f.end) for f in rm.FAMILIES] +
-                   [(r.address, r.address + r.width) for r in rm.SINGLES.values()])
+    spans = sorted(
+        [(f.base, f.end) for f in rm.FAMILIES] + [(r.address, r.address + r.width) for r in rm.SINGLES.values()]
+    )
     for (_, end), (start, _) in zip(spans, spans[1:]):
         assert end <= start
 
 
 def test_thermocouple_table():
-    assert rm.TC_EF_INDEX == {"E": 20, "J": 21, "K": 22, "R": 23, "T": 24, "S": 25, "N": 27,
-                              "B": 28, "C": 30}
+    assert rm.TC_EF_INDEX == {"E": 20, "J": 21, "K": 22, "R": 23, "T": 24, "S": 25, "N": 27, "B": 28, "C": 30}
     assert rm.EF_INDEX_TC[30] == "C"
 
 
@@ -145,9 +158,12 @@ def _min_reads(regs, max_count, max_gap, gap_ok):
 @pytest.mark.parametrize("seed", range(40))
 def test_planner_invariants_and_optimality(seed):
     rng = random.Random(seed)
-    pool = ([f"AIN{n}_EF_READ_A" for n in range(150)] + [f"AIN{n}" for n in range(0, 128)] +
-            [f"AIN{n}_NEGATIVE_CH" for n in range(60)] + ["DAC0", "DAC1", "DIO0_EF_READ_A",
-                                                           "TEST_FLOAT32", "PRODUCT_ID"])
+    pool = (
+        [f"AIN{n}_EF_READ_A" for n in range(150)]
+        + [f"AIN{n}" for n in range(0, 128)]
+        + [f"AIN{n}_NEGATIVE_CH" for n in range(60)]
+        + ["DAC0", "DAC1", "DIO0_EF_READ_A", "TEST_FLOAT32", "PRODUCT_ID"]
+    )
     regs = [rm.lookup(n) for n in rng.sample(pool, rng.randint(1, 60))]
     max_gap = rng.choice([0, 4, 32, 125])
     max_count = rng.choice([8, 64, 125])

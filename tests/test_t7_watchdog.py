@@ -9,8 +9,8 @@ import time
 
 import numpy as np
 import pytest
-
 from conftest import wait_until
+
 from drivers.labjack import registers as rm
 from drivers.labjack.t7 import ModbusTransport, T7Driver
 from drivers.labjack.watchdog import STRICT_KEY, T7Watchdog
@@ -23,6 +23,8 @@ from sim_hardware.emulators.t7_modbus import T7ModbusEmulator
 from sim_hardware.emulators.t7_watchdog import T7Watchdog as EmulatedWatchdog
 from sim_hardware.kiln import SimDrive, SimThermal
 from sim_hardware.wiring import WallClockKiln
+
+pytestmark = pytest.mark.hil  # the protocol emulators, on real sockets / a pty
 
 # name, address, type: LabJack's ljm_constants (LabJackMModbusMap.h: type 1 = UINT32, 3 = FLOAT32)
 DOCUMENTED = [
@@ -54,8 +56,9 @@ def cfg():
 @pytest.fixture
 def kiln(cfg):
     s1, s2 = np.random.SeedSequence(3).spawn(2)
-    return WallClockKiln(cfg, SimThermal(cfg, np.random.default_rng(s1)),
-                         SimDrive(cfg, np.random.default_rng(s2)), time.monotonic())
+    return WallClockKiln(
+        cfg, SimThermal(cfg, np.random.default_rng(s1)), SimDrive(cfg, np.random.default_rng(s2)), time.monotonic()
+    )
 
 
 @pytest.fixture
@@ -115,20 +118,28 @@ def test_kilnd_settings_encode_as_big_endian_words_in_contiguous_writes():
     wd = T7Watchdog("t7", timeout_s=2, strict=True, dacs={0: 2.5})
     names = list(wd.settings)
     assert wd.settings == {
-        "WATCHDOG_ADVANCED_DEFAULT": 0, "WATCHDOG_TIMEOUT_S_DEFAULT": 2,
-        "WATCHDOG_STARTUP_DELAY_S_DEFAULT": 2, "WATCHDOG_STRICT_ENABLE_DEFAULT": 1,
-        "WATCHDOG_STRICT_KEY_DEFAULT": STRICT_KEY, "WATCHDOG_RESET_ENABLE_DEFAULT": 0,
-        "WATCHDOG_DAC0_ENABLE_DEFAULT": 1, "WATCHDOG_DAC0_DEFAULT": 2.5}
+        "WATCHDOG_ADVANCED_DEFAULT": 0,
+        "WATCHDOG_TIMEOUT_S_DEFAULT": 2,
+        "WATCHDOG_STARTUP_DELAY_S_DEFAULT": 2,
+        "WATCHDOG_STRICT_ENABLE_DEFAULT": 1,
+        "WATCHDOG_STRICT_KEY_DEFAULT": STRICT_KEY,
+        "WATCHDOG_RESET_ENABLE_DEFAULT": 0,
+        "WATCHDOG_DAC0_ENABLE_DEFAULT": 1,
+        "WATCHDOG_DAC0_DEFAULT": 2.5,
+    }
     spans = rm.plan_writes([rm.lookup(n) for n in names])
     assert [(s.address, s.count) for s in spans] == [(61602, 6), (61610, 4), (61620, 2), (61640, 4)]
     # The FC16 payloads the transport sends (no connection needed to prepare a batch).
     batch = ModbusTransport("127.0.0.1", 1, 0.1).prepare_write(names)
-    payload = {addr: st.pack(*[round(v) if is_int else v for v, is_int in
-                               zip([list(wd.settings.values())[i] for i in idx], integer)])
-               for addr, st, idx, integer in batch.spans}
-    assert payload[61602] == bytes.fromhex("00000000" "00000002" "00000002")
+    payload = {
+        addr: st.pack(
+            *[round(v) if is_int else v for v, is_int in zip([list(wd.settings.values())[i] for i in idx], integer)]
+        )
+        for addr, st, idx, integer in batch.spans
+    }
+    assert payload[61602] == bytes.fromhex("000000000000000200000002")
     assert payload[61610] == bytes.fromhex("00000001") + STRICT_KEY.to_bytes(4, "big")
-    assert payload[61640] == bytes.fromhex("00000001" "40200000")  # 1, then 2.5 as float32
+    assert payload[61640] == bytes.fromhex("0000000140200000")  # 1, then 2.5 as float32
     assert framing.encode_value("FLOAT32", 2.5) == bytes.fromhex("40200000")
 
 
@@ -136,8 +147,12 @@ def test_steps_disable_first_enable_last_and_write_nothing_when_already_set():
     wd = T7Watchdog("t7", timeout_s=2, strict=True, dacs={0: 2.5})
     same = {"WATCHDOG_ENABLE_DEFAULT": 1, **wd.settings, "WATCHDOG_DAC0_DEFAULT": 2.5000000001}
     assert wd.steps(same) == []  # a reconnect: flash untouched
-    for changed in ({"WATCHDOG_TIMEOUT_S_DEFAULT": 5}, {"WATCHDOG_DAC0_DEFAULT": 0.0},
-                    {"WATCHDOG_ENABLE_DEFAULT": 0}, {"WATCHDOG_RESET_ENABLE_DEFAULT": 1}):
+    for changed in (
+        {"WATCHDOG_TIMEOUT_S_DEFAULT": 5},
+        {"WATCHDOG_DAC0_DEFAULT": 0.0},
+        {"WATCHDOG_ENABLE_DEFAULT": 0},
+        {"WATCHDOG_RESET_ENABLE_DEFAULT": 1},
+    ):
         steps = wd.steps({**same, **changed})
         assert steps == [{"WATCHDOG_ENABLE_DEFAULT": 0}, wd.settings, {"WATCHDOG_ENABLE_DEFAULT": 1}]
     off = T7Watchdog("t7", timeout_s=0, strict=True, dacs={0: 2.5})
@@ -151,12 +166,17 @@ def test_config_fields():
     assert Device(model="labjack-t7", watchdog_timeout_s=0).watchdog_s == 0
     assert Device(model="labjack-t7", watchdog_timeout_s=None).watchdog_s == 0
     base = {"model": "labjack-t7"}
-    for bad, msg in (({"watchdog_timeout_s": 2.5}, "integer"), ({"watchdog_timeout_s": -1}, "greater"),
-                     ({"model": "ni-9203", "watchdog_timeout_s": 5}, "LabJack T7 setting")):
+    for bad, msg in (
+        ({"watchdog_timeout_s": 2.5}, "integer"),
+        ({"watchdog_timeout_s": -1}, "greater"),
+        ({"model": "ni-9203", "watchdog_timeout_s": 5}, "LabJack T7 setting"),
+    ):
         with pytest.raises(ValueError, match=msg):
             Device(**{**base, **bad})
     import tomllib
+
     from kilnd.config import DEFAULT_CONFIG
+
     data = tomllib.loads(DEFAULT_CONFIG.read_text())
     data["devices"]["ni"]["watchdog_strict"] = False
     with pytest.raises(ConfigError, match=r"devices\.ni.*LabJack T7 setting"):
@@ -165,9 +185,15 @@ def test_config_fields():
 
 def test_emulated_watchdog_state_machine():
     wd = EmulatedWatchdog()
-    wd.flash.update({"WATCHDOG_TIMEOUT_S_DEFAULT": 2, "WATCHDOG_STRICT_ENABLE_DEFAULT": 1,
-                     "WATCHDOG_STRICT_KEY_DEFAULT": 77, "WATCHDOG_DAC0_ENABLE_DEFAULT": 1,
-                     "WATCHDOG_DAC0_DEFAULT": 2.5})
+    wd.flash.update(
+        {
+            "WATCHDOG_TIMEOUT_S_DEFAULT": 2,
+            "WATCHDOG_STRICT_ENABLE_DEFAULT": 1,
+            "WATCHDOG_STRICT_KEY_DEFAULT": 77,
+            "WATCHDOG_DAC0_ENABLE_DEFAULT": 1,
+            "WATCHDOG_DAC0_DEFAULT": 2.5,
+        }
+    )
     values = {**wd.flash, "WATCHDOG_ENABLE_DEFAULT": 1, "WATCHDOG_STRICT_CLEAR": 0}
     wd.written(10.0, ENABLE, 2, values.__getitem__)
     assert wd.enabled and wd.deadline == 12.0
@@ -344,9 +370,15 @@ def test_a_killed_daemon_leaves_the_drive_command_at_zero_current(tmp_path):
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
 
     def spawn(*args: str, stdin: bool = False) -> tuple[subprocess.Popen, queue.Queue]:
-        p = subprocess.Popen([sys.executable, "-m", "kilnd.cli", *args], cwd=root, text=True, env=env,
-                             stdin=subprocess.PIPE if stdin else subprocess.DEVNULL,
-                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+        p = subprocess.Popen(
+            [sys.executable, "-m", "kilnd.cli", *args],
+            cwd=root,
+            text=True,
+            env=env,
+            stdin=subprocess.PIPE if stdin else subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+        )
         q: queue.Queue[str] = queue.Queue()
         threading.Thread(target=lambda: [q.put(x.strip()) for x in p.stdout], daemon=True).start()
         return p, q
@@ -380,8 +412,7 @@ def test_a_killed_daemon_leaves_the_drive_command_at_zero_current(tmp_path):
         try:
             # The drive runs: the command is a positive current (DAC0 above the 2.5 V of 0 A).
             assert wait_until(lambda: read(c, "DAC0") > 2.6, 60.0, poll=0.1)
-            assert watchdog(sim, sim_out) == ("ok t7 watchdog on, timeout 2 s, strict, 0 expiries; "
-                                              "DAC0 -> 2.5 V")
+            assert watchdog(sim, sim_out) == ("ok t7 watchdog on, timeout 2 s, strict, 0 expiries; DAC0 -> 2.5 V")
             daemon.send_signal(signal.SIGKILL)  # no chance to write its safe output
             daemon.wait(10)
             # The test's own reads keep talking to the T7, which in strict mode does not count.

@@ -12,10 +12,10 @@ from pathlib import Path
 
 import pytest
 
-from kilnd.tools import tail
 from kilnd.bus.publisher import SignalPublisher
 from kilnd.bus.session import declare_alive, open_session
 from kilnd.config.zenoh import ZenohSettings
+from kilnd.tools import tail
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -48,12 +48,13 @@ class Ticker(threading.Thread):
         while not self.stop.is_set():
             self.pub.put(self.t1, 800.0 + i, "good", 1700000000.0 + i, std=0.5)
             self.pub.put(self.spd, float("nan"), "good", 1700000000.0 + i)
-            self.pub.put_json(self.st, {"cycles": i, "overruns": 2,
-                                        "latency": {"max": 8.5e-5}, "compute": {"mean": 1.2e-4}})
+            self.pub.put_json(
+                self.st, {"cycles": i, "overruns": 2, "latency": {"max": 8.5e-5}, "compute": {"mean": 1.2e-4}}
+            )
             i += 1
             self.stop.wait(0.01)
 
-    def __enter__(self) -> "Ticker":
+    def __enter__(self) -> Ticker:
         self.start()
         return self
 
@@ -70,8 +71,14 @@ def test_subprocess_prints_three_samples(daemon, zenoh_endpoint, key_prefix, wai
     session, pub = daemon
     h = pub.declare("thermal/slice/3/t1_hat", "degC")
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]))
-    proc = subprocess.Popen([sys.executable, "-m", "kilnd.tools.tail", *_args(zenoh_endpoint, key_prefix, "--count", "3")],
-                            cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "kilnd.tools.tail", *_args(zenoh_endpoint, key_prefix, "--count", "3")],
+        cwd=REPO,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         # publish only once tail's subscriber is known, so that no sample is lost on the way in
         assert wait_for(lambda: pub._pubs[h].matching_status.matching or proc.poll() is not None, 8.0)
@@ -85,8 +92,7 @@ def test_subprocess_prints_three_samples(daemon, zenoh_endpoint, key_prefix, wai
             proc.communicate()
     assert proc.returncode == 0, err
     key = f"{key_prefix}/thermal/slice/3/t1_hat"
-    assert out.splitlines() == [f"{key} 812.5 degC good", f"{key} null degC bad",
-                                f"{key} 813.25 degC uncertain"]
+    assert out.splitlines() == [f"{key} 812.5 degC good", f"{key} null degC bad", f"{key} 813.25 degC uncertain"]
 
 
 def test_lines_show_signals_extras_and_status(daemon, zenoh_endpoint, key_prefix, capsys) -> None:
@@ -119,8 +125,7 @@ def test_once_prints_a_table_with_rates_and_liveliness(daemon, zenoh_endpoint, k
     session, pub = daemon
     token = declare_alive(session, key_prefix)
     with Ticker(pub):
-        rc = tail.main([f"{key_prefix}/**", "--connect", zenoh_endpoint,
-                        "--once", "--duration", "0.6"])
+        rc = tail.main([f"{key_prefix}/**", "--connect", zenoh_endpoint, "--once", "--duration", "0.6"])
     out = capsys.readouterr().out
     assert rc == 0 and "\x1b[" not in out  # not a terminal: no escapes
     rows = {line.split()[0]: line.split() for line in out.splitlines()[2:]}
@@ -139,11 +144,15 @@ def test_duration_exits_without_samples(zenoh_endpoint, key_prefix, capsys) -> N
     assert capsys.readouterr().out == ""
 
 
-@pytest.mark.parametrize("argv, needle", [
-    (["kiln/a#b", "--duration", "0.1"], "key expression"),
-    (["--connect", "127.0.0.1:7447", "--duration", "0.1"], "--connect"),
-    (["--mode", "client", "--connect", "tcp/127.0.0.1:1", "--duration", "0.1"], "zenoh.connect"),
-])
+@pytest.mark.integration
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["kiln/a#b", "--duration", "0.1"], "key expression"),
+        (["--connect", "127.0.0.1:7447", "--duration", "0.1"], "--connect"),
+        (["--mode", "client", "--connect", "tcp/127.0.0.1:1", "--duration", "0.1"], "zenoh.connect"),
+    ],
+)
 def test_user_errors_are_one_line_and_exit_2(argv, needle, capsys) -> None:
     assert tail.main(argv) == 2
     err = capsys.readouterr().err
@@ -151,19 +160,34 @@ def test_user_errors_are_one_line_and_exit_2(argv, needle, capsys) -> None:
 
 
 def test_format_helpers() -> None:
-    assert tail.format_line("k/x", b'{"value":1.5,"unit":"K","quality":"good","ts":1,"std":0.1,"new":"y"}') \
+    assert (
+        tail.format_line("k/x", b'{"value":1.5,"unit":"K","quality":"good","ts":1,"std":0.1,"new":"y"}')
         == "k/x 1.5 K good std=0.1 new=y"
+    )
     assert tail.format_line("k/x", b'{"value":2,"quality":"bad","ts":1}') == "k/x 2 - bad"
     assert tail.format_line("k/x", b"", deleted=True) == "k/x <deleted>"
     assert tail.format_line("k/x", b"\x00\x01").startswith("k/x <non-JSON 2 B")
-    assert tail.format_line("k/status/loop/thermal", b'{"cycles_total":1,"cycles":7,"overruns":0,'
-                            b'"latency_max_us":12.5,"phases":{"compute":{"mean_ms":1.5}}}') \
+    assert (
+        tail.format_line(
+            "k/status/loop/thermal",
+            b'{"cycles_total":1,"cycles":7,"overruns":0,"latency_max_us":12.5,"phases":{"compute":{"mean_ms":1.5}}}',
+        )
         == "k/status/loop/thermal cycles=7 overruns=0 lat_max=12.5us compute_mean=1.50ms"
+    )
     assert tail.status_summary({}) == "cycles=null overruns=null lat_max=? compute_mean=?"
     # the shape of kilnd's own loop report (kilnd.loop.stats.LoopStats.report)
-    report = {"task": "drive", "period_s": 0.01, "cycles": 500, "overruns": 1, "consecutive_overruns": 0,
-              "latency_us": {"min": 3.0, "mean": 20.1, "max": 85.2},
-              "compute_us": {"min": 50.0, "mean": 120.4, "max": 300.0}, "ts": 1.0}
+    report = {
+        "task": "drive",
+        "period_s": 0.01,
+        "cycles": 500,
+        "overruns": 1,
+        "consecutive_overruns": 0,
+        "latency_us": {"min": 3.0, "mean": 20.1, "max": 85.2},
+        "compute_us": {"min": 50.0, "mean": 120.4, "max": 300.0},
+        "ts": 1.0,
+    }
     assert tail.status_summary(report) == "cycles=500 overruns=1 lat_max=85.2us compute_mean=120.4us"
-    assert tail.status_summary({"cycles": 1, "overruns": 0, "latency_us": {"max": None}}) \
+    assert (
+        tail.status_summary({"cycles": 1, "overruns": 0, "latency_us": {"max": None}})
         == "cycles=1 overruns=0 lat_max=? compute_mean=?"
+    )

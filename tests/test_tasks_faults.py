@@ -5,12 +5,12 @@ from __future__ import annotations
 
 import tomllib
 
-from kilnd.runtime.backends import load_backend
 from kilnd.bus.memory import MemoryPublisher
 from kilnd.config import DEFAULT_CONFIG, parse_config
 from kilnd.loop.clock import VirtualClock
 from kilnd.loop.runner import TaskRunner
 from kilnd.loop.scheduler import VirtualScheduler
+from kilnd.runtime.backends import load_backend
 from kilnd.signals.quality import Quality
 from kilnd.tasks.drive import DriveTask
 from kilnd.tasks.thermal import ThermalTask
@@ -63,8 +63,7 @@ def qualities(pub, key):
 
 def test_an_open_thermocouple_makes_its_slice_uncertain_then_bad_and_spares_the_others():
     cfg = config(settle_s=0.0, max_hold_s=20.0)
-    hw = Breaking(load_backend(cfg).hardware("thermal", cfg.thermal_points(), []),
-                  {"thermal/slice/2/t2"}, t_fail=10.0)
+    hw = Breaking(load_backend(cfg).hardware("thermal", cfg.thermal_points(), []), {"thermal/slice/2/t2"}, t_fail=10.0)
     pub = MemoryPublisher(keep_history=True)
     run(ThermalTask(cfg.thermal_part(), hw, pub), 60.0)
     q2 = qualities(pub, "thermal/slice/2/t1_hat")
@@ -83,8 +82,11 @@ def test_an_open_thermocouple_makes_its_slice_uncertain_then_bad_and_spares_the_
 
 def test_a_shell_thermocouple_failure_does_not_touch_the_virtual_sensors():
     cfg = config(settle_s=0.0)
-    hw = Breaking(load_backend(cfg).hardware("thermal", cfg.thermal_points(), []),
-                  {"thermal/slice/4/t4", "thermal/slice/4/t1"}, t_fail=0.0)
+    hw = Breaking(
+        load_backend(cfg).hardware("thermal", cfg.thermal_points(), []),
+        {"thermal/slice/4/t4", "thermal/slice/4/t1"},
+        t_fail=0.0,
+    )
     pub = MemoryPublisher(keep_history=True)
     run(ThermalTask(cfg.thermal_part(), hw, pub), 10.0)
     assert set(qualities(pub, "thermal/slice/4/t1_hat")) == {"good"}  # T4 and T1 are not inputs
@@ -108,8 +110,11 @@ def test_an_encoder_failure_marks_speed_and_torque_bad_and_holds_the_command():
 
 def test_a_current_sensor_failure_with_the_daemon_current_loop_commands_zero_current():
     data = tomllib.loads(DEFAULT_CONFIG.read_text())
-    data["drive"].update(current_loop="daemon", current_crossover_hz=50.0, command={
-        "device": "t7", "channel": "DAC0", "full_scale": 90.0, "full_scale_v": 2.5, "zero_v": 2.5})
+    data["drive"].update(
+        current_loop="daemon",
+        current_crossover_hz=50.0,
+        command={"device": "t7", "channel": "DAC0", "full_scale": 90.0, "full_scale_v": 2.5, "zero_v": 2.5},
+    )
     cfg = parse_config(data)
     d_in, d_out = cfg.drive_points()
     backend = load_backend(cfg)

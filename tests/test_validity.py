@@ -7,16 +7,18 @@ import math
 
 from kilnd.config.safety import InputChecks
 from kilnd.io.image import IOImage
-from kilnd.signals.points import Point
 from kilnd.io.validity import FROZEN, OUT_OF_RANGE, InputValidator
+from kilnd.signals.points import Point
 from kilnd.signals.quality import Quality
 
 GOOD, BAD = int(Quality.GOOD), int(Quality.BAD)
 
 
 def make(checks=InputChecks(frozen_s=3.0), period=1.0):
-    pts = [Point("thermal/slice/1/t2", "thermocouple", "t7", "AIN50", "degC", {"tc": "K"}),
-           Point("drive/encoder_count", "encoder", "t7", "DIO0", "count", {})]
+    pts = [
+        Point("thermal/slice/1/t2", "thermocouple", "t7", "AIN50", "degC", {"tc": "K"}),
+        Point("drive/encoder_count", "encoder", "t7", "DIO0", "count", {}),
+    ]
     img = IOImage(pts, [])
     return img, InputValidator(img, checks, period)
 

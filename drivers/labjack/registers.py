@@ -66,8 +66,7 @@ class Family:
         return self.base + len(self.channels) * self.width
 
     def register(self, n: int) -> Register:
-        return Register(f"{self.prefix}{n}{self.suffix}", self.base + n * self.width, self.dtype,
-                        self.writable)
+        return Register(f"{self.prefix}{n}{self.suffix}", self.base + n * self.width, self.dtype, self.writable)
 
 
 _AIN = range(0, 250)
@@ -205,8 +204,10 @@ def mux80_negative(channel: int) -> int:
     """The negative channel of a Mux80 differential pair whose positive channel is `channel`:
     positive channels are AIN48-55, 64-71, 80-87, 96-103, 112-119; negative = positive + 8."""
     if channel not in MUX80_CHANNELS or (channel - 16) // 8 % 2:
-        raise ValueError(f"AIN{channel} cannot be the positive channel of a Mux80 differential pair "
-                         "(positive channels are AIN48-55, 64-71, 80-87, 96-103, 112-119)")
+        raise ValueError(
+            f"AIN{channel} cannot be the positive channel of a Mux80 differential pair "
+            "(positive channels are AIN48-55, 64-71, 80-87, 96-103, 112-119)"
+        )
     return channel + 8
 
 
@@ -238,8 +239,13 @@ class ReadSpan:
         return reg.address - self.address
 
 
-def plan_reads(registers: Iterable[Register], *, max_count: int = framing.MAX_READ_COUNT,
-               max_gap: int = 32, gap_ok: Callable[[int], bool] = gap_readable) -> list[ReadSpan]:
+def plan_reads(
+    registers: Iterable[Register],
+    *,
+    max_count: int = framing.MAX_READ_COUNT,
+    max_gap: int = 32,
+    gap_ok: Callable[[int], bool] = gap_readable,
+) -> list[ReadSpan]:
     """Group registers into as few FC3 reads as possible.
 
     Each read spans at most `max_count` registers. Two neighbours share a read when the gap
@@ -273,8 +279,7 @@ def plan_reads(registers: Iterable[Register], *, max_count: int = framing.MAX_RE
     return spans
 
 
-def plan_writes(registers: Iterable[Register], *,
-                max_count: int = framing.MAX_WRITE_COUNT) -> list[ReadSpan]:
+def plan_writes(registers: Iterable[Register], *, max_count: int = framing.MAX_WRITE_COUNT) -> list[ReadSpan]:
     """Group registers into FC16 writes: only exactly contiguous ones (a write cannot skip)."""
     regs = list(registers)
     names = [r.name for r in regs]

@@ -172,8 +172,14 @@ class ModbusTransport:
         spans = []
         for span in planned:
             st = struct.Struct(">" + "".join(framing.CODES[r.dtype] for r in span.registers))
-            spans.append((span.address, st, tuple(index[r.address] for r in span.registers),
-                          tuple(r.dtype != "FLOAT32" for r in span.registers)))
+            spans.append(
+                (
+                    span.address,
+                    st,
+                    tuple(index[r.address] for r in span.registers),
+                    tuple(r.dtype != "FLOAT32" for r in span.registers),
+                )
+            )
         return _ModbusWrite(tuple(spans))
 
     def write(self, batch: _ModbusWrite, values: Sequence[float]) -> None:
@@ -215,8 +221,10 @@ class LjmTransport:
         try:
             from labjack import ljm
         except ImportError as exc:
-            raise DeviceError(f"{self.label}: transport 'ljm' needs the labjack-ljm package and "
-                              f"LabJack's native LJM library ({exc}); or use 'modbus-tcp'") from exc
+            raise DeviceError(
+                f"{self.label}: transport 'ljm' needs the labjack-ljm package and "
+                f"LabJack's native LJM library ({exc}); or use 'modbus-tcp'"
+            ) from exc
         self._ljm = ljm
         try:
             # A library-wide setting (all LJM handles in this process share it). 0 would mean
@@ -239,8 +247,7 @@ class LjmTransport:
         by_addr: dict[int, int] = {}
         for i, r in enumerate(regs):
             by_addr.setdefault(r.address, i)
-        tolerant = frozenset(i for i, n in enumerate(names)
-                             if n.startswith("AIN") and n.endswith("_EF_READ_A"))
+        tolerant = frozenset(i for i, n in enumerate(names) if n.startswith("AIN") and n.endswith("_EF_READ_A"))
         return _LjmBatch(list(names), by_addr, tolerant)
 
     def read(self, batch: _LjmBatch, out: list[float]) -> None:
@@ -323,16 +330,19 @@ class _Plan:
 
 
 class T7Driver:
-    def __init__(self, name: str, settings: Device, inputs: list[Point], outputs: list[Point],
-                 *, max_gap: int = 32) -> None:
+    def __init__(
+        self, name: str, settings: Device, inputs: list[Point], outputs: list[Point], *, max_gap: int = 32
+    ) -> None:
         self.name = name
         self.settings = settings
         self.inputs = list(inputs)
         self.outputs = list(outputs)
         self.max_gap = max_gap
         if settings.transport not in ("modbus-tcp", "ljm"):
-            raise T7ConfigError(f"{name}: transport {settings.transport!r} cannot reach a LabJack T7 "
-                                "(set transport = 'modbus-tcp' or 'ljm')")
+            raise T7ConfigError(
+                f"{name}: transport {settings.transport!r} cannot reach a LabJack T7 "
+                "(set transport = 'modbus-tcp' or 'ljm')"
+            )
         self.serial_number: int | None = None
         self.transport: Transport | None = None
         self._plan = self._compile()  # raises T7ConfigError
@@ -372,17 +382,16 @@ class T7Driver:
         """The watchdog of a driver that writes DACs: each goes to its output's zero_v."""
         if not self.outputs:
             return None  # an input-only driver (the thermal task's) leaves the watchdog alone
-        dacs = {regmap.channel_number(p.channel, "DAC"): float(p.params.get("zero_v", 0.0))
-                for p in self.outputs}
+        dacs = {regmap.channel_number(p.channel, "DAC"): float(p.params.get("zero_v", 0.0)) for p in self.outputs}
         return T7Watchdog(self.name, self.settings.watchdog_s, self.settings.watchdog_strict, dacs)
 
     def _make_transport(self) -> Transport:
         s = self.settings
         if s.transport == "modbus-tcp":
-            return ModbusTransport(s.host or "", s.port, s.timeout_s,
-                                   f"{self.name} (modbus-tcp {s.host}:{s.port})", self.max_gap)
-        return LjmTransport(s.connection, s.identifier, s.timeout_s,
-                            f"{self.name} (ljm {s.connection} {s.identifier})")
+            return ModbusTransport(
+                s.host or "", s.port, s.timeout_s, f"{self.name} (modbus-tcp {s.host}:{s.port})", self.max_gap
+            )
+        return LjmTransport(s.connection, s.identifier, s.timeout_s, f"{self.name} (ljm {s.connection} {s.identifier})")
 
     def _identify(self, t: Transport) -> None:
         out = [0.0, 0.0, 0.0]
@@ -390,8 +399,10 @@ class T7Driver:
         test, product, serial = out
         # Word order first: with swapped words PRODUCT_ID would be nonsense too.
         if test != regmap.TEST_FLOAT32_VALUE:
-            raise DeviceError(f"{self.name}: TEST_FLOAT32 reads {test!r}, expected -9999.0: the "
-                              "32-bit word order is wrong (a T7 sends the high word first)")
+            raise DeviceError(
+                f"{self.name}: TEST_FLOAT32 reads {test!r}, expected -9999.0: the "
+                "32-bit word order is wrong (a T7 sends the high word first)"
+            )
         if product != regmap.PRODUCT_ID_T7:
             raise DeviceError(f"{self.name}: PRODUCT_ID is {product:g}, expected 7: not a LabJack T7")
         self.serial_number = int(serial)
@@ -420,8 +431,10 @@ class T7Driver:
         def config(step: int, name: str, value: float, p: Point) -> None:
             old = steps[step].get(name)
             if old is not None and old != value:
-                raise T7ConfigError(f"{self.name}: point '{p.signal}' needs {name} = {value:g} but "
-                                    f"another point on the device needs {old:g}")
+                raise T7ConfigError(
+                    f"{self.name}: point '{p.signal}' needs {name} = {value:g} but "
+                    f"another point on the device needs {old:g}"
+                )
             steps[step][name] = value
 
         for p in self.inputs:
@@ -448,8 +461,9 @@ class T7Driver:
             raise T7ConfigError(f"{self.name}: two encoders share a DIO")
         return _Plan(read_names, convs, steps, quadrature, out_names, out_convs)
 
-    def _input(self, p: Point, config: Callable[[int, str, float, Point], None],
-               quadrature: list[tuple[int, int]]) -> tuple[str, Converter]:
+    def _input(
+        self, p: Point, config: Callable[[int, str, float, Point], None], quadrature: list[tuple[int, int]]
+    ) -> tuple[str, Converter]:
         kind = p.kind
         if kind == "thermocouple":
             ch = self._ain(p.channel)
@@ -457,8 +471,9 @@ class T7Driver:
                 raise ValueError("thermocouple extended features exist on AIN0-149 only")
             tc = p.params.get("tc", "K")
             if tc not in regmap.TC_EF_INDEX:
-                raise ValueError(f"thermocouple type {tc!r} is not one the T7 knows "
-                                 f"({', '.join(sorted(regmap.TC_EF_INDEX))})")
+                raise ValueError(
+                    f"thermocouple type {tc!r} is not one the T7 knows ({', '.join(sorted(regmap.TC_EF_INDEX))})"
+                )
             neg = regmap.mux80_negative(ch) if ch in regmap.MUX80_CHANNELS else regmap.NEGATIVE_CH_GND
             a = f"AIN{ch}"
             config(0, f"{a}_NEGATIVE_CH", neg, p)
@@ -471,8 +486,9 @@ class T7Driver:
             ch = self._ain(p.channel)
             shunt = p.params.get("shunt_ohm")
             if shunt is None:
-                raise ValueError("a 4-20 mA loop on a T7 is read as the voltage across a shunt: "
-                                 "set its shunt_ohm in the config")
+                raise ValueError(
+                    "a 4-20 mA loop on a T7 is read as the voltage across a shunt: set its shunt_ohm in the config"
+                )
             low, high = float(p.params["low"]), float(p.params["high"])
             ma_per_v = 1000.0 / float(shunt)
             # Size the range for 24 mA: NE 43 failure currents must still read, not clip.
@@ -511,8 +527,10 @@ class T7Driver:
         fs, fs_v = float(p.params["full_scale"]), float(p.params["full_scale_v"])
         zero = float(p.params.get("zero_v", 0.0))
         if zero - fs_v < 0.0 or zero + fs_v > DAC_MAX_V:
-            raise ValueError(f"{p.signal}: zero_v {zero:g} V +- full_scale_v {fs_v:g} V leaves the T7 DAC's "
-                             f"0-{DAC_MAX_V:g} V (a bipolar command: zero_v = full_scale_v = {DAC_MAX_V / 2:g})")
+            raise ValueError(
+                f"{p.signal}: zero_v {zero:g} V +- full_scale_v {fs_v:g} V leaves the T7 DAC's "
+                f"0-{DAC_MAX_V:g} V (a bipolar command: zero_v = full_scale_v = {DAC_MAX_V / 2:g})"
+            )
         return f"DAC{n}", lambda v: scaling.analog_out(v, fs, fs_v, zero)
 
     # ------------------------------------------------------------------------ cyclic

@@ -116,8 +116,10 @@ class T7Watchdog:
             if self._clear_batch is not None:
                 self._clear(t, now)
         except DeviceError as exc:
-            raise DeviceError(f"{self.device}: cannot set up the T7 watchdog (firmware 1.0016 or "
-                              f"later has one; watchdog_timeout_s = 0 leaves it alone): {exc}") from exc
+            raise DeviceError(
+                f"{self.device}: cannot set up the T7 watchdog (firmware 1.0016 or "
+                f"later has one; watchdog_timeout_s = 0 leaves it alone): {exc}"
+            ) from exc
 
     def feed(self, t: _Transport, now: float) -> None:
         """From every write(): in strict mode, write the key once timeout/4 has passed."""

@@ -14,12 +14,19 @@ import time
 
 from drivers.base import DeviceError
 from drivers.mfc.alicat_framing import (
-    GASES, OVER_RANGE, FrameError, Rejected, Reply, ReplyDecoder, encode_gas, encode_poll,
+    GASES,
+    OVER_RANGE,
+    FrameError,
+    Rejected,
+    Reply,
+    ReplyDecoder,
+    encode_gas,
+    encode_poll,
     encode_setpoint,
 )
 from kilnd.config.base import Device
-from kilnd.signals.points import Point
 from kilnd.io.scaling import BAD, GOOD, UNCERTAIN
+from kilnd.signals.points import Point
 
 INPUT_CHANNELS = ("mass_flow", "volumetric_flow", "pressure", "temperature", "setpoint")
 OUTPUT_CHANNELS = ("setpoint",)
@@ -42,12 +49,16 @@ class AlicatDriver:
                 raise ValueError(f"point {p.signal} is on device '{p.device}', not '{name}'")
         for p in inputs:
             if p.channel not in INPUT_CHANNELS:
-                raise ValueError(f"{name}: input {p.signal}: no channel '{p.channel}' on an MFC "
-                                 f"(one of: {', '.join(INPUT_CHANNELS)})")
+                raise ValueError(
+                    f"{name}: input {p.signal}: no channel '{p.channel}' on an MFC "
+                    f"(one of: {', '.join(INPUT_CHANNELS)})"
+                )
         for p in outputs:
             if p.channel not in OUTPUT_CHANNELS:
-                raise ValueError(f"{name}: output {p.signal}: no output channel '{p.channel}' on "
-                                 f"an MFC (one of: {', '.join(OUTPUT_CHANNELS)})")
+                raise ValueError(
+                    f"{name}: output {p.signal}: no output channel '{p.channel}' on "
+                    f"an MFC (one of: {', '.join(OUTPUT_CHANNELS)})"
+                )
         if len(outputs) > 1:
             raise ValueError(f"{name}: an MFC has one set point, got {len(outputs)} outputs")
         self.name = name
@@ -60,8 +71,7 @@ class AlicatDriver:
         self._decoder = ReplyDecoder(self._unit)
         self._fields = [p.channel for p in inputs]
         self._taint = [_TAINT[c] for c in self._fields]
-        self._sp_max = [float(p.params["full_scale"]) if "full_scale" in p.params else math.inf
-                        for p in outputs]
+        self._sp_max = [float(p.params["full_scale"]) if "full_scale" in p.params else math.inf for p in outputs]
         self._sent_sp: float | None = None  # last set point the device confirmed
         self._ser = None
         self._io_errors: tuple[type[BaseException], ...] = (OSError,)
@@ -76,9 +86,17 @@ class AlicatDriver:
         self.close()
         try:
             self._ser = serial.Serial(
-                s.serial_port, baudrate=s.baudrate, bytesize=serial.EIGHTBITS,
-                parity=serial.PARITY_NONE, stopbits=serial.STOPBITS_ONE, timeout=s.timeout_s,
-                write_timeout=s.timeout_s, xonxoff=False, rtscts=False, exclusive=True)
+                s.serial_port,
+                baudrate=s.baudrate,
+                bytesize=serial.EIGHTBITS,
+                parity=serial.PARITY_NONE,
+                stopbits=serial.STOPBITS_ONE,
+                timeout=s.timeout_s,
+                write_timeout=s.timeout_s,
+                xonxoff=False,
+                rtscts=False,
+                exclusive=True,
+            )
         except (serial.SerialException, OSError, ValueError) as exc:
             self._ser = None
             raise DeviceError(f"{self.name}: cannot open {s.serial_port}: {exc}") from None
@@ -89,15 +107,16 @@ class AlicatDriver:
             self.last_reply = self._transact(self._poll)  # does the unit answer?
         except DeviceError as exc:
             self.close()
-            raise DeviceError(f"{self.name}: unit {self._unit} on {s.serial_port} does not "
-                              f"answer a poll: {exc}") from None
+            raise DeviceError(
+                f"{self.name}: unit {self._unit} on {s.serial_port} does not answer a poll: {exc}"
+            ) from None
 
     def close(self) -> None:
         ser, self._ser = self._ser, None
         if ser is not None:
             try:
                 ser.close()
-            except Exception:  # noqa: BLE001 - close never raises; the port may already be gone
+            except Exception:
                 pass
 
     # -- cycle ------------------------------------------------------------------------------
@@ -137,8 +156,7 @@ class AlicatDriver:
         # out-of-range value (or ignores serial set points) shows something else.
         if abs(r.setpoint - value) > 0.51 * r.setpoint_step + 1e-9:
             self._sent_sp = None
-            raise DeviceError(f"{self.name}: set point {value:g} not taken: the unit reports "
-                              f"{r.setpoint:g}")
+            raise DeviceError(f"{self.name}: set point {value:g} not taken: the unit reports {r.setpoint:g}")
         self._sent_sp = value
         return r
 
@@ -149,8 +167,7 @@ class AlicatDriver:
         r = self._transact(encode_gas(self._unit, index))
         self.last_reply = r
         if r.gas != GASES[index]:
-            raise DeviceError(f"{self.name}: gas {index} ({GASES[index]}) not taken: the unit "
-                              f"reports {r.gas!r}")
+            raise DeviceError(f"{self.name}: gas {index} ({GASES[index]}) not taken: the unit reports {r.gas!r}")
         return r
 
     # -- one transaction --------------------------------------------------------------------
@@ -195,8 +212,10 @@ class AlicatDriver:
                         ser.timeout = remaining
                     chunk = ser.read(1)
                 if not chunk:
-                    raise DeviceError(f"{self.name}: no reply to {request!r} within {timeout:g} s"
-                                      + (f" ({dec.pending} bytes of a partial line)" if dec.pending else ""))
+                    raise DeviceError(
+                        f"{self.name}: no reply to {request!r} within {timeout:g} s"
+                        + (f" ({dec.pending} bytes of a partial line)" if dec.pending else "")
+                    )
             msgs = dec.feed(chunk)
             if msgs:
                 if len(msgs) > 1 or dec.pending:

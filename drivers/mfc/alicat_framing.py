@@ -26,10 +26,26 @@ from dataclasses import dataclass
 from typing import Literal
 
 __all__ = [
-    "CR", "GASES", "GAS_INDEX", "MAX_LINE", "OVER_RANGE", "REJECT", "STATUS_CODES",
-    "FrameError", "LineSplitter", "Rejected", "Reply", "ReplyDecoder", "Request",
-    "decode_reply", "decode_request", "encode_gas", "encode_poll", "encode_reply",
-    "encode_setpoint", "format_number",
+    "CR",
+    "GASES",
+    "GAS_INDEX",
+    "MAX_LINE",
+    "OVER_RANGE",
+    "REJECT",
+    "STATUS_CODES",
+    "FrameError",
+    "LineSplitter",
+    "Rejected",
+    "Reply",
+    "ReplyDecoder",
+    "Request",
+    "decode_reply",
+    "decode_request",
+    "encode_gas",
+    "encode_poll",
+    "encode_reply",
+    "encode_setpoint",
+    "format_number",
 ]
 
 CR = b"\r"
@@ -41,28 +57,67 @@ MAX_LINE = 160
 # primer). numat/alicat's list disagrees at 13, 16 ('n-C4H10', 'i-C2H10' - a typo) and 25/26
 # ('A-75', 'A-25'); we follow alicatlib, whose names are what the data frame's gas field shows.
 GASES: dict[int, str] = {
-    0: "Air", 1: "Ar", 2: "CH4", 3: "CO", 4: "CO2", 5: "C2H6", 6: "H2", 7: "He", 8: "N2",
-    9: "N2O", 10: "Ne", 11: "O2", 12: "C3H8", 13: "nC4H10", 14: "C2H2", 15: "C2H4",
-    16: "iC4H10", 17: "Kr", 18: "Xe", 19: "SF6", 20: "C-25", 21: "C-10", 22: "C-8", 23: "C-2",
-    24: "C-75", 25: "He-25", 26: "He-75", 27: "A1025", 28: "Star29", 29: "P-5", 30: "NO",
-    31: "NF3", 32: "NH3", 33: "Cl2", 34: "H2S", 35: "SO2", 36: "C3H6",
+    0: "Air",
+    1: "Ar",
+    2: "CH4",
+    3: "CO",
+    4: "CO2",
+    5: "C2H6",
+    6: "H2",
+    7: "He",
+    8: "N2",
+    9: "N2O",
+    10: "Ne",
+    11: "O2",
+    12: "C3H8",
+    13: "nC4H10",
+    14: "C2H2",
+    15: "C2H4",
+    16: "iC4H10",
+    17: "Kr",
+    18: "Xe",
+    19: "SF6",
+    20: "C-25",
+    21: "C-10",
+    22: "C-8",
+    23: "C-2",
+    24: "C-75",
+    25: "He-25",
+    26: "He-75",
+    27: "A1025",
+    28: "Star29",
+    29: "P-5",
+    30: "NO",
+    31: "NF3",
+    32: "NH3",
+    33: "Cl2",
+    34: "H2S",
+    35: "SO2",
+    36: "C3H6",
 }
 GAS_INDEX: dict[str, int] = {name: n for n, name in GASES.items()}
 
 # Status words (primer, via alicatlib's StatusCode; P2O, COM, GTA from a 10v20 ??D* table
 # captured by K-Dense-AI/lab-instrument-mcps). TMF is "flow overflow during totalize"
 # (Alicat EtherNet/IP manual, status bit 12).
-STATUS_CODES = frozenset({
-    "ADC",  # internal analog-to-digital error: readings are not valid
-    "COM", "GTA",
-    "EXH",  # exhaust valve override
-    "HLD",  # valve drive on hold: the set point is not being followed
-    "LCK",  # front panel locked
-    "MOV", "VOV", "POV", "P2O", "TOV",  # mass / volumetric flow, pressure(s), temperature over range
-    "OPL",  # over-pressure limit throttling the valve
-    "OVR",  # totalizer rolled over
-    "TMF",  # flow over range while totalizing
-})
+STATUS_CODES = frozenset(
+    {
+        "ADC",  # internal analog-to-digital error: readings are not valid
+        "COM",
+        "GTA",
+        "EXH",  # exhaust valve override
+        "HLD",  # valve drive on hold: the set point is not being followed
+        "LCK",  # front panel locked
+        "MOV",
+        "VOV",
+        "POV",
+        "P2O",
+        "TOV",  # mass / volumetric flow, pressure(s), temperature over range
+        "OPL",  # over-pressure limit throttling the valve
+        "OVR",  # totalizer rolled over
+        "TMF",  # flow over range while totalizing
+    }
+)
 OVER_RANGE = frozenset({"MOV", "VOV", "POV", "TOV", "TMF"})
 
 _UNIT = re.compile(r"^[A-Z]$")
@@ -200,8 +255,10 @@ def decode_reply(line: bytes, unit_id: str) -> Reply | Rejected:
     if tokens[1:] == ["?"]:
         return Rejected(uid)
     if len(tokens) < _N_FIXED:
-        raise FrameError(f"wrong field count: {len(tokens)}, expected {_N_FIXED} (id, pressure, "
-                         "temperature, volumetric flow, mass flow, set point, gas) + status words")
+        raise FrameError(
+            f"wrong field count: {len(tokens)}, expected {_N_FIXED} (id, pressure, "
+            "temperature, volumetric flow, mass flow, set point, gas) + status words"
+        )
     nums = []
     for name, tok in zip(_FIELDS, tokens[1:6]):
         if not _NUMBER.match(tok):
@@ -209,8 +266,10 @@ def decode_reply(line: bytes, unit_id: str) -> Reply | Rejected:
         nums.append(float(tok))
     gas = tokens[6]
     if _NUMBER.match(gas):
-        raise FrameError(f"wrong field count: numeric {gas!r} where the gas name belongs "
-                         "(a totalizer column? only the default layout is supported)")
+        raise FrameError(
+            f"wrong field count: numeric {gas!r} where the gas name belongs "
+            "(a totalizer column? only the default layout is supported)"
+        )
     status = tokens[7:]
     for s in status:
         if s not in STATUS_CODES:
@@ -248,13 +307,13 @@ class LineSplitter:
             stop = n if end < 0 else end
             if buf or end < 0:
                 if len(buf) < cap:
-                    buf += data[start:min(stop, start + cap - len(buf))]
+                    buf += data[start : min(stop, start + cap - len(buf))]
                 if end < 0:
                     break
                 line = bytes(buf)
                 buf.clear()
             else:
-                line = data[start:min(stop, start + cap)]  # the common case: no copy into buf
+                line = data[start : min(stop, start + cap)]  # the common case: no copy into buf
             lines.append(line[1:] if line[:1] == b"\n" else line)
             start = end + 1
         return lines

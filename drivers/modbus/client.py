@@ -69,7 +69,7 @@ class ModbusClient:
             except OSError:
                 pass
 
-    def __enter__(self) -> "ModbusClient":
+    def __enter__(self) -> ModbusClient:
         self.connect()
         return self
 
@@ -134,7 +134,7 @@ class ModbusClient:
             sock.settimeout(remaining)
             try:
                 n = sock.recv_into(self._rbuf)
-            except socket.timeout:
+            except TimeoutError:
                 raise self._timed_out() from None
             if n == 0:
                 decoder.eof()  # raises TruncatedFrame if a frame was cut off
@@ -149,6 +149,7 @@ class ModbusClient:
         held = self._decoder.pending
         self._decoder.reset()
         if held:
-            return TruncatedFrame(f"{self.endpoint}: only {held} bytes of a reply within "
-                                  f"{self.timeout_s:g} s (truncated reply)")
+            return TruncatedFrame(
+                f"{self.endpoint}: only {held} bytes of a reply within {self.timeout_s:g} s (truncated reply)"
+            )
         return ModbusTimeout(f"{self.endpoint}: no reply within {self.timeout_s:g} s")

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import struct
 from dataclasses import dataclass
-from typing import Union
 
 FC_READ_HOLDING = 0x03
 FC_WRITE_MULTIPLE = 0x10
@@ -98,7 +97,7 @@ class WriteMultipleRequest:
         return len(self.data) // 2
 
 
-Request = Union[ReadHoldingRequest, WriteMultipleRequest]
+Request = ReadHoldingRequest | WriteMultipleRequest
 
 
 def _check_span(address: int, count: int, limit: int) -> None:
@@ -167,7 +166,7 @@ def decode_request(pdu: bytes) -> Request:
             raise TruncatedFrame(f"FC16 request carries {body} of {nbytes} data bytes")
         if body > nbytes:
             raise FrameError(f"FC16 request has {body - nbytes} bytes after its data")
-        return WriteMultipleRequest(address, bytes(pdu[_WRITE_REQ_HEAD.size:]))
+        return WriteMultipleRequest(address, bytes(pdu[_WRITE_REQ_HEAD.size :]))
     raise ModbusExceptionResponse(fc, 1)
 
 
@@ -199,7 +198,7 @@ def decode_read_response(pdu: bytes, count: int) -> bytes:
         raise TruncatedFrame(f"FC3 reply carries {body} of {nbytes} data bytes")
     if body > nbytes:
         raise FrameError(f"FC3 reply has {body - nbytes} bytes after its data")
-    return pdu[_READ_RSP_HEAD.size:]
+    return pdu[_READ_RSP_HEAD.size :]
 
 
 def decode_write_response(pdu: bytes, address: int, count: int) -> None:

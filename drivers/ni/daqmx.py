@@ -38,8 +38,7 @@ from collections import namedtuple
 import grpc
 import nidaqmx
 import numpy as np
-from nidaqmx.constants import (AngleUnits, CurrentShuntResistorLocation, CurrentUnits, EncoderType,
-                               VoltageUnits)
+from nidaqmx.constants import AngleUnits, CurrentShuntResistorLocation, CurrentUnits, EncoderType, VoltageUnits
 from nidaqmx.stream_readers import AnalogMultiChannelReader, CounterReader
 from nidaqmx.stream_writers import AnalogMultiChannelWriter, AnalogSingleChannelWriter
 
@@ -55,8 +54,9 @@ _AO = re.compile(r"^(?:[^/\s]+/)?ao\d+$")
 _CTR = re.compile(r"^(?:[^/\s]+/)?ctr\d+$")
 _TWO_31, _TWO_32 = 1 << 31, 1 << 32
 
-_CallDetails = namedtuple("_CallDetails", ("method", "timeout", "metadata", "credentials",
-                                           "wait_for_ready", "compression"))
+_CallDetails = namedtuple(
+    "_CallDetails", ("method", "timeout", "metadata", "credentials", "wait_for_ready", "compression")
+)
 
 
 class _Deadline(grpc.UnaryUnaryClientInterceptor, grpc.UnaryStreamClientInterceptor):
@@ -66,9 +66,14 @@ class _Deadline(grpc.UnaryUnaryClientInterceptor, grpc.UnaryStreamClientIntercep
         self.timeout_s = timeout_s
 
     def _details(self, d) -> _CallDetails:
-        return _CallDetails(d.method, d.timeout if d.timeout is not None else self.timeout_s,
-                            d.metadata, d.credentials, getattr(d, "wait_for_ready", None),
-                            getattr(d, "compression", None))
+        return _CallDetails(
+            d.method,
+            d.timeout if d.timeout is not None else self.timeout_s,
+            d.metadata,
+            d.credentials,
+            getattr(d, "wait_for_ready", None),
+            getattr(d, "compression", None),
+        )
 
     def intercept_unary_unary(self, continuation, client_call_details, request):
         return continuation(self._details(client_call_details), request)
@@ -130,15 +135,17 @@ _FAILURES = (nidaqmx.errors.Error, grpc.RpcError, OSError)
 class Ni9203Driver:
     def __init__(self, name: str, settings: Device, inputs: list[Point], outputs: list[Point]) -> None:
         if outputs:
-            raise ValueError(f"device '{name}': an NI 9203 has no outputs "
-                             f"({', '.join(p.signal for p in outputs)})")
+            raise ValueError(f"device '{name}': an NI 9203 has no outputs ({', '.join(p.signal for p in outputs)})")
         for p in inputs:
             if p.kind != "current_4_20" or not _CHANNEL.match(p.channel):
-                raise ValueError(f"device '{name}': '{p.signal}' is a {p.kind} on '{p.channel}'; "
-                                 f"an NI 9203 reads 4-20 mA loops on ai0..ai7")
+                raise ValueError(
+                    f"device '{name}': '{p.signal}' is a {p.kind} on '{p.channel}'; "
+                    f"an NI 9203 reads 4-20 mA loops on ai0..ai7"
+                )
             if p.params.get("shunt_ohm") is not None:
-                raise ValueError(f"device '{name}': '{p.signal}' sets shunt_ohm, but the NI 9203 "
-                                 f"uses its internal shunt")
+                raise ValueError(
+                    f"device '{name}': '{p.signal}' sets shunt_ohm, but the NI 9203 uses its internal shunt"
+                )
         self.name = name
         self.settings = settings
         self.inputs = inputs
@@ -158,8 +165,12 @@ class Ni9203Driver:
             task = self._task = _new_task(self._channel)
             for p in self.inputs:
                 task.ai_channels.add_ai_current_chan(
-                    f"{s.module}/{p.channel}", min_val=RANGE_A[0], max_val=RANGE_A[1],
-                    units=CurrentUnits.AMPS, shunt_resistor_loc=CurrentShuntResistorLocation.INTERNAL)
+                    f"{s.module}/{p.channel}",
+                    min_val=RANGE_A[0],
+                    max_val=RANGE_A[1],
+                    units=CurrentUnits.AMPS,
+                    shunt_resistor_loc=CurrentShuntResistorLocation.INTERNAL,
+                )
             reader = AnalogMultiChannelReader(task.in_stream)
             n = task.in_stream.num_chans
             if n != len(self.inputs):
@@ -195,33 +206,41 @@ class Ni9203Driver:
         _release([task] if task is not None else [], channel)
 
 
-
 class NiDaqmxDriver:
     """Quadrature encoders on counters and voltage outputs of an NI-DAQmx device ("ni-daqmx")."""
 
     def __init__(self, name: str, settings: Device, inputs: list[Point], outputs: list[Point]) -> None:
         for p in inputs:
             if p.kind != "encoder" or not _CTR.match(p.channel):
-                raise ValueError(f"device '{name}': '{p.signal}' is a {p.kind} on '{p.channel}'; "
-                                 f"an ni-daqmx device reads encoders on counters (ctr0, ...)")
+                raise ValueError(
+                    f"device '{name}': '{p.signal}' is a {p.kind} on '{p.channel}'; "
+                    f"an ni-daqmx device reads encoders on counters (ctr0, ...)"
+                )
             if int(p.params["counts_per_rev"]) % 4:
-                raise ValueError(f"device '{name}': '{p.signal}' has counts_per_rev "
-                                 f"{p.params['counts_per_rev']}; X4 decoding counts 4 per encoder line")
+                raise ValueError(
+                    f"device '{name}': '{p.signal}' has counts_per_rev "
+                    f"{p.params['counts_per_rev']}; X4 decoding counts 4 per encoder line"
+                )
         lo, hi = AO_RANGE_V
         for p in outputs:
             if p.kind != "analog_out" or not _AO.match(p.channel):
-                raise ValueError(f"device '{name}': '{p.signal}' is a {p.kind} on '{p.channel}'; "
-                                 f"an ni-daqmx device writes analog outputs (ao0, ...)")
+                raise ValueError(
+                    f"device '{name}': '{p.signal}' is a {p.kind} on '{p.channel}'; "
+                    f"an ni-daqmx device writes analog outputs (ao0, ...)"
+                )
             zero, fs_v = float(p.params["zero_v"]), float(p.params["full_scale_v"])
             if zero - fs_v < lo or zero + fs_v > hi:
-                raise ValueError(f"device '{name}': '{p.signal}' spans {zero - fs_v:g} to {zero + fs_v:g} V; "
-                                 f"the analog output gives {lo:g} to {hi:g} V")
+                raise ValueError(
+                    f"device '{name}': '{p.signal}' spans {zero - fs_v:g} to {zero + fs_v:g} V; "
+                    f"the analog output gives {lo:g} to {hi:g} V"
+                )
         self.name = name
         self.settings = settings
         self.inputs = inputs
         self.outputs = outputs
-        self._scales = [(float(p.params["full_scale"]), float(p.params["full_scale_v"]),
-                         float(p.params["zero_v"])) for p in outputs]
+        self._scales = [
+            (float(p.params["full_scale"]), float(p.params["full_scale_v"]), float(p.params["zero_v"])) for p in outputs
+        ]
         self._volts = np.zeros(len(outputs), dtype=np.float64)
         self._channel: grpc.Channel | None = None
         self._tasks: list = []
@@ -242,17 +261,25 @@ class NiDaqmxDriver:
                 task = _new_task(self._channel)
                 self._tasks.append(task)
                 task.ci_channels.add_ci_ang_encoder_chan(
-                    self._physical(p.channel), decoding_type=EncoderType.X_4, zidx_enable=False,
-                    units=AngleUnits.TICKS, pulses_per_rev=int(p.params["counts_per_rev"]) // 4,
-                    initial_angle=0.0)
+                    self._physical(p.channel),
+                    decoding_type=EncoderType.X_4,
+                    zidx_enable=False,
+                    units=AngleUnits.TICKS,
+                    pulses_per_rev=int(p.params["counts_per_rev"]) // 4,
+                    initial_angle=0.0,
+                )
                 task.start()  # the count starts from 0 here
                 self._counters.append(CounterReader(task.in_stream))
             if self.outputs:
                 task = _new_task(self._channel)
                 self._tasks.append(task)
                 for p in self.outputs:
-                    task.ao_channels.add_ao_voltage_chan(self._physical(p.channel), min_val=AO_RANGE_V[0],
-                                                         max_val=AO_RANGE_V[1], units=VoltageUnits.VOLTS)
+                    task.ao_channels.add_ao_voltage_chan(
+                        self._physical(p.channel),
+                        min_val=AO_RANGE_V[0],
+                        max_val=AO_RANGE_V[1],
+                        units=VoltageUnits.VOLTS,
+                    )
                 task.start()
                 if len(self.outputs) == 1:
                     self._writer = AnalogSingleChannelWriter(task.out_stream, auto_start=False)

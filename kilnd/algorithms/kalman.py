@@ -139,8 +139,7 @@ def q_torque_from_change(newton_metres, horizon_s: float = 1.0):
     return random_walk_density(newton_metres, horizon_s)
 
 
-def q_torque_for_bandwidth(bandwidth_rad_s: float, j_eq: float, sigma_omega: float,
-                           dt: float) -> float:
+def q_torque_for_bandwidth(bandwidth_rad_s: float, j_eq: float, sigma_omega: float, dt: float) -> float:
     """q_torque ((N m)^2/s) that gives the drive filter error dynamics of natural frequency
     `bandwidth_rad_s` (damping ~0.7) for speed noise sigma_omega (rad/s) sampled every dt.
 
@@ -163,10 +162,24 @@ def _per_slice(value, n: int, name: str, positive: bool = False) -> np.ndarray:
 class _Model:
     """Discrete model, steady-state gain and derived output rows for one dt (all batched)."""
 
-    __slots__ = ("dt", "f", "g0", "g1", "qd", "k", "p_pred", "p_filt", "p_scale", "cross",
-                 "t1_std", "q_std", "c_q", "c_prev")
+    __slots__ = (
+        "dt",
+        "f",
+        "g0",
+        "g1",
+        "qd",
+        "k",
+        "p_pred",
+        "p_filt",
+        "p_scale",
+        "cross",
+        "t1_std",
+        "q_std",
+        "c_q",
+        "c_prev",
+    )
 
-    def __init__(self, owner: "SliceKalman", dt: float) -> None:
+    def __init__(self, owner: SliceKalman, dt: float) -> None:
         self.dt = dt
         ac, bc, qc = owner._continuous()
         f, g0, g1 = discretize_foh(ac, bc, dt)
@@ -229,18 +242,19 @@ class SliceKalman:
         self.dt = dt
         self.dt_tolerance = float(dt_tolerance)
         self.sigma_tc = _per_slice(sigma_tc, n, "sigma_tc", positive=True)
-        self.sigma_t4 = self.sigma_tc.copy() if sigma_t4 is None else _per_slice(
-            sigma_t4, n, "sigma_t4")
-        need = {"heat_random_walk": ("q_heat", q_heat), "random_walk": ("q_t1", q_t1),
-                "integrated_random_walk": ("q_rate", q_rate)}[model]
+        self.sigma_t4 = self.sigma_tc.copy() if sigma_t4 is None else _per_slice(sigma_t4, n, "sigma_t4")
+        need = {
+            "heat_random_walk": ("q_heat", q_heat),
+            "random_walk": ("q_t1", q_t1),
+            "integrated_random_walk": ("q_rate", q_rate),
+        }[model]
         if need[1] is None:
             raise ValueError(f"model {model!r} needs {need[0]} (see {need[0]}_from_change)")
         self.q_t1 = _per_slice(0.0 if q_t1 is None else q_t1, n, "q_t1")
         self.q_rate = _per_slice(0.0 if q_rate is None else q_rate, n, "q_rate")
         self.q_heat = _per_slice(0.0 if q_heat is None else q_heat, n, "q_heat")
         self.t1_std0 = _per_slice(t1_std0, n, "t1_std0", positive=True)
-        self.q_std0 = (self.t1_std0 / rc.r1 if q_std0 is None
-                       else _per_slice(q_std0, n, "q_std0", positive=True))
+        self.q_std0 = self.t1_std0 / rc.r1 if q_std0 is None else _per_slice(q_std0, n, "q_std0", positive=True)
 
         # state layout: index of T1, T2, T3 and of the extra state (q or dT1/dt)
         if model == "heat_random_walk":
@@ -376,8 +390,7 @@ class SliceKalman:
             return np.array(np.broadcast_to(np.asarray(v, dtype=float), (n,)))
 
         t2, t3, t4 = full(t2), full(t3), full(t4)
-        if not (np.all(np.isfinite(t2[sel])) and np.all(np.isfinite(t3[sel]))
-                and np.all(np.isfinite(t4[sel]))):
+        if not (np.all(np.isfinite(t2[sel])) and np.all(np.isfinite(t3[sel])) and np.all(np.isfinite(t4[sel]))):
             raise ValueError("reset needs finite T2, T3, T4 for the slices it restarts")
         q0 = (t2 - t3) / rc.r2 if q_0 is None else full(q_0)
         t1 = t2 + rc.r1 * q0 if t1_0 is None else full(t1_0)
@@ -519,14 +532,31 @@ class DriveKalman:
     steady-state error dynamics).
     """
 
-    def __init__(self, j_eq: float, b_visc: float, dt: float, sigma_omega: float,
-                 q_torque: float, *, sigma_motor_torque: float = 0.0,
-                 input_hold: Literal["next", "linear", "previous"] = "next",
-                 dt_tolerance: float = 0.1) -> None:
-        if not (j_eq > 0.0 and b_visc >= 0.0 and dt > 0.0 and sigma_omega > 0.0
-                and q_torque > 0.0 and sigma_motor_torque >= 0.0 and 0.0 <= dt_tolerance < 1.0):
-            raise ValueError("need j_eq > 0, b_visc >= 0, dt > 0, sigma_omega > 0, q_torque > 0,"
-                             " sigma_motor_torque >= 0, 0 <= dt_tolerance < 1")
+    def __init__(
+        self,
+        j_eq: float,
+        b_visc: float,
+        dt: float,
+        sigma_omega: float,
+        q_torque: float,
+        *,
+        sigma_motor_torque: float = 0.0,
+        input_hold: Literal["next", "linear", "previous"] = "next",
+        dt_tolerance: float = 0.1,
+    ) -> None:
+        if not (
+            j_eq > 0.0
+            and b_visc >= 0.0
+            and dt > 0.0
+            and sigma_omega > 0.0
+            and q_torque > 0.0
+            and sigma_motor_torque >= 0.0
+            and 0.0 <= dt_tolerance < 1.0
+        ):
+            raise ValueError(
+                "need j_eq > 0, b_visc >= 0, dt > 0, sigma_omega > 0, q_torque > 0,"
+                " sigma_motor_torque >= 0, 0 <= dt_tolerance < 1"
+            )
         if input_hold not in ("next", "linear", "previous"):
             raise ValueError("input_hold must be 'next', 'linear' or 'previous'")
         self.j_eq, self.b_visc = float(j_eq), float(b_visc)
@@ -559,20 +589,48 @@ class DriveKalman:
         qd = qd + st * st * (g0 @ g0.T + g1 @ g1.T)
         h = np.array([[1.0, 0.0]])
         k, _, p = steady_state_kalman(f, h, qd, np.array([[self._r]]))
-        c = (float(f[0, 0]), float(f[0, 1]), float(f[1, 0]), float(f[1, 1]),
-             float(g0[0, 0]), float(g1[0, 0]), float(g0[1, 0]), float(g1[1, 0]),
-             float(k[0, 0]), float(k[1, 0]),
-             float(qd[0, 0]), float(qd[0, 1]), float(qd[1, 1]),
-             float(p[0, 0]), float(p[0, 1]), float(p[1, 1]))
+        c = (
+            float(f[0, 0]),
+            float(f[0, 1]),
+            float(f[1, 0]),
+            float(f[1, 1]),
+            float(g0[0, 0]),
+            float(g1[0, 0]),
+            float(g0[1, 0]),
+            float(g1[1, 0]),
+            float(k[0, 0]),
+            float(k[1, 0]),
+            float(qd[0, 0]),
+            float(qd[0, 1]),
+            float(qd[1, 1]),
+            float(p[0, 0]),
+            float(p[0, 1]),
+            float(p[1, 1]),
+        )
         self._cache[dt] = c
         if len(self._cache) > _CACHE:
             self._cache.popitem(last=False)
         return c
 
     def _use(self, c: tuple[float, ...], lo: float, hi: float) -> None:
-        (self._f00, self._f01, self._f10, self._f11, self._g00, self._g01, self._g10, self._g11,
-         self._k0, self._k1, self._q00, self._q01, self._q11,
-         self._s00, self._s01, self._s11) = c
+        (
+            self._f00,
+            self._f01,
+            self._f10,
+            self._f11,
+            self._g00,
+            self._g01,
+            self._g10,
+            self._g11,
+            self._k0,
+            self._k1,
+            self._q00,
+            self._q01,
+            self._q11,
+            self._s00,
+            self._s01,
+            self._s11,
+        ) = c
         self._dt_lo, self._dt_hi = lo, hi
         self._ss_torque_std = math.sqrt(self._s11)
         self._ss_omega_std = math.sqrt(self._s00)
@@ -666,8 +724,7 @@ class DriveKalman:
             tp += k1 * e
             m00, m01, m11 = m00 - k0 * m00, m01 - k0 * m01, m11 - k1 * m01
             tol = 1e-6 * max(self._s00, abs(self._s01), self._s11)
-            if (abs(m00 - self._s00) <= tol and abs(m01 - self._s01) <= tol
-                    and abs(m11 - self._s11) <= tol):
+            if abs(m00 - self._s00) <= tol and abs(m01 - self._s01) <= tol and abs(m11 - self._s11) <= tol:
                 self._at_ss = True
                 m00, m01, m11 = self._s00, self._s01, self._s11
         else:

@@ -51,10 +51,10 @@ def _foh_coefficients(beta: float, dt: float) -> tuple[float, float, float]:
 class TwoParameterLeastSquares:
     """Normalised continuous LS for y' = w1 theta1 + w2 theta2 on N channels (state in place)."""
 
-    def __init__(self, n, beta, gamma, k_ls, p0, theta0, theta_min=1e-9, info_window=None,
-                 forgetting=0.0, zoh=(False, False)) -> None:
-        if not (beta > 0.0 and gamma >= 0.0 and k_ls > 0.0 and theta_min > 0.0
-                and forgetting >= 0.0):
+    def __init__(
+        self, n, beta, gamma, k_ls, p0, theta0, theta_min=1e-9, info_window=None, forgetting=0.0, zoh=(False, False)
+    ) -> None:
+        if not (beta > 0.0 and gamma >= 0.0 and k_ls > 0.0 and theta_min > 0.0 and forgetting >= 0.0):
             raise ValueError("need beta > 0, gamma >= 0, k_ls > 0, theta_min > 0, forgetting >= 0")
         if info_window is not None and not info_window > 0.0:
             raise ValueError("info_window must be > 0 s or None")
@@ -105,9 +105,11 @@ class TwoParameterLeastSquares:
             self._prev[0], self._prev[1], self._prev[2] = y, w1, w2
             self._primed = True
         alpha, c1, c0 = _foh_coefficients(self.beta, dt)
-        for x, new, old, zoh in ((self.z, y, self._prev[0], False),
-                                 (self.wf1, w1, self._prev[1], self._zoh[0]),
-                                 (self.wf2, w2, self._prev[2], self._zoh[1])):
+        for x, new, old, zoh in (
+            (self.z, y, self._prev[0], False),
+            (self.wf1, w1, self._prev[1], self._zoh[0]),
+            (self.wf2, w2, self._prev[2], self._zoh[1]),
+        ):
             x *= alpha
             x += (1.0 - alpha) * new if zoh else c1 * new + c0 * old
         self._prev[0], self._prev[1], self._prev[2] = y, w1, w2
@@ -197,8 +199,7 @@ class ThermalLeastSquares(TwoParameterLeastSquares):
     with ThermalPlant.step(dt, q_w)); False: q_w is a sample at the same instant as T1, T2.
     """
 
-    def __init__(self, n, beta, gamma, k_ls, p0, theta0, theta_min=1e-9, q_w_held=True,
-                 **kwargs) -> None:
+    def __init__(self, n, beta, gamma, k_ls, p0, theta0, theta_min=1e-9, q_w_held=True, **kwargs) -> None:
         kwargs.setdefault("zoh", (bool(q_w_held), False))
         super().__init__(n, beta, gamma, k_ls, p0, theta0, theta_min, **kwargs)
         self._w2 = np.zeros(self.n)

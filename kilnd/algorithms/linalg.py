@@ -92,8 +92,7 @@ def expm(a) -> np.ndarray:
     a2 = m @ m
     a4 = a2 @ a2
     a6 = a4 @ a2
-    u = m @ (a6 @ (b[13] * a6 + b[11] * a4 + b[9] * a2) + b[7] * a6 + b[5] * a4 + b[3] * a2
-             + b[1] * eye)
+    u = m @ (a6 @ (b[13] * a6 + b[11] * a4 + b[9] * a2) + b[7] * a6 + b[5] * a4 + b[3] * a2 + b[1] * eye)
     v = a6 @ (b[12] * a6 + b[10] * a4 + b[8] * a2) + b[6] * a6 + b[4] * a4 + b[2] * a2 + b[0] * eye
     r = np.linalg.solve(v - u, v + u)
     for i in range(int(s.max(initial=0))):
@@ -145,11 +144,11 @@ def discretize_foh(ac, bc, dt) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     n, k = a.shape[-1], b.shape[-1]
     aug = np.zeros(batch + (n + 2 * k, n + 2 * k))
     aug[..., :n, :n] = a * dt
-    aug[..., :n, n:n + k] = b * dt
-    aug[..., n:n + k, n + k:] = np.eye(k)  # u' = (u[k+1] - u[k]) / dt, times dt
+    aug[..., :n, n : n + k] = b * dt
+    aug[..., n : n + k, n + k :] = np.eye(k)  # u' = (u[k+1] - u[k]) / dt, times dt
     e = expm(aug)
-    g_zoh = e[..., :n, n:n + k]
-    g1 = e[..., :n, n + k:]
+    g_zoh = e[..., :n, n : n + k]
+    g1 = e[..., :n, n + k :]
     return e[..., :n, :n].copy(), g_zoh - g1, g1.copy()
 
 
@@ -196,8 +195,9 @@ def _sym(x: np.ndarray) -> np.ndarray:
     return 0.5 * (x + np.swapaxes(x, -1, -2))
 
 
-def steady_state_kalman(f, h, qd, r, tol: float = 1e-12, max_iter: int | None = None,
-                        method: str = "doubling") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def steady_state_kalman(
+    f, h, qd, r, tol: float = 1e-12, max_iter: int | None = None, method: str = "doubling"
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Steady-state Kalman filter for x[k+1] = F x[k] + w (cov Qd), y = H x + v (cov R).
 
     Shapes F (..., n, n), H (..., p, n), Qd (..., n, n), R (..., p, p), batches broadcast.
@@ -277,7 +277,8 @@ def steady_state_kalman(f, h, qd, r, tol: float = 1e-12, max_iter: int | None = 
         raise ValueError(
             f"Riccati iteration did not converge for batch entries {idx.tolist()} "
             "(a state that no measurement observes and that does not decay - e.g. an unmeasured "
-            "random walk - or tol too tight for max_iter)")
+            "random walk - or tol too tight for max_iter)"
+        )
     s = ha @ p_pred @ ht + ra
     k = np.swapaxes(np.linalg.solve(s, ha @ p_pred), -1, -2)  # P H^T S^-1 (S, P symmetric)
     p_filt = _sym(p_pred - k @ ha @ p_pred)
@@ -288,10 +289,10 @@ def steady_state_kalman(f, h, qd, r, tol: float = 1e-12, max_iter: int | None = 
         raise ValueError(
             f"Riccati solution is not stabilising for batch entries {unstable.tolist()} "
             f"(spectral radius of (I - K H) F = {rho[unstable].tolist()}): the model is not "
-            "detectable from the measurements or the noise does not reach a marginal mode")
+            "detectable from the measurements or the noise does not reach a marginal mode"
+        )
     residual = fa @ p_filt @ np.swapaxes(fa, -1, -2) + qa - p_pred
     if np.any(_scale(residual) > 1e-6 * np.maximum(_scale(p_pred), 1e-300)):
         raise ValueError("Riccati solution failed its residual check (ill-conditioned model)")
     out_shape = batch
-    return (k.reshape(out_shape + (n, p)), p_pred.reshape(out_shape + (n, n)),
-            p_filt.reshape(out_shape + (n, n)))
+    return (k.reshape(out_shape + (n, p)), p_pred.reshape(out_shape + (n, n)), p_filt.reshape(out_shape + (n, n)))

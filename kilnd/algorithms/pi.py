@@ -29,8 +29,7 @@ import math
 class PI:
     """u = clamp(kp e + ki int e + feedforward) with back-calculation anti-windup."""
 
-    def __init__(self, kp: float, ki: float, out_min: float, out_max: float,
-                 k_aw: float | None = None) -> None:
+    def __init__(self, kp: float, ki: float, out_min: float, out_max: float, k_aw: float | None = None) -> None:
         if not (kp >= 0.0 and ki >= 0.0 and out_min < out_max):
             raise ValueError("need kp >= 0, ki >= 0, out_min < out_max")
         if k_aw is None:
@@ -76,8 +75,7 @@ class CascadeSpeedController:
     def torque_ref(self) -> float:
         return self.kt * self.i_ref
 
-    def reset(self, i_ref: float = 0.0, v_cmd: float = 0.0, omega: float = 0.0,
-              load_torque_ff: float = 0.0) -> None:
+    def reset(self, i_ref: float = 0.0, v_cmd: float = 0.0, omega: float = 0.0, load_torque_ff: float = 0.0) -> None:
         """Bumpless start from the present current reference, voltage and speed."""
         self.speed_pi.reset(i_ref, load_torque_ff / self.kt)
         self.i_ref = self.speed_pi.output
@@ -85,8 +83,7 @@ class CascadeSpeedController:
             self.current_pi.reset(v_cmd, self.ke * omega)
             self.v_cmd = self.current_pi.output
 
-    def step_speed(self, omega_ref: float, omega_meas: float, dt: float,
-                   load_torque_ff: float = 0.0) -> float:
+    def step_speed(self, omega_ref: float, omega_meas: float, dt: float, load_torque_ff: float = 0.0) -> float:
         """Current reference (A), clamped by the speed PI's limits.  load_torque_ff (N m at the
         motor shaft, e.g. the load-torque observer's estimate) is fed forward as T/kt."""
         ff = load_torque_ff / self.kt
@@ -109,8 +106,7 @@ def current_pi_gains(l_a: float, r_a: float, crossover_hz: float) -> tuple[float
     return l_a * wc, r_a * wc
 
 
-def speed_pi_gains(j_eq: float, kt: float, crossover_hz: float,
-                   corner_ratio: float = 4.0) -> tuple[float, float]:
+def speed_pi_gains(j_eq: float, kt: float, crossover_hz: float, corner_ratio: float = 4.0) -> tuple[float, float]:
     """(kp A/(rad/s), ki A/rad): kp = J wc/kt, integral corner ki/kp = wc/corner_ratio."""
     if not (j_eq > 0.0 and kt > 0.0 and crossover_hz > 0.0 and corner_ratio > 0.0):
         raise ValueError("need j_eq, kt, crossover_hz, corner_ratio > 0")

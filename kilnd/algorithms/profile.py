@@ -13,7 +13,8 @@ from __future__ import annotations
 
 import math
 from bisect import bisect_right
-from typing import Iterable, Literal
+from collections.abc import Iterable
+from typing import Literal
 
 __all__ = ["Profile"]
 
@@ -44,7 +45,7 @@ class Profile:
         self.kind = kind
 
     @classmethod
-    def constant(cls, value: float) -> "Profile":
+    def constant(cls, value: float) -> Profile:
         return cls([(0.0, value)])
 
     @property

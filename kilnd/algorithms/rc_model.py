@@ -15,8 +15,8 @@ All fields are arrays of shape (N,) so that every algorithm runs vectorised over
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 
@@ -67,7 +67,7 @@ class SliceRC:
     r_air: np.ndarray
 
     @classmethod
-    def from_values(cls, rows: Sequence[dict[str, float]]) -> "SliceRC":
+    def from_values(cls, rows: Sequence[dict[str, float]]) -> SliceRC:
         """Build from one dict per slice with keys r1, r2, r3, c1, c2, c3, r_air."""
         names = ("r1", "r2", "r3", "c1", "c2", "c3", "r_air")
         cols = {n: np.array([float(row[n]) for row in rows], dtype=float) for n in names}

@@ -45,7 +45,8 @@ def critically_damped_gains(bandwidth_rad_s):
     if not np.all(np.isfinite(w)) or np.any(w <= 0.0):
         raise ValueError("bandwidth must be finite and > 0")
     if w.ndim == 0:
-        w = float(w)
+        x = float(w)
+        return 2.0 * x - 1.0, 2.0 / x
     return 2.0 * w - 1.0, 2.0 / w
 
 

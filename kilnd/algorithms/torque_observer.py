@@ -69,8 +69,5 @@ class LoadTorqueObserver:
         self.e = e
         self._int_e += dt * e
         self._int_sgn += dt * (1.0 if e > 0.0 else (-1.0 if e < 0.0 else 0.0))
-        self.torque_hat = self._t0 - self.j_eq * (
-            self.a * (e + self._int_e * self.inv_tau) + self.k2 * self._int_sgn
-        )
+        self.torque_hat = self._t0 - self.j_eq * (self.a * (e + self._int_e * self.inv_tau) + self.k2 * self._int_sgn)
         return self.torque_hat
-

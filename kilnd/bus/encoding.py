@@ -162,14 +162,14 @@ def _finite(o: Any) -> Any:
 def dumps(obj: Any) -> bytes:
     """Compact, strictly valid JSON bytes for a status object (NaN/inf become null)."""
     try:
-        return json.dumps(obj, separators=(",", ":"), allow_nan=False, ensure_ascii=False,
-                          default=_default).encode("utf-8")
+        return json.dumps(obj, separators=(",", ":"), allow_nan=False, ensure_ascii=False, default=_default).encode(
+            "utf-8"
+        )
     except ValueError:
         # Rare path: some float is NaN/inf (e.g. a mean over zero samples). Convert numpy
         # values first so that their NaNs are seen too.
         plain = json.loads(json.dumps(obj, default=_default))
-        return json.dumps(_finite(plain), separators=(",", ":"), allow_nan=False,
-                          ensure_ascii=False).encode("utf-8")
+        return json.dumps(_finite(plain), separators=(",", ":"), allow_nan=False, ensure_ascii=False).encode("utf-8")
 
 
 def decode(payload: bytes | bytearray | memoryview | str) -> dict[str, Any]:

@@ -15,13 +15,13 @@ from __future__ import annotations
 import json
 import logging
 import threading
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 import zenoh
 
 from kilnd.bus.errors import BusError, zenoh_message
-from kilnd.signals.names import check_key
 from kilnd.operator.commands import CommandLimits, CommandQueue, RateLimiter, Rejection, parse_command
+from kilnd.signals.names import check_key
 
 __all__ = ["CommandIntake", "CMD_PREFIX"]
 
@@ -34,11 +34,17 @@ class CommandIntake:
     ``gate(cmd)`` says why the daemon's present state refuses it (a speed setpoint while the
     drive creeps in its safe state), or None. Both run on zenoh's thread: they only read."""
 
-    def __init__(self, session: zenoh.Session, prefix: str, limits: CommandLimits,
-                 clock_now: Callable[[], float], queue: CommandQueue | None = None,
-                 route: Callable[[object], Sequence[CommandQueue]] | None = None,
-                 gate: Callable[[object], str | None] | None = None,
-                 on_queued: Callable[[object], None] | None = None) -> None:
+    def __init__(
+        self,
+        session: zenoh.Session,
+        prefix: str,
+        limits: CommandLimits,
+        clock_now: Callable[[], float],
+        queue: CommandQueue | None = None,
+        route: Callable[[object], Sequence[CommandQueue]] | None = None,
+        gate: Callable[[object], str | None] | None = None,
+        on_queued: Callable[[object], None] | None = None,
+    ) -> None:
         self.prefix = check_key(prefix, "prefix")
         self.limits = limits
         self.now = clock_now
@@ -60,7 +66,7 @@ class CommandIntake:
     def _on_query(self, query: zenoh.Query) -> None:
         try:
             key = str(query.key_expr)
-            suffix = key[len(self._root):] if key.startswith(self._root) else key
+            suffix = key[len(self._root) :] if key.startswith(self._root) else key
             payload = query.payload.to_bytes() if query.payload is not None else b""
             with self._lock:
                 result = parse_command(suffix, payload, self.limits, self.limiter, self.now())
@@ -85,11 +91,20 @@ class CommandIntake:
                     self.rejected += 1
             src = query.source_info
             source = str(src.source_id) if src is not None and src.source_id is not None else "unknown"
-            log.info("command %s id=%s from %s: %s (%s)%s", key, cid, source,
-                     "accepted" if accepted else "rejected", reason,
-                     "" if accepted else f" payload={payload[:120]!r}")
-            query.reply(query.key_expr, json.dumps({"id": cid, "accepted": accepted, "reason": reason}),
-                        encoding=zenoh.Encoding.APPLICATION_JSON)
+            log.info(
+                "command %s id=%s from %s: %s (%s)%s",
+                key,
+                cid,
+                source,
+                "accepted" if accepted else "rejected",
+                reason,
+                "" if accepted else f" payload={payload[:120]!r}",
+            )
+            query.reply(
+                query.key_expr,
+                json.dumps({"id": cid, "accepted": accepted, "reason": reason}),
+                encoding=zenoh.Encoding.APPLICATION_JSON,
+            )
         except Exception:  # never let an exception out into zenoh's thread
             log.exception("command intake failed on a query")
 

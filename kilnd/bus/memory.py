@@ -16,7 +16,7 @@ class MemoryPublisher:
         self.suffixes: list[str] = []
         self.units: list[str] = []
         self.latest: dict[str, dict[str, Any]] = {}
-        self.history: dict[str, list[tuple[float, Any, str]]] | None = {} if keep_history else None
+        self.history: dict[str, list[tuple[float | None, Any, str]]] | None = {} if keep_history else None
         self.counts: dict[str, int] = {}
         self._lock = threading.Lock()
 

@@ -64,8 +64,7 @@ class SignalPublisher:
             if h is not None:
                 if self._encoders[h].unit != unit:
                     raise ValueError(
-                        f"signal {suffix!r} already declared with unit {self._encoders[h].unit!r}, "
-                        f"not {unit!r}"
+                        f"signal {suffix!r} already declared with unit {self._encoders[h].unit!r}, not {unit!r}"
                     )
                 return h
             key = f"{self.prefix}/{suffix}"
@@ -88,8 +87,7 @@ class SignalPublisher:
             return h
 
     # -- the loop ---------------------------------------------------------------------------
-    def put(self, handle: int, value: Any, quality: str = "good", ts: float | None = None,
-            **extra: Any) -> bool:
+    def put(self, handle: int, value: Any, quality: str = "good", ts: float | None = None, **extra: Any) -> bool:
         """Publish one sample; True when handed to zenoh, False (and counted) on a bus error.
 
         ``ts`` is Unix seconds of the measurement (now when None). NaN/inf values publish as
@@ -123,8 +121,7 @@ class SignalPublisher:
         self._errors[handle] += 1
         self._last_error[handle] = message
         if self._errors[handle] == 1:  # once per signal; the daemon reports the counters
-            log.warning("publishing %s failed (further errors only counted): %s",
-                        self._keys[handle], message)
+            log.warning("publishing %s failed (further errors only counted): %s", self._keys[handle], message)
 
     # -- counters -----------------------------------------------------------------------------
     def key(self, handle: int) -> str:
@@ -165,7 +162,7 @@ class SignalPublisher:
                 except Exception:  # session already closed: nothing left to undeclare
                     pass
 
-    def __enter__(self) -> "SignalPublisher":
+    def __enter__(self) -> SignalPublisher:
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -20,6 +20,7 @@ __all__ = ["build_config", "open_session", "declare_alive", "ALIVE_SUFFIX"]
 
 ALIVE_SUFFIX = "status/alive"
 
+
 def _insert(config: zenoh.Config, key: str, value: Any, setting: str) -> None:
     try:
         config.insert_json5(key, json.dumps(value))
@@ -53,8 +54,7 @@ def build_config(settings: ZenohSettings) -> zenoh.Config:
     if wanted("connect"):
         _insert(config, "connect/endpoints", list(settings.connect), "zenoh.connect")
     if wanted("multicast_scouting"):
-        _insert(config, "scouting/multicast/enabled", settings.multicast_scouting,
-                "zenoh.multicast_scouting")
+        _insert(config, "scouting/multicast/enabled", settings.multicast_scouting, "zenoh.multicast_scouting")
     for key, value in settings.json5.items():
         _insert(config, key, value, f"zenoh.json5[{key!r}]")
     return config

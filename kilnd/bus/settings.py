@@ -11,18 +11,29 @@ __all__ = ["ClientSettingsError", "DEFAULT_CONNECT", "client_settings"]
 
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"  # where config/lab-kiln.toml makes the daemon listen
 
-_FLAGS = {"connect": "--connect", "listen": "--listen", "mode": "--mode", "prefix": "--prefix",
-          "config_file": "--zenoh-config"}
+_FLAGS = {
+    "connect": "--connect",
+    "listen": "--listen",
+    "mode": "--mode",
+    "prefix": "--prefix",
+    "config_file": "--zenoh-config",
+}
 
 
 class ClientSettingsError(ValueError):
     """A bus option of a client tool is wrong; the message starts with the flag."""
 
 
-def client_settings(*, mode: str | None = None, connect: list[str] | None = None,
-                    listen: list[str] | None = None, scout: bool = False,
-                    config_file: str | None = None, prefix: str | None = None,
-                    default_connect: list[str] | None = None) -> ZenohSettings:
+def client_settings(
+    *,
+    mode: str | None = None,
+    connect: list[str] | None = None,
+    listen: list[str] | None = None,
+    scout: bool = False,
+    config_file: str | None = None,
+    prefix: str | None = None,
+    default_connect: list[str] | None = None,
+) -> ZenohSettings:
     """The ZenohSettings of a bus client (tail, record, dashboard, opcua) from its command-line
     options. Without ``--connect``, ``--listen`` or a zenoh config file it connects to
     ``default_connect`` (default: :data:`DEFAULT_CONNECT`). Multicast scouting is off unless

@@ -33,7 +33,7 @@ class Span(Strict):
     unit: str
 
     @model_validator(mode="after")
-    def _ordered(self) -> "Span":
+    def _ordered(self) -> Span:
         if not self.high > self.low:
             raise ValueError(f"high ({self.high}) must be greater than low ({self.low})")
         return self
@@ -110,22 +110,30 @@ class Device(Strict):
     watchdog_strict: bool = True
 
     @model_validator(mode="after")
-    def _transport_fits(self) -> "Device":
-        fits = {"labjack-t7": {"modbus-tcp", "ljm"}, "ni-9203": {"nidaqmx"}, "ni-daqmx": {"nidaqmx"},
-                "mfc-serial": {"serial"}}
+    def _transport_fits(self) -> Device:
+        fits = {
+            "labjack-t7": {"modbus-tcp", "ljm"},
+            "ni-9203": {"nidaqmx"},
+            "ni-daqmx": {"nidaqmx"},
+            "mfc-serial": {"serial"},
+        }
         if self.transport is not None and self.transport not in fits[self.model]:
-            raise ValueError(f"transport '{self.transport}' does not fit a {self.model} "
-                             f"(use one of: {', '.join(sorted(fits[self.model]))})")
+            raise ValueError(
+                f"transport '{self.transport}' does not fit a {self.model} "
+                f"(use one of: {', '.join(sorted(fits[self.model]))})"
+            )
         if self.transport == "modbus-tcp" and not self.host:
             raise ValueError("transport 'modbus-tcp' needs 'host'")
         if self.transport == "serial" and not self.serial_port:
             raise ValueError("transport 'serial' needs 'serial_port'")
         # Written, and not the default: a dumped-and-reparsed config (replay) carries defaults.
-        wd = {f for f in ("watchdog_timeout_s", "watchdog_strict")
-              if f in self.model_fields_set and getattr(self, f) != type(self).model_fields[f].default}
+        wd = {
+            f
+            for f in ("watchdog_timeout_s", "watchdog_strict")
+            if f in self.model_fields_set and getattr(self, f) != type(self).model_fields[f].default
+        }
         if self.model != "labjack-t7" and wd:
-            raise ValueError(f"{', '.join(sorted(wd))}: a LabJack T7 setting; "
-                             f"a {self.model} has no such watchdog")
+            raise ValueError(f"{', '.join(sorted(wd))}: a LabJack T7 setting; a {self.model} has no such watchdog")
         return self
 
     @property

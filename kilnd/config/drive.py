@@ -69,9 +69,10 @@ class Drive(Strict):
         return self.startup_torque_ratio * self.rated_torque_nm / self.motor.k_t
 
     @model_validator(mode="after")
-    def _command_scale(self) -> "Drive":
+    def _command_scale(self) -> Drive:
         if self.current_loop == "drive" and self.command.full_scale < self.current_limit_a:
             raise ValueError(
                 f"command.full_scale ({self.command.full_scale} A) is below the current limit "
-                f"({self.current_limit_a:.2f} A = startup_torque_ratio*rated_torque_nm/k_t)")
+                f"({self.current_limit_a:.2f} A = startup_torque_ratio*rated_torque_nm/k_t)"
+            )
         return self

@@ -16,7 +16,7 @@ class TaskRate(Strict):
     cpu: Annotated[int, Field(ge=0)] | None = None  # pin this task's thread to a CPU
 
     @model_validator(mode="after")
-    def _publish_not_faster(self) -> "TaskRate":
+    def _publish_not_faster(self) -> TaskRate:
         if self.publish_hz is not None and self.publish_hz > self.rate_hz:
             raise ValueError(f"publish_hz ({self.publish_hz}) exceeds rate_hz ({self.rate_hz})")
         return self

@@ -7,7 +7,15 @@ from __future__ import annotations
 from kilnd.config.drive import Drive
 from kilnd.config.process import Burner, Pyrometer
 from kilnd.config.thermal import Thermal
-from kilnd.signals.names import BURNER_AIR, BURNER_FUEL, DRIVE_COMMAND, DRIVE_CURRENT, DRIVE_ENCODER, pyrometer_key, slice_key
+from kilnd.signals.names import (
+    BURNER_AIR,
+    BURNER_FUEL,
+    DRIVE_COMMAND,
+    DRIVE_CURRENT,
+    DRIVE_ENCODER,
+    pyrometer_key,
+    slice_key,
+)
 from kilnd.signals.points import Point
 
 __all__ = ["drive_points", "thermal_points"]
@@ -26,8 +34,16 @@ def thermal_points(thermal: Thermal, pyrometers: list[Pyrometer], burner: Burner
             if ref is not None:
                 pts.append(Point(slice_key(n, node), "thermocouple", ref.device, ref.channel, "degC", {"tc": ref.tc}))
     for k, p in enumerate(pyrometers, start=1):
-        pts.append(Point(pyrometer_key(k), "current_4_20", p.input.device, p.input.channel, p.input.span.unit,
-                         _loop_params(p.input)))
+        pts.append(
+            Point(
+                pyrometer_key(k),
+                "current_4_20",
+                p.input.device,
+                p.input.channel,
+                p.input.span.unit,
+                _loop_params(p.input),
+            )
+        )
     for key, ref in ((BURNER_FUEL, burner.fuel), (BURNER_AIR, burner.air)):
         pts.append(Point(key, "current_4_20", ref.device, ref.channel, ref.span.unit, _loop_params(ref)))
     return pts
@@ -41,6 +57,14 @@ def drive_points(drive: Drive) -> tuple[list[Point], list[Point]]:
         Point(DRIVE_CURRENT, "analog", cur.device, cur.channel, "A", {"scale": cur.scale, "offset_v": cur.offset_v}),
     ]
     unit = "A" if drive.current_loop == "drive" else "V"
-    outputs = [Point(DRIVE_COMMAND, "analog_out", cmd.device, cmd.channel, unit,
-                     {"full_scale": cmd.full_scale, "full_scale_v": cmd.full_scale_v, "zero_v": cmd.zero_v})]
+    outputs = [
+        Point(
+            DRIVE_COMMAND,
+            "analog_out",
+            cmd.device,
+            cmd.channel,
+            unit,
+            {"full_scale": cmd.full_scale, "full_scale_v": cmd.full_scale_v, "zero_v": cmd.zero_v},
+        )
+    ]
     return inputs, outputs

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from kilnd.algorithms.rc_model import Shell, SliceRC, convective_resistance, layer_rc
-from kilnd.config.zenoh import ZenohSettings
 from kilnd.config.base import Device, Strict
 from kilnd.config.drive import Drive
 from kilnd.config.loop import Loop
@@ -13,6 +12,7 @@ from kilnd.config.process import Burner, Pyrometer
 from kilnd.config.safety import Alarms, InputChecks
 from kilnd.config.sim import Sim
 from kilnd.config.thermal import Geometry, Material, Thermal
+from kilnd.config.zenoh import ZenohSettings
 from kilnd.signals.points import Point
 
 
@@ -73,11 +73,11 @@ class KilndConfig(Strict):
             if sl.rc is not None:
                 rows.append(sl.rc.model_dump())
                 continue
+            assert sl.geometry is not None  # a slice has rc or a geometry (validated)
             geo = self.geometries[sl.geometry]
             row = {}
             for idx, layer in enumerate(geo.layers, start=1):
-                shells = [Shell(p.r_in, p.r_out, **self.materials[p.material].model_dump())
-                          for p in layer.parts]
+                shells = [Shell(p.r_in, p.r_out, **self.materials[p.material].model_dump()) for p in layer.parts]
                 row[f"r{idx}"], row[f"c{idx}"] = layer_rc(shells, geo.length_m)
             row["r_air"] = convective_resistance(geo.layers[-1].parts[-1].r_out, geo.length_m, geo.h_air)
             rows.append(row)
@@ -93,10 +93,26 @@ class KilndConfig(Strict):
 
     def drive_part(self) -> DrivePart:
         inputs, outputs = self.drive_points()
-        return DrivePart(self.drive, self.loop.drive, self.signals, self.alarms, inputs, outputs,
-                         publish_truth=self.zenoh.publish_sim_truth)
+        return DrivePart(
+            self.drive,
+            self.loop.drive,
+            self.signals,
+            self.alarms,
+            inputs,
+            outputs,
+            publish_truth=self.zenoh.publish_sim_truth,
+        )
 
     def thermal_part(self) -> ThermalPart:
         digital = frozenset(name for name, dev in self.devices.items() if dev.model == "mfc-serial")
-        return ThermalPart(self.thermal, self.loop.thermal, self.slice_rc(), self.burner, self.signals, self.alarms,
-                           self.thermal_points(), digital_devices=digital, publish_truth=self.zenoh.publish_sim_truth)
+        return ThermalPart(
+            self.thermal,
+            self.loop.thermal,
+            self.slice_rc(),
+            self.burner,
+            self.signals,
+            self.alarms,
+            self.thermal_points(),
+            digital_devices=digital,
+            publish_truth=self.zenoh.publish_sim_truth,
+        )

@@ -45,7 +45,7 @@ class SimSensorFault(Strict):
     until_s: Annotated[float, Field(gt=0, allow_inf_nan=False)] | None = None
 
     @model_validator(mode="after")
-    def _consistent(self) -> "SimSensorFault":
+    def _consistent(self) -> SimSensorFault:
         if self.signal is not None and (self.device is not None or self.channel is not None):
             raise ValueError("name the channel by signal or by device and channel, not both")
         if self.signal is None and (self.device is None or self.channel is None):

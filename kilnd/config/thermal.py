@@ -21,7 +21,7 @@ class ShellPart(Strict):
     r_out: PositiveFloat  # m
 
     @model_validator(mode="after")
-    def _radii(self) -> "ShellPart":
+    def _radii(self) -> ShellPart:
         if not self.r_out > self.r_in:
             raise ValueError(f"r_out ({self.r_out}) must exceed r_in ({self.r_in})")
         return self
@@ -39,7 +39,7 @@ class Geometry(Strict):
     layers: Annotated[list[Layer], Field(min_length=3, max_length=3)]
 
     @model_validator(mode="after")
-    def _contiguous(self) -> "Geometry":
+    def _contiguous(self) -> Geometry:
         parts = [p for layer in self.layers for p in layer.parts]
         for a, b in zip(parts, parts[1:]):
             if abs(a.r_out - b.r_in) > 1e-9:
@@ -67,7 +67,7 @@ class Slice(Strict):
     heat_share: PositiveFloat = 1.0  # share of the burner's wall heat (simulation)
 
     @model_validator(mode="after")
-    def _one_source(self) -> "Slice":
+    def _one_source(self) -> Slice:
         if (self.geometry is None) == (self.rc is None):
             raise ValueError("give exactly one of 'geometry' (a [geometries] name) or 'rc' (R/C values)")
         return self
@@ -96,7 +96,7 @@ class SliceKalmanSettings(Strict):
     q_rate: PositiveFloat | None = None
 
     @model_validator(mode="after")
-    def _density_given(self) -> "SliceKalmanSettings":
+    def _density_given(self) -> SliceKalmanSettings:
         need = {"heat_random_walk": "q_heat", "random_walk": "q_t1", "integrated_random_walk": "q_rate"}[self.model]
         if getattr(self, need) is None:
             raise ValueError(f"model '{self.model}' needs {need}")
@@ -121,7 +121,7 @@ class Estimator(Strict):
     rel_err: Annotated[float, Field(gt=0, lt=1)] = 0.01
 
     @model_validator(mode="after")
-    def _profile_given(self) -> "Estimator":
+    def _profile_given(self) -> Estimator:
         if self.q_source == "profile" and not self.q_profile:
             raise ValueError("q_source 'profile' needs q_profile = [[t_s, W], ...]")
         return self
@@ -143,8 +143,9 @@ class Thermal(Strict):
     estimator: Estimator = Estimator()
 
     @model_validator(mode="after")
-    def _kalman_settings(self) -> "Thermal":
+    def _kalman_settings(self) -> Thermal:
         if self.method == "kalman" and self.kalman is None:
             raise ValueError("method 'kalman' needs a [thermal.kalman] table (at least q_heat)")
         return self
+
     slices: Annotated[list[Slice], Field(min_length=1)]

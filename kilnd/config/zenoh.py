@@ -30,9 +30,7 @@ def check_endpoint(endpoint: str) -> str:
     """Return ``endpoint`` if it has the shape ``proto/address[?meta][#config]``, else ValueError."""
     m = _ENDPOINT.match(endpoint)
     if m is None:
-        raise ValueError(
-            f"endpoint {endpoint!r} must look like '<protocol>/<address>', e.g. 'tcp/127.0.0.1:7447'"
-        )
+        raise ValueError(f"endpoint {endpoint!r} must look like '<protocol>/<address>', e.g. 'tcp/127.0.0.1:7447'")
     if m["proto"] in _HOST_PORT_PROTOCOLS:
         hp = _HOST_PORT.match(m["addr"])
         if hp is None:
@@ -84,9 +82,6 @@ class ZenohSettings(BaseModel):
         for key in v:
             if not key or key.startswith("/") or key.endswith("/") or "//" in key:
                 raise ValueError(
-                    f"json5 key {key!r} must be a zenoh config path like "
-                    "'transport/link/tls/root_ca_certificate'"
+                    f"json5 key {key!r} must be a zenoh config path like 'transport/link/tls/root_ca_certificate'"
                 )
         return v
-
-

@@ -8,8 +8,9 @@ BAD quality on the affected points and in health().
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable, Protocol
+from typing import Protocol
 
 from kilnd.io.image import IOImage
 

@@ -21,17 +21,31 @@ from kilnd.signals.quality import Quality
 GOOD, UNCERTAIN, BAD = int(Quality.GOOD), int(Quality.UNCERTAIN), int(Quality.BAD)
 
 # The range each thermocouple type covers (degC, NIST ITS-90 tables; C per ASTM E988).
-TC_RANGE = {"B": (0.0, 1820.0), "C": (0.0, 2320.0), "E": (-270.0, 1000.0), "J": (-210.0, 1200.0),
-            "K": (-270.0, 1372.0), "N": (-270.0, 1300.0), "R": (-50.0, 1768.0), "S": (-50.0, 1768.0),
-            "T": (-270.0, 400.0)}
+TC_RANGE = {
+    "B": (0.0, 1820.0),
+    "C": (0.0, 2320.0),
+    "E": (-270.0, 1000.0),
+    "J": (-210.0, 1200.0),
+    "K": (-270.0, 1372.0),
+    "N": (-270.0, 1300.0),
+    "R": (-50.0, 1768.0),
+    "S": (-50.0, 1768.0),
+    "T": (-270.0, 400.0),
+}
 
 # Why a point is not good; None when it is good or uncertain for the driver's own reason.
 DEVICE, OUT_OF_RANGE, FROZEN = "device", "out_of_range", "frozen"
 
 
 class InputValidator:
-    def __init__(self, image: IOImage, checks: InputChecks, period: float, frozen_s: float | None = None,
-                 digital_devices: frozenset[str] = frozenset()) -> None:
+    def __init__(
+        self,
+        image: IOImage,
+        checks: InputChecks,
+        period: float,
+        frozen_s: float | None = None,
+        digital_devices: frozenset[str] = frozenset(),
+    ) -> None:
         """``digital_devices``: devices that send values over a serial line (an Alicat MFC), already
         rounded: a steady flow may repeat exactly, so they are exempt from the frozen check."""
         self.image = image
@@ -42,8 +56,11 @@ class InputValidator:
         frozen = checks.frozen_s if frozen_s is None else frozen_s
         for i, p in enumerate(image.inputs):
             if p.kind == "thermocouple":
-                lo, hi = (TC_RANGE.get(p.params.get("tc", ""), (-math.inf, math.inf)) if checks.tc_type_range
-                          else (-math.inf, math.inf))
+                lo, hi = (
+                    TC_RANGE.get(p.params.get("tc", ""), (-math.inf, math.inf))
+                    if checks.tc_type_range
+                    else (-math.inf, math.inf)
+                )
                 self.low[i] = max(lo, checks.thermocouple.low)
                 self.high[i] = min(hi, checks.thermocouple.high)
                 self.frozen_s[i] = frozen

@@ -7,7 +7,6 @@ a CPU that does not exist) is reported as degraded, so an operator sees it on th
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
 import gc
 import logging
 import os
@@ -18,13 +17,12 @@ log = logging.getLogger("kilnd.loop")
 PR_SET_TIMERSLACK = 29
 PR_GET_TIMERSLACK = 30
 
-_libc = None
+# The C library by its soname: ctypes.util.find_library would run ldconfig in a subprocess,
+# which a loop thread must not wait for.
+_libc = ctypes.CDLL("libc.so.6", use_errno=True)
 
 
 def _prctl(option: int, arg: int) -> int:
-    global _libc
-    if _libc is None:
-        _libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
     return _libc.prctl(option, ctypes.c_ulong(arg), 0, 0, 0)
 
 

@@ -7,7 +7,7 @@ quality). It is counted and logged at a limited rate and the loop goes on with t
 from __future__ import annotations
 
 import logging
-from typing import Callable
+from collections.abc import Callable
 
 from kilnd.loop.clock import Clock
 from kilnd.loop.grid import Grid
@@ -35,9 +35,18 @@ class RateLimitedLog:
 
 
 class TaskRunner:
-    def __init__(self, task: CyclicTask, clock: Clock, *, stats_interval: float = 1.0,
-                 warn_interval: float = 10.0, stats_sink: StatsSink | None = None,
-                 record: int = 0, fifo_priority: int | None = None, cpu: int | None = None) -> None:
+    def __init__(
+        self,
+        task: CyclicTask,
+        clock: Clock,
+        *,
+        stats_interval: float = 1.0,
+        warn_interval: float = 10.0,
+        stats_sink: StatsSink | None = None,
+        record: int = 0,
+        fifo_priority: int | None = None,
+        cpu: int | None = None,
+    ) -> None:
         self.task = task
         self.clock = clock
         self.grid: Grid | None = None
@@ -70,6 +79,7 @@ class TaskRunner:
     def cycle(self) -> None:
         """Run one cycle now (the scheduler has slept until the deadline) and advance the grid."""
         clock, task, grid = self.clock, self.task, self.grid
+        assert grid is not None, "start() before cycle()"
         t0 = clock.now()
         latency = t0 - grid.deadline
         dt = task.period if self._last_wake is None else t0 - self._last_wake
@@ -97,8 +107,14 @@ class TaskRunner:
         self.stats.add_cycle(latency, t1 - t0, t2 - t1, t3 - t2, t4 - t3, t4 - t0)
         grid.advance(t4)
         if grid.overruns > self._overruns_logged and self._overrun_log.ready(t4):
-            log.warning("%s: %d overruns (%d slots missed, %d consecutive) of period %.6f s",
-                        task.name, grid.overruns, grid.missed_slots, grid.consecutive, task.period)
+            log.warning(
+                "%s: %d overruns (%d slots missed, %d consecutive) of period %.6f s",
+                task.name,
+                grid.overruns,
+                grid.missed_slots,
+                grid.consecutive,
+                task.period,
+            )
             self._overruns_logged = grid.overruns
         if t4 >= self._next_stats:
             self._next_stats += self.stats_interval * max(1, int((t4 - self._next_stats) // self.stats_interval) + 1)

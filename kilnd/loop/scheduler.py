@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import logging
 import threading
-from typing import Callable
+from collections.abc import Callable
 
 from kilnd.loop.clock import VirtualClock
 from kilnd.loop.realtime import apply_thread_settings

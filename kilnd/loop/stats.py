@@ -58,8 +58,7 @@ class LoopStats:
         self.samples = np.zeros((record, 3)) if record else None
         self.n_samples = 0
 
-    def add_cycle(self, latency: float, read: float, compute: float, write: float,
-                  publish: float, busy: float) -> None:
+    def add_cycle(self, latency: float, read: float, compute: float, write: float, publish: float, busy: float) -> None:
         self.cycles += 1
         self._latency.add(latency)
         self._read.add(read)

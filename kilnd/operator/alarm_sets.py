@@ -3,40 +3,63 @@
 
 from __future__ import annotations
 
-from kilnd.operator.alarms import Alarm, AlarmBoard
 from kilnd.config.safety import AlarmLimit, Alarms
+from kilnd.operator.alarms import Alarm, AlarmBoard
 from kilnd.signals.names import ALARM_PREFIX
 from kilnd.signals.points import Point
 from kilnd.signals.publisher import Publisher
 
 
-
 def _limit(name: str, spec: AlarmLimit, message: str, unit: str) -> list[Alarm]:
     if not spec.enabled:
         return []
-    return [Alarm(name, message, unit, limit=spec.limit, deadband=spec.deadband, delay_s=spec.delay_s,
-                  latch=spec.latch, severity=spec.severity)]
+    return [
+        Alarm(
+            name,
+            message,
+            unit,
+            limit=spec.limit,
+            deadband=spec.deadband,
+            delay_s=spec.delay_s,
+            latch=spec.latch,
+            severity=spec.severity,
+        )
+    ]
 
 
 def sensor_alarms(alarms: Alarms, inputs: list[Point]) -> list[Alarm]:
     s = alarms.sensor
     if not s.enabled:
         return []
-    return [Alarm(f"sensor/{p.signal}", f"{p.signal} ({p.device} {p.channel}) has failed", p.unit,
-                  delay_s=s.delay_s, latch=s.latch, severity=s.severity) for p in inputs]
+    return [
+        Alarm(
+            f"sensor/{p.signal}",
+            f"{p.signal} ({p.device} {p.channel}) has failed",
+            p.unit,
+            delay_s=s.delay_s,
+            latch=s.latch,
+            severity=s.severity,
+        )
+        for p in inputs
+    ]
 
 
 def drive_alarms(alarms: Alarms, inputs: list[Point]) -> list[Alarm]:
-    return (_limit("drive_overload", alarms.drive_overload,
-                   "drive overload: load torque above its limit (x rated torque)", "x rated")
-            + sensor_alarms(alarms, inputs))
+    return _limit(
+        "drive_overload",
+        alarms.drive_overload,
+        "drive overload: load torque above its limit (x rated torque)",
+        "x rated",
+    ) + sensor_alarms(alarms, inputs)
 
 
 def thermal_alarms(alarms: Alarms, inputs: list[Point]) -> list[Alarm]:
     a = alarms
-    return (_limit("bzt_high", a.bzt_high, "burning-zone temperature high (hottest slice's T1 hat)", "degC")
-            + _limit("shell_high", a.shell_high, "shell temperature high (hottest T4)", "degC")
-            + sensor_alarms(alarms, inputs))
+    return (
+        _limit("bzt_high", a.bzt_high, "burning-zone temperature high (hottest slice's T1 hat)", "degC")
+        + _limit("shell_high", a.shell_high, "shell temperature high (hottest T4)", "degC")
+        + sensor_alarms(alarms, inputs)
+    )
 
 
 def alarm_names(alarms: Alarms, drive_inputs: list[Point], thermal_inputs: list[Point]) -> frozenset[str]:

@@ -77,11 +77,20 @@ class Alarm:
 
     def to_json(self, wall_since: float | None, ts: float) -> dict:
         v = self.value
-        return {"name": self.name, "state": self.state, "active": self.active,
-                "acked": self.state in (NORMAL, ACKED), "latched": self.latch,
-                "severity": self.severity, "message": self.message,
-                "value": v if v is not None and math.isfinite(v) else None,
-                "limit": self.limit, "unit": self.unit, "since": wall_since, "ts": ts}
+        return {
+            "name": self.name,
+            "state": self.state,
+            "active": self.active,
+            "acked": self.state in (NORMAL, ACKED),
+            "latched": self.latch,
+            "severity": self.severity,
+            "message": self.message,
+            "value": v if v is not None and math.isfinite(v) else None,
+            "limit": self.limit,
+            "unit": self.unit,
+            "since": wall_since,
+            "ts": ts,
+        }
 
 
 class AlarmBoard:

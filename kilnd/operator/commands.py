@@ -18,13 +18,28 @@ import json
 import math
 import threading
 from collections import deque
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Annotated, Callable, ClassVar, Literal, Mapping, Union
+from typing import Annotated, ClassVar, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-__all__ = ["CommandLimits", "SpeedCommand", "ModeCommand", "AlarmAck", "TuneCommand", "MODES", "Command", "Rejection", "COMMAND_MODELS",
-           "parse_command", "RateLimiter", "CommandQueue", "CommandLog", "MAX_PAYLOAD"]
+__all__ = [
+    "CommandLimits",
+    "SpeedCommand",
+    "ModeCommand",
+    "AlarmAck",
+    "TuneCommand",
+    "MODES",
+    "Command",
+    "Rejection",
+    "COMMAND_MODELS",
+    "parse_command",
+    "RateLimiter",
+    "CommandQueue",
+    "CommandLog",
+    "MAX_PAYLOAD",
+]
 
 MAX_PAYLOAD = 1024  # bytes; a command is a small JSON object
 _ID = Annotated[str, Field(min_length=1, max_length=64)]
@@ -92,9 +107,8 @@ class TuneCommand(_CommandModel):
     value: Annotated[float, Field(allow_inf_nan=False)]
 
 
-Command = Union[SpeedCommand, ModeCommand, AlarmAck, TuneCommand]
-COMMAND_MODELS: dict[str, type[_CommandModel]] = {
-    m.kind: m for m in (SpeedCommand, ModeCommand, AlarmAck, TuneCommand)}
+Command = SpeedCommand | ModeCommand | AlarmAck | TuneCommand
+COMMAND_MODELS: dict[str, type[_CommandModel]] = {m.kind: m for m in (SpeedCommand, ModeCommand, AlarmAck, TuneCommand)}
 
 
 @dataclass(frozen=True, slots=True)
@@ -143,8 +157,13 @@ def _check_bounds(cmd: _CommandModel, limits: CommandLimits) -> str | None:
     return None
 
 
-def parse_command(key_suffix: str, payload: bytes | None, limits: CommandLimits,
-                  limiter: "RateLimiter | None" = None, now: float = 0.0) -> Command | Rejection:
+def parse_command(
+    key_suffix: str,
+    payload: bytes | None,
+    limits: CommandLimits,
+    limiter: RateLimiter | None = None,
+    now: float = 0.0,
+) -> Command | Rejection:
     """Validate one command; never raises. ``key_suffix`` is the key after ``{prefix}/cmd/``.
 
     Every arrival takes a token from ``limiter`` (when given) before it is parsed, malformed or
@@ -152,11 +171,14 @@ def parse_command(key_suffix: str, payload: bytes | None, limits: CommandLimits,
     """
     try:
         if limiter is not None and not limiter.allow(now):
-            return Rejection("rate-limited", _best_effort_id(payload) if payload and len(payload) <= MAX_PAYLOAD else None)
+            return Rejection(
+                "rate-limited", _best_effort_id(payload) if payload and len(payload) <= MAX_PAYLOAD else None
+            )
         model = COMMAND_MODELS.get(key_suffix)
         if model is None:
-            return Rejection(f"unknown command key cmd/{key_suffix}; known: "
-                             + ", ".join(f"cmd/{k}" for k in COMMAND_MODELS))
+            return Rejection(
+                f"unknown command key cmd/{key_suffix}; known: " + ", ".join(f"cmd/{k}" for k in COMMAND_MODELS)
+            )
         if not payload:
             return Rejection("empty payload: expected a JSON object")
         if len(payload) > MAX_PAYLOAD:
@@ -251,8 +273,12 @@ class CommandLog:
         self._lock = threading.Lock()
 
     def record(self, cmd: BaseModel, refused: str | None) -> None:
-        entry = {"kind": getattr(cmd, "kind", "?"), **cmd.model_dump(),
-                 "result": "applied" if refused is None else "refused", "reason": refused}
+        entry = {
+            "kind": getattr(cmd, "kind", "?"),
+            **cmd.model_dump(),
+            "result": "applied" if refused is None else "refused",
+            "reason": refused,
+        }
         with self._lock:
             self.last = entry
             self.count += 1
@@ -260,5 +286,4 @@ class CommandLog:
 
     def status(self, wall: float) -> dict:
         with self._lock:
-            return {"last": self.last, "applied": self.count - self.refused, "refused": self.refused,
-                    "ts": wall}
+            return {"last": self.last, "applied": self.count - self.refused, "refused": self.refused, "ts": wall}

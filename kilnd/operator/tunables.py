@@ -9,8 +9,8 @@ runs (``thermal.method`` / ``drive.torque_method`` = "rise").
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 from kilnd.config.checks import DT_MARGIN, gain_problem
 from kilnd.config.root import KilndConfig
@@ -31,6 +31,7 @@ def _between(lo: float, hi: float, unit: str) -> Callable[[float], str | None]:
         if not (math.isfinite(v) and lo <= v <= hi):
             return f"value: {v} out of bounds {lo:g} .. {hi:g} {unit}".rstrip()
         return None
+
     return check
 
 
@@ -40,6 +41,7 @@ def _k1(dt: float, tau: float) -> Callable[[float], str | None]:
             return f"value: k1 = {v} must be > -1"
         msg = gain_problem(dt, v, tau)
         return None if msg is None else f"value: {msg}"
+
     return check
 
 
@@ -60,11 +62,15 @@ def tunables(cfg: KilndConfig) -> dict[str, Tunable]:
     if a.drive_overload.enabled:
         out.append(Tunable("alarms.drive_overload.limit", "drive", "", _between(0.1, 5.0, "x rated torque")))
     if d.torque_method == "rise":
-        out += [Tunable("drive.torque_observer.k1", "drive", "", _k1(dt_drive, d.torque_observer.tau_s)),
-                Tunable("drive.torque_observer.k2", "drive", "", _between(0.0, 1e6, ""))]
+        out += [
+            Tunable("drive.torque_observer.k1", "drive", "", _k1(dt_drive, d.torque_observer.tau_s)),
+            Tunable("drive.torque_observer.k2", "drive", "", _between(0.0, 1e6, "")),
+        ]
     if th.method == "rise":
         for obs in ("t1_observer", "q_observer"):
             g = getattr(th, obs)
-            out += [Tunable(f"thermal.{obs}.k1", "thermal", "", _k1(dt_thermal, g.tau_s)),
-                    Tunable(f"thermal.{obs}.k2", "thermal", "", _between(0.0, 1e6, ""))]
+            out += [
+                Tunable(f"thermal.{obs}.k1", "thermal", "", _k1(dt_thermal, g.tau_s)),
+                Tunable(f"thermal.{obs}.k2", "thermal", "", _between(0.0, 1e6, "")),
+            ]
     return {t.name: t for t in out}

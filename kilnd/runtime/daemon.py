@@ -5,9 +5,8 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from typing import TYPE_CHECKING
 
-from kilnd.runtime.backends import load_backend
-from kilnd.operator.commands import AlarmAck, CommandLimits, CommandLog, CommandQueue, ModeCommand, SpeedCommand, TuneCommand
 from kilnd.config.root import KilndConfig
 from kilnd.loop.clock import Clock, MonotonicClock, VirtualClock
 from kilnd.loop.notify import Notifier
@@ -15,10 +14,23 @@ from kilnd.loop.realtime import freeze_heap, set_gil_switch_interval
 from kilnd.loop.runner import TaskRunner
 from kilnd.loop.scheduler import ThreadedScheduler, VirtualScheduler
 from kilnd.operator.alarm_sets import alarm_names
-from kilnd.tasks.drive import DriveTask
-from kilnd.signals.publisher import Publisher
-from kilnd.tasks.thermal import ThermalTask
+from kilnd.operator.commands import (
+    AlarmAck,
+    CommandLimits,
+    CommandLog,
+    CommandQueue,
+    ModeCommand,
+    SpeedCommand,
+    TuneCommand,
+)
 from kilnd.operator.tunables import tunables
+from kilnd.runtime.backends import load_backend
+from kilnd.signals.publisher import Publisher
+from kilnd.tasks.drive import DriveTask
+from kilnd.tasks.thermal import ThermalTask
+
+if TYPE_CHECKING:
+    from zenoh import Session
 
 log = logging.getLogger("kilnd")
 
@@ -30,8 +42,14 @@ class DaemonError(Exception):
 class Daemon:
     """One process, one thread per task. `publisher` is the bus (or a soft stand-in in tests)."""
 
-    def __init__(self, cfg: KilndConfig, publisher: Publisher, clock: Clock | None = None,
-                 record: int = 0, session: object | None = None) -> None:
+    def __init__(
+        self,
+        cfg: KilndConfig,
+        publisher: Publisher,
+        clock: Clock | None = None,
+        record: int = 0,
+        session: Session | None = None,
+    ) -> None:
         self.cfg = cfg
         self.clock = clock or MonotonicClock()
         self.publisher = publisher
@@ -41,16 +59,29 @@ class Daemon:
         # Commands over the bus, only with a real zenoh session: a queryable on {prefix}/cmd/**
         # feeds a bounded queue per task, drained at that task's cycle boundary.
         self.tunables = tunables(cfg)
-        limits = CommandLimits(speed_max_rpm=cfg.drive.speed_max_rpm, alarm_names=alarm_names(cfg.alarms, d_in, t_in),
-                               tunables={n: t.check for n, t in self.tunables.items()})
+        limits = CommandLimits(
+            speed_max_rpm=cfg.drive.speed_max_rpm,
+            alarm_names=alarm_names(cfg.alarms, d_in, t_in),
+            tunables={n: t.check for n, t in self.tunables.items()},
+        )
         with_bus = session is not None
         self.commands = CommandQueue(limits.queue_len) if with_bus else None
         self.thermal_commands = CommandQueue(limits.queue_len) if with_bus else None
         self.command_log = CommandLog() if with_bus else None
-        self.drive = DriveTask(drive_part, backend.hardware("drive", d_in, d_out), publisher, commands=self.commands,
-                               command_log=self.command_log)
-        self.thermal = ThermalTask(thermal_part, backend.hardware("thermal", t_in, []), publisher,
-                                   commands=self.thermal_commands, command_log=self.command_log)
+        self.drive = DriveTask(
+            drive_part,
+            backend.hardware("drive", d_in, d_out),
+            publisher,
+            commands=self.commands,
+            command_log=self.command_log,
+        )
+        self.thermal = ThermalTask(
+            thermal_part,
+            backend.hardware("thermal", t_in, []),
+            publisher,
+            commands=self.thermal_commands,
+            command_log=self.command_log,
+        )
         # The drive's safe state creeps while the kiln is hot.
         self.drive.kiln_temperature = self.thermal.hottest_temperature
         self.backend = backend
@@ -59,9 +90,16 @@ class Daemon:
         self._health = {t.name: (publisher.declare(f"status/devices/{t.name}", ""), t.hw) for t in tasks}
         loop = cfg.loop
         self.runners = [
-            TaskRunner(t, self.clock, stats_interval=loop.stats_interval_s, warn_interval=loop.warn_interval_s,
-                       stats_sink=self._publish_stats, record=record, fifo_priority=rate.fifo_priority,
-                       cpu=rate.cpu)
+            TaskRunner(
+                t,
+                self.clock,
+                stats_interval=loop.stats_interval_s,
+                warn_interval=loop.warn_interval_s,
+                stats_sink=self._publish_stats,
+                record=record,
+                fifo_priority=rate.fifo_priority,
+                cpu=rate.cpu,
+            )
             for t, rate in ((self.drive, loop.drive), (self.thermal, loop.thermal))
         ]
         drive_runner = self.runners[0]
@@ -73,8 +111,16 @@ class Daemon:
         if session is not None:
             from kilnd.bus.intake import CommandIntake  # the only zenoh import, and only with a bus
 
-            self.intake = CommandIntake(session, cfg.zenoh.prefix, limits, time.monotonic, queue=self.commands,
-                                        route=self._route, gate=self._gate, on_queued=self._queued)
+            self.intake = CommandIntake(
+                session,
+                cfg.zenoh.prefix,
+                limits,
+                time.monotonic,
+                queue=self.commands,
+                route=self._route,
+                gate=self._gate,
+                on_queued=self._queued,
+            )
 
     def _route(self, cmd: object) -> tuple:
         """The queues of the tasks that apply ``cmd``."""
@@ -96,7 +142,7 @@ class Daemon:
         if isinstance(cmd, SpeedCommand):
             pending = self._pending_mode
             fresh = pending is not None and now - pending[1] < 10.0 * self.drive.period + 0.5
-            return modes.refuse_speed(pending[0] if fresh else None)
+            return modes.refuse_speed(pending[0] if pending is not None and fresh else None)
         if isinstance(cmd, ModeCommand):
             return modes.refuse_mode(cmd.mode)
         return None
@@ -113,8 +159,10 @@ class Daemon:
         self.publisher.put_json(self._status[task], report)
         handle, hw = self._health[task]
         devices = hw.health()
-        self.publisher.put_json(handle, {"task": task, "ok": all(v == "ok" for v in devices.values()),
-                                         "devices": devices, "ts": report["ts"]})
+        self.publisher.put_json(
+            handle,
+            {"task": task, "ok": all(v == "ok" for v in devices.values()), "devices": devices, "ts": report["ts"]},
+        )
         if task == "drive":
             self.drive.publish_command_status(report["ts"])
             self.drive.publish_drive_status(report["ts"])
@@ -135,8 +183,12 @@ class Daemon:
         sched = self._scheduler = ThreadedScheduler(self.runners, before_run=freeze_heap)
         sched.start()
         if not sched.failures:
-            log.info("kilnd running: drive %.0f Hz, thermal %.3g Hz, %d slices",
-                     1.0 / self.drive.period, 1.0 / self.thermal.period, self.thermal.n)
+            log.info(
+                "kilnd running: drive %.0f Hz, thermal %.3g Hz, %d slices",
+                1.0 / self.drive.period,
+                1.0 / self.thermal.period,
+                self.thermal.n,
+            )
         deadline = None if duration is None else time.monotonic() + duration
         notify = Notifier()
         ready = False
@@ -164,8 +216,9 @@ class Daemon:
     def healthy(self) -> bool:
         """Every task finished a healthy cycle within 3 of its periods (+1 s for jitter)."""
         now = self.clock.now()
-        return all(r.last_healthy is not None and now - r.last_healthy < 3.0 * r.task.period + 1.0
-                   for r in self.runners)
+        return all(
+            r.last_healthy is not None and now - r.last_healthy < 3.0 * r.task.period + 1.0 for r in self.runners
+        )
 
     def close(self) -> None:
         """Stop taking commands (undeclare the queryable); the caller closes the session."""

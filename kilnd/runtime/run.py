@@ -19,13 +19,19 @@ log = logging.getLogger("kilnd")
 
 
 def add_run_arguments(run: argparse.ArgumentParser) -> None:
-    run.add_argument("config", nargs="?", default=None,
-                     help=f"TOML config (default: the shipped simulated lab kiln, {DEFAULT_CONFIG.name})")
+    run.add_argument(
+        "config",
+        nargs="?",
+        default=None,
+        help=f"TOML config (default: the shipped simulated lab kiln, {DEFAULT_CONFIG.name})",
+    )
     run.add_argument("--duration", type=float, default=None, help="stop after S seconds")
-    run.add_argument("--virtual", action="store_true",
-                     help="run on virtual time, as fast as the CPU allows (needs --duration)")
-    run.add_argument("--no-bus", action="store_true",
-                     help="do not open Zenoh; print the last value of every signal at the end")
+    run.add_argument(
+        "--virtual", action="store_true", help="run on virtual time, as fast as the CPU allows (needs --duration)"
+    )
+    run.add_argument(
+        "--no-bus", action="store_true", help="do not open Zenoh; print the last value of every signal at the end"
+    )
 
 
 def run_daemon(args: argparse.Namespace) -> int:
@@ -45,6 +51,7 @@ def run_daemon(args: argparse.Namespace) -> int:
         print("kilnd run: --virtual needs --duration", file=sys.stderr)
         return EXIT_USAGE
     session = token = None
+    publisher: MemoryPublisher | SignalPublisher
     try:
         if args.no_bus:
             publisher = MemoryPublisher()
@@ -77,10 +84,11 @@ def run_daemon(args: argparse.Namespace) -> int:
         daemon.close()
         if token is not None:
             token.undeclare()
-        if session is not None:
+        if isinstance(publisher, SignalPublisher):
             publisher.close()
+        if session is not None:
             session.close()
-    if args.no_bus:
+    if isinstance(publisher, MemoryPublisher):
         for key in sorted(publisher.latest):
             sample = publisher.latest[key]
             if "value" in sample and "quality" in sample:

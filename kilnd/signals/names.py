@@ -10,9 +10,23 @@ from __future__ import annotations
 import re
 
 __all__ = [
-    "ALARM_PREFIX", "BURNER_AIR", "BURNER_FUEL", "BURNER_HEAT", "COMMAND_STATUS", "DRIVE_COMMAND",
-    "DRIVE_CURRENT", "DRIVE_ENCODER", "DRIVE_SIGNALS", "DRIVE_STATUS", "SIM_PREFIX",
-    "check_key", "parse_slice_key", "pyrometer_key", "slice_key", "slice_numbers", "truth",
+    "ALARM_PREFIX",
+    "BURNER_AIR",
+    "BURNER_FUEL",
+    "BURNER_HEAT",
+    "COMMAND_STATUS",
+    "DRIVE_COMMAND",
+    "DRIVE_CURRENT",
+    "DRIVE_ENCODER",
+    "DRIVE_SIGNALS",
+    "DRIVE_STATUS",
+    "SIM_PREFIX",
+    "check_key",
+    "parse_slice_key",
+    "pyrometer_key",
+    "slice_key",
+    "slice_numbers",
+    "truth",
 ]
 
 SIM_PREFIX = "sim/"

@@ -13,34 +13,43 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Callable
 
 from kilnd.algorithms.kalman import DriveKalman
 from kilnd.algorithms.pi import PI, CascadeSpeedController, current_pi_gains, speed_pi_gains
+from kilnd.algorithms.profile import Profile
 from kilnd.algorithms.speed_estimator import EncoderSpeedEstimator
 from kilnd.algorithms.torque_observer import LoadTorqueObserver
-from kilnd.operator.alarms import AlarmBoard
-from kilnd.operator.commands import AlarmAck, CommandLog, CommandQueue, ModeCommand, SpeedCommand, TuneCommand
 from kilnd.config.parts import DrivePart
 from kilnd.io import scaling
-from kilnd.io.hardware import Hardware
+from kilnd.io.hardware import Hardware, TruthSignal
 from kilnd.io.image import IOImage
 from kilnd.io.validity import InputValidator
-from kilnd.algorithms.profile import Profile
-from kilnd.signals.names import COMMAND_STATUS, DRIVE_COMMAND, DRIVE_CURRENT, DRIVE_ENCODER, DRIVE_SIGNALS, DRIVE_STATUS
-from kilnd.signals.quality import LABELS, Quality
 from kilnd.operator.alarm_sets import AlarmOutput, drive_alarms
-from kilnd.tasks.drive_modes import AUTO, CREEP, MANUAL, DriveModes
+from kilnd.operator.alarms import AlarmBoard
+from kilnd.operator.commands import AlarmAck, CommandLog, CommandQueue, ModeCommand, SpeedCommand, TuneCommand
+from kilnd.signals.names import COMMAND_STATUS, DRIVE_COMMAND, DRIVE_CURRENT, DRIVE_ENCODER, DRIVE_SIGNALS, DRIVE_STATUS
+from kilnd.signals.names import truth as truth_key
 from kilnd.signals.publisher import Publisher
+from kilnd.signals.quality import LABELS, Quality
+from kilnd.tasks.drive_modes import AUTO, CREEP, MANUAL, DriveModes
 
 log = logging.getLogger(__name__)
 GOOD, UNCERTAIN, BAD = int(Quality.GOOD), int(Quality.UNCERTAIN), int(Quality.BAD)
 RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
 
+
 class DriveTask:
     name = "drive"
 
-    def __init__(self, part: DrivePart, hardware: Hardware, publisher: Publisher,
-                 commands: CommandQueue | None = None, command_log: CommandLog | None = None) -> None:
+    def __init__(
+        self,
+        part: DrivePart,
+        hardware: Hardware,
+        publisher: Publisher,
+        commands: CommandQueue | None = None,
+        command_log: CommandLog | None = None,
+    ) -> None:
         d = part.drive
         rate = part.rate
         self.period = 1.0 / rate.rate_hz
@@ -82,8 +91,11 @@ class DriveTask:
         self.coasting = False  # blind safe state: no current
         self.alarms = AlarmBoard(drive_alarms(part.alarms, inputs), part.alarms.republish_s)
         self._overload = self.alarms.alarms.get("drive_overload")
-        self._sensor_alarms = [(self.alarms.alarms.get(f"sensor/{p.signal}"), i) for i, p in enumerate(inputs)]
-        self._sensor_alarms = [(a, i) for a, i in self._sensor_alarms if a is not None]
+        self._sensor_alarms = [
+            (self.alarms.alarms[f"sensor/{p.signal}"], i)
+            for i, p in enumerate(inputs)
+            if f"sensor/{p.signal}" in self.alarms.alarms
+        ]
         self.speed_profile = Profile(d.speed_ref_profile) if d.speed_ref_profile else None
         self._t0: float | None = None
         i_max = d.current_limit_a
@@ -96,13 +108,13 @@ class DriveTask:
         self.ctrl = CascadeSpeedController(speed_pi, current_pi, d.motor.k_t, d.motor.k_e)
         self.daemon_current_loop = current_pi is not None
         self.speed_est = EncoderSpeedEstimator(d.encoder.counts_per_rev, d.encoder_bandwidth_hz)
+        self.torque_obs: DriveKalman | LoadTorqueObserver
         if d.torque_method == "kalman":
             k = d.torque_kalman
             self.torque_obs = DriveKalman(d.j_eq, d.motor.b, self.period, k.sigma_omega, k.q_torque)
         else:
             g = d.torque_observer
             self.torque_obs = LoadTorqueObserver(d.j_eq, g.k1, g.k2, g.tau_s, b_visc=d.motor.b)
-        self.torque_std = d.torque_method == "kalman"
         # Written at shutdown: no armature current (the kiln coasts). In daemon current-loop mode
         # that is the back-EMF voltage, set at stop(); 0 V would brake the motor.
         self.safe_command = 0.0
@@ -124,7 +136,7 @@ class DriveTask:
         self._t_last = 0.0
         self._cycle = 0
         self._handles: list[int] = []
-        self._truth: list[tuple[int, object]] = []
+        self._truth: list[tuple[int, Callable[[], float]]] = []
         # Operator commands (kilnd.bus.intake), drained at the start of compute.
         self.commands = commands
         self.command_log = command_log  # what was applied or refused, for status/commands
@@ -134,8 +146,8 @@ class DriveTask:
     # -- lifecycle ------------------------------------------------------------------------
     def start(self, t: float) -> None:
         self._handles = [self.pub.declare(s, u) for s, u in DRIVE_SIGNALS]
-        truth = self.hw.truth if self.publish_truth else []
-        self._truth = [(self.pub.declare("sim/" + ts.signal, ts.unit), ts.read) for ts in truth]
+        truth: list[TruthSignal] = self.hw.truth if self.publish_truth else []
+        self._truth = [(self.pub.declare(truth_key(ts.signal), ts.unit), ts.read) for ts in truth]
         if self.commands is not None:
             self._cmd_handle = self.pub.declare(COMMAND_STATUS, "")
         self._drive_status = self.pub.declare(DRIVE_STATUS, "")
@@ -176,8 +188,9 @@ class DriveTask:
         if modes.safe_reason is not self._safe_logged:
             self._safe_logged = modes.safe_reason  # a rare event: the log queue takes it
             if modes.safe_reason is not None:
-                log.warning("drive: safe state (%s): %s, kiln %s", modes.safe_reason, modes.mode,
-                            "hot" if modes.hot else "cold")
+                log.warning(
+                    "drive: safe state (%s): %s, kiln %s", modes.safe_reason, modes.mode, "hot" if modes.hot else "cold"
+                )
             else:
                 log.info("drive: safe state left, mode %s", modes.mode)
         self._update_target(t)
@@ -198,8 +211,11 @@ class DriveTask:
             # reopened device restarts its counter), or after coasting: lock onto it anew. A
             # short gap with a plausible count is ridden through.
             jump = abs(self.speed_est.counts_since_last(int(count))) * self.rad_per_count
-            if (t - self._enc_gap_since >= self.encoder_gap_s or self.coasting
-                    or jump > 2.0 * self.overspeed * dt_enc + 0.01):
+            if (
+                t - self._enc_gap_since >= self.encoder_gap_s
+                or self.coasting
+                or jump > 2.0 * self.overspeed * dt_enc + 0.01
+            ):
                 self._lock_until = None
             self._enc_gap_since = None
         self.coasting = False
@@ -225,7 +241,8 @@ class DriveTask:
     def _update_target(self, t: float) -> None:
         mode = self.modes.mode
         if mode == AUTO:
-            rpm = self.speed_profile.value(t - self._t0) if self.speed_profile is not None else self.program_rpm
+            profile, t0 = self.speed_profile, self._t0
+            rpm = profile.value(t - t0) if profile is not None and t0 is not None else self.program_rpm
         elif mode == MANUAL:
             rpm = self.setpoint_rpm
         elif mode == CREEP:
@@ -311,8 +328,9 @@ class DriveTask:
             put(h[3], self.i_meas, LABELS[self.q_current], wall, fault=why)
         put(h[4], self.i_ref, q_speed, wall)
         put(h[5], volts, LABELS[self.image.out_quality[self._o_command]], wall)
-        if self.torque_std:
-            std = self.torque_obs.torque_std
+        obs = self.torque_obs
+        if isinstance(obs, DriveKalman):
+            std = obs.torque_std
             put(h[6], self.torque_hat, q_torque, wall, std=std)
             put(h[7], self.torque_hat * self.gear, q_torque, wall, std=std * self.gear)
         else:
@@ -371,9 +389,16 @@ class DriveTask:
 
     def drive_status(self, wall: float) -> dict:
         m = self.modes
-        return {"mode": m.mode, "safe_state": m.safe_reason, "operator_choice": m.operator_choice, "hot": m.hot,
-                "coasting": self.coasting, "speed_target_rpm": self.speed_target * RPM_PER_RAD_S / self.gear,
-                "setpoint_rpm": self.setpoint_rpm, "ts": wall}
+        return {
+            "mode": m.mode,
+            "safe_state": m.safe_reason,
+            "operator_choice": m.operator_choice,
+            "hot": m.hot,
+            "coasting": self.coasting,
+            "speed_target_rpm": self.speed_target * RPM_PER_RAD_S / self.gear,
+            "setpoint_rpm": self.setpoint_rpm,
+            "ts": wall,
+        }
 
     def publish_drive_status(self, wall: float) -> None:
         """status/drive: on change and at the stats interval."""

@@ -30,7 +30,7 @@ class DriveModes:
     def __init__(self, safe: SafeState, startup_grace_s: float = 10.0) -> None:
         self.cfg = safe
         self.creep_rpm = safe.creep_rpm
-        self.mode = safe.initial_mode
+        self.mode: str = safe.initial_mode
         self.safe_reason: str | None = None
         # The operator's creep or stop, which the safe state obeys (except creep when blind).
         self.operator_choice: str | None = None
@@ -46,8 +46,15 @@ class DriveModes:
         self._current_seen = False
 
     # -- per cycle ------------------------------------------------------------------------
-    def observe(self, t: float, encoder_bad: bool, current_bad: bool, overrun_s: float,
-                temperature_c: float, overspeed: bool = False) -> None:
+    def observe(
+        self,
+        t: float,
+        encoder_bad: bool,
+        current_bad: bool,
+        overrun_s: float,
+        temperature_c: float,
+        overspeed: bool = False,
+    ) -> None:
         """``overrun_s``: how long the task has overrun every cycle (since its last on-time
         cycle); ``temperature_c``: the kiln's hottest temperature, NaN if unknown."""
         s = self.cfg
@@ -61,10 +68,16 @@ class DriveModes:
         self._current_seen |= (not current_bad) or grace_over
         encoder_bad &= self._encoder_seen
         current_bad &= self._current_seen
-        self._encoder_bad_since = (self._encoder_bad_since if self._encoder_bad_since is not None else t) if encoder_bad else None
-        self._current_bad_since = (self._current_bad_since if self._current_bad_since is not None else t) if current_bad else None
+        self._encoder_bad_since = (
+            (self._encoder_bad_since if self._encoder_bad_since is not None else t) if encoder_bad else None
+        )
+        self._current_bad_since = (
+            (self._current_bad_since if self._current_bad_since is not None else t) if current_bad else None
+        )
         # Overspeed held for stale_s: one estimator transient (a count that jumped) is not one.
-        self._overspeed_since = (self._overspeed_since if self._overspeed_since is not None else t) if overspeed else None
+        self._overspeed_since = (
+            (self._overspeed_since if self._overspeed_since is not None else t) if overspeed else None
+        )
         cause = None
         if self._encoder_bad_since is not None and t - self._encoder_bad_since >= s.stale_s:
             cause = ENCODER_BAD
@@ -97,8 +110,10 @@ class DriveModes:
         """Why ``mode`` cannot be entered now, or None."""
         reason, cause = self.safe_reason, self._cause
         if reason is not None and cause is not None and mode in (AUTO, MANUAL):
-            return (f"the drive is in its safe state ({reason}) and the cause is still "
-                    f"present ({cause}); only creep or stop are possible")
+            return (
+                f"the drive is in its safe state ({reason}) and the cause is still "
+                f"present ({cause}); only creep or stop are possible"
+            )
         return None
 
     def set_mode(self, mode: str) -> str | None:

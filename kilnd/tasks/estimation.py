@@ -21,21 +21,22 @@ PARAMS = (("c1_hat", "J/K"), ("r1_hat", "K/W"), ("c2_hat", "J/K"), ("r2_hat", "K
 
 
 class OnlineEstimation:
-    def __init__(self, e: Estimator, slices: list[Slice], burner: Burner, rc: SliceRC,
-                 slices_with_t1: list[int]) -> None:
+    def __init__(
+        self, e: Estimator, slices: list[Slice], burner: Burner, rc: SliceRC, slices_with_t1: list[int]
+    ) -> None:
         self.idx = np.array(slices_with_t1, dtype=int)  # 0-based slice indices
         n = len(self.idx)
         self.q_source = e.q_source
         shares = np.array([s.heat_share for s in slices], dtype=float)
         self.share = (shares / shares.sum())[self.idx]
         self.wall = burner.wall_fraction * burner.heating_value_w_per_unit  # W per flow unit
-        self.profile = Profile(e.q_profile) if e.q_source == "profile" else None
+        self.profile = Profile(e.q_profile) if e.q_source == "profile" and e.q_profile else None
         r1, c1, r2, c2 = (getattr(rc, k)[self.idx] for k in ("r1", "c1", "r2", "c2"))
         self.r1_cfg = r1
-        self.ls1 = ThermalLeastSquares(n, e.beta, e.gamma, e.k_ls, e.p0,
-                                       np.stack([1.0 / c1, 1.0 / (r1 * c1)], axis=1))
-        self.ls2 = Layer2LeastSquares(n, e.beta, e.gamma, e.k_ls, e.p0,
-                                      np.stack([1.0 / (r1 * c2), 1.0 / (r2 * c2)], axis=1), r1=r1)
+        self.ls1 = ThermalLeastSquares(n, e.beta, e.gamma, e.k_ls, e.p0, np.stack([1.0 / c1, 1.0 / (r1 * c1)], axis=1))
+        self.ls2 = Layer2LeastSquares(
+            n, e.beta, e.gamma, e.k_ls, e.p0, np.stack([1.0 / (r1 * c2), 1.0 / (r2 * c2)], axis=1), r1=r1
+        )
         # Residual noise of the filtered derivative ~ sigma * beta over a correlation time 1/beta.
         self.threshold = (e.sigma_tc_c**2) * e.beta / e.rel_err**2
         self._started = False
@@ -48,8 +49,7 @@ class OnlineEstimation:
         total = self.profile.value(t - self._t0) if self.profile is not None else fuel_flow * self.wall
         return total * self.share
 
-    def step(self, t: float, t1: np.ndarray, t2: np.ndarray, t3: np.ndarray, fuel_flow: float,
-             dt: float) -> None:
+    def step(self, t: float, t1: np.ndarray, t2: np.ndarray, t3: np.ndarray, fuel_flow: float, dt: float) -> None:
         t1, t2, t3 = t1[self.idx], t2[self.idx], t3[self.idx]
         if not self._started:
             self.ls1.reset(t1)

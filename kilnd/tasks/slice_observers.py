@@ -40,8 +40,8 @@ class KalmanSlices:
 
     def __init__(self, rc: SliceRC, cfg: Thermal, dt: float) -> None:
         k = cfg.kalman
-        self.kf = SliceKalman(rc, dt, k.sigma_tc_c, model=k.model, q_t1=k.q_t1, q_rate=k.q_rate,
-                              q_heat=k.q_heat)
+        assert k is not None  # method = "kalman" requires the table (validated)
+        self.kf = SliceKalman(rc, dt, k.sigma_tc_c, model=k.model, q_t1=k.q_t1, q_rate=k.q_rate, q_heat=k.q_heat)
 
     @property
     def t1_std(self) -> np.ndarray:

@@ -2,9 +2,9 @@
 temperature T1 hat (the burning-zone temperature) and the wall heat rate q_w hat per slice out,
 by the RISE observers or a Kalman filter (`thermal.method`), vectorised over the slices.
 
-Bad inputs: the RISE observers use T2 and T3, the Kalman filter also T4. A slice's observers keep running on the last good value
-of a BAD input (what a thermocouple that just opened would most likely still read) and its
-virtual signals drop to UNCERTAIN, and to BAD once the input has been held for longer than
+Bad inputs: the RISE observers use T2 and T3, the Kalman filter also T4. A slice's observers keep
+running on the last good value of a BAD input (what a thermocouple that just opened would most
+likely still read) and its virtual signals drop to UNCERTAIN, and to BAD once the input has been held for longer than
 `thermal.max_hold_s`; until T2 and T3 of a slice have been good once, they are BAD. Virtual
 signals are UNCERTAIN for the first `thermal.settle_s` seconds after their slice starts, while
 the observers converge.
@@ -16,18 +16,19 @@ import math
 
 import numpy as np
 
-from kilnd.operator.alarms import AlarmBoard
-from kilnd.operator.commands import AlarmAck, CommandLog, CommandQueue, TuneCommand
 from kilnd.config.parts import ThermalPart
-from kilnd.io.hardware import Hardware
+from kilnd.io.hardware import Hardware, TruthSignal
 from kilnd.io.image import IOImage
 from kilnd.io.validity import InputValidator
-from kilnd.signals.names import BURNER_FUEL, BURNER_HEAT, slice_key
-from kilnd.signals.quality import LABELS, Quality
 from kilnd.operator.alarm_sets import AlarmOutput, thermal_alarms
-from kilnd.tasks.estimation import PARAMS, OnlineEstimation
+from kilnd.operator.alarms import AlarmBoard
+from kilnd.operator.commands import AlarmAck, CommandLog, CommandQueue, TuneCommand
+from kilnd.signals.names import BURNER_FUEL, BURNER_HEAT, slice_key
+from kilnd.signals.names import truth as truth_key
 from kilnd.signals.publisher import Publisher
-from kilnd.tasks.slice_observers import slice_observers
+from kilnd.signals.quality import LABELS, Quality
+from kilnd.tasks.estimation import PARAMS, OnlineEstimation
+from kilnd.tasks.slice_observers import RiseSlices, slice_observers
 
 GOOD, UNCERTAIN, BAD = int(Quality.GOOD), int(Quality.UNCERTAIN), int(Quality.BAD)
 
@@ -35,8 +36,14 @@ GOOD, UNCERTAIN, BAD = int(Quality.GOOD), int(Quality.UNCERTAIN), int(Quality.BA
 class ThermalTask:
     name = "thermal"
 
-    def __init__(self, part: ThermalPart, hardware: Hardware, publisher: Publisher,
-                 commands: CommandQueue | None = None, command_log: CommandLog | None = None) -> None:
+    def __init__(
+        self,
+        part: ThermalPart,
+        hardware: Hardware,
+        publisher: Publisher,
+        commands: CommandQueue | None = None,
+        command_log: CommandLog | None = None,
+    ) -> None:
         th = part.thermal
         self.period = 1.0 / part.rate.rate_hz
         self.publish_every = part.rate.publish_every
@@ -55,19 +62,24 @@ class ThermalTask:
         self.alarms = AlarmBoard(thermal_alarms(part.alarms, self.image.inputs), part.alarms.republish_s)
         self._bzt = self.alarms.alarms.get("bzt_high")
         self._shell = self.alarms.alarms.get("shell_high")
-        self._sensor_alarms = [(self.alarms.alarms[f"sensor/{p.signal}"], i)
-                               for i, p in enumerate(self.image.inputs) if f"sensor/{p.signal}" in self.alarms.alarms]
-        self._shell_idx = np.array([idx(slice_key(i + 1, "t4")) for i, sl in enumerate(th.slices)
-                                    if sl.t4 is not None], dtype=int)
-        self._tc_idx = np.array([i for i, p in enumerate(self.image.inputs) if p.kind == "thermocouple"
-                                 and not p.signal.endswith("/t1")], dtype=int)
+        self._sensor_alarms = [
+            (self.alarms.alarms[f"sensor/{p.signal}"], i)
+            for i, p in enumerate(self.image.inputs)
+            if f"sensor/{p.signal}" in self.alarms.alarms
+        ]
+        self._shell_idx = np.array(
+            [idx(slice_key(i + 1, "t4")) for i, sl in enumerate(th.slices) if sl.t4 is not None], dtype=int
+        )
+        self._tc_idx = np.array(
+            [i for i, p in enumerate(self.image.inputs) if p.kind == "thermocouple" and not p.signal.endswith("/t1")],
+            dtype=int,
+        )
         self.hottest_c = math.nan
         self.commands = commands
         self.command_log = command_log
         self.obs = slice_observers(self.rc, th, self.period)
         self.nodes = self.obs.inputs  # T2, T3 (and T4 for the Kalman filter); T1 is validation only
-        self._node_idx = {node: np.array([idx(slice_key(i, node)) for i in range(1, n + 1)])
-                          for node in self.nodes}
+        self._node_idx = {node: np.array([idx(slice_key(i, node)) for i in range(1, n + 1)]) for node in self.nodes}
         # Last good value of each observer input and when it was good (-inf: never).
         self.held = {node: np.full(n, np.nan) for node in self.nodes}
         self.last_good = {node: np.full(n, -np.inf) for node in self.nodes}
@@ -78,11 +90,15 @@ class ThermalTask:
         self.q_hat = np.full(n, np.nan)
         self._running = np.zeros(n, dtype=bool)
         with_t1 = [i for i, sl in enumerate(th.slices) if sl.t1 is not None]
-        self.estimation = (OnlineEstimation(th.estimator, th.slices, part.burner, self.rc, with_t1)
-                           if th.estimator.enabled and with_t1 else None)
+        self.estimation = (
+            OnlineEstimation(th.estimator, th.slices, part.burner, self.rc, with_t1)
+            if th.estimator.enabled and with_t1
+            else None
+        )
         if self.estimation is not None:
-            self._est_idx = {node: np.array([idx(slice_key(i + 1, node)) for i in with_t1])
-                             for node in ("t1", "t2", "t3")}
+            self._est_idx = {
+                node: np.array([idx(slice_key(i + 1, node)) for i in with_t1]) for node in ("t1", "t2", "t3")
+            }
             self._fuel_idx = idx(BURNER_FUEL)
         self._cycle = 0
 
@@ -93,11 +109,16 @@ class ThermalTask:
         self._virtual_handles = np.array([self.pub.declare(s, u) for s, u in spec]).reshape(self.n, 2)
         self._input_handles = [self.pub.declare(p.signal, p.unit) for p in self.image.inputs]
         self._heat_handle = self.pub.declare(BURNER_HEAT, "W")
-        self._param_handles = [] if self.estimation is None else [
-            [self.pub.declare(slice_key(int(i) + 1, name), unit) for name, unit in PARAMS]
-            for i in self.estimation.idx]
-        truth = self.hw.truth if self.publish_truth else []
-        self._truth = [(self.pub.declare("sim/" + ts.signal, ts.unit), ts.read) for ts in truth]
+        self._param_handles = (
+            []
+            if self.estimation is None
+            else [
+                [self.pub.declare(slice_key(int(i) + 1, name), unit) for name, unit in PARAMS]
+                for i in self.estimation.idx
+            ]
+        )
+        truth: list[TruthSignal] = self.hw.truth if self.publish_truth else []
+        self._truth = [(self.pub.declare(truth_key(ts.signal), ts.unit), ts.read) for ts in truth]
         self._alarm_out = AlarmOutput(self.alarms, self.pub)
         self.hw.open()
 
@@ -200,7 +221,7 @@ class ThermalTask:
             self._bzt.limit = value
         elif name == "alarms.shell_high.limit" and self._shell is not None:
             self._shell.limit = value
-        elif name.startswith("thermal.") and name.endswith((".k1", ".k2")) and hasattr(self.obs, "t1"):
+        elif name.startswith("thermal.") and name.endswith((".k1", ".k2")) and isinstance(self.obs, RiseSlices):
             obs, gain = name.split(".")[1:]
             core = (self.obs.t1 if obs == "t1_observer" else self.obs.q)._core
             core.set_gains(**{gain: value})
@@ -213,12 +234,12 @@ class ThermalTask:
         idx = self._est_idx
         if quality[self._fuel_idx] == BAD or any((quality[idx[k]] == BAD).any() for k in idx):
             return
-        n = self.n
-        full = {k: np.zeros(n) for k in idx}
-        est = self.estimation.idx
+        estimation = self.estimation
+        assert estimation is not None
+        full = {k: np.zeros(self.n) for k in idx}
         for k in idx:
-            full[k][est] = value[idx[k]]
-        self.estimation.step(t, full["t1"], full["t2"], full["t3"], float(value[self._fuel_idx]), dt)
+            full[k][estimation.idx] = value[idx[k]]
+        estimation.step(t, full["t1"], full["t2"], full["t3"], float(value[self._fuel_idx]), dt)
 
     def write(self, t: float, dt: float) -> None:
         pass  # the thermal task has no outputs yet (burner control is the DCS's)
@@ -237,20 +258,26 @@ class ThermalTask:
         t1_std, q_std = self.obs.t1_std, self.obs.q_std
         for i in range(self.n):
             h_t1, h_q = self._virtual_handles[i]
-            q = LABELS[self.q_virtual[i]]
-            if t1_std is None:
-                put(int(h_t1), float(self.t1_hat[i]), q, wall)
-                put(int(h_q), float(self.q_hat[i]), q, wall)
+            label = LABELS[self.q_virtual[i]]
+            if t1_std is None or q_std is None:
+                put(int(h_t1), float(self.t1_hat[i]), label, wall)
+                put(int(h_q), float(self.q_hat[i]), label, wall)
             else:  # the Kalman filter says how sure it is
-                put(int(h_t1), float(self.t1_hat[i]), q, wall, std=float(t1_std[i]))
-                put(int(h_q), float(self.q_hat[i]), q, wall, std=float(q_std[i]))
+                put(int(h_t1), float(self.t1_hat[i]), label, wall, std=float(t1_std[i]))
+                put(int(h_q), float(self.q_hat[i]), label, wall, std=float(q_std[i]))
         if self.estimation is not None:
             est = self.estimation
             for row, handles in enumerate(self._param_handles):
                 for col, h in enumerate(handles):
                     v = float(est.values[row, col])
-                    put(h, v, "good" if v == v else "bad", wall, excitation=float(est.info[row, col]),
-                        q_source=est.q_source)
+                    put(
+                        h,
+                        v,
+                        "good" if v == v else "bad",
+                        wall,
+                        excitation=float(est.info[row, col]),
+                        q_source=est.q_source,
+                    )
         fuel_i = img.index(BURNER_FUEL)
         put(self._heat_handle, img.value[fuel_i] * self.heating_value, LABELS[img.quality[fuel_i]], wall)
         for handle, read in self._truth:

@@ -14,10 +14,17 @@ __all__ = ["build_parser", "main"]
 
 
 def build_parser(prog: str = "kilnd check-config") -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=prog, description="Validate a config file; print every error, or what "
-                                "the config derives (slice R and C, observer noise gains).")
-    p.add_argument("config", nargs="?", default=None,
-                   help=f"TOML config (default: the shipped simulated lab kiln, {DEFAULT_CONFIG.name})")
+    p = argparse.ArgumentParser(
+        prog=prog,
+        description="Validate a config file; print every error, or what "
+        "the config derives (slice R and C, observer noise gains).",
+    )
+    p.add_argument(
+        "config",
+        nargs="?",
+        default=None,
+        help=f"TOML config (default: the shipped simulated lab kiln, {DEFAULT_CONFIG.name})",
+    )
     return p
 
 
@@ -30,15 +37,21 @@ def _main(args: argparse.Namespace, tool: Tool) -> int:
     cfg = tool.config(args.config)
     rc = cfg.slice_rc()
     out = sys.stdout
-    out.write(f"{args.config or DEFAULT_CONFIG}: ok — {rc.n} slices, backend '{cfg.backend.kind}', "
-              f"drive {cfg.loop.drive.rate_hz:g} Hz, thermal {cfg.loop.thermal.rate_hz:g} Hz, "
-              f"prefix '{cfg.zenoh.prefix}'\n")
+    out.write(
+        f"{args.config or DEFAULT_CONFIG}: ok — {rc.n} slices, backend '{cfg.backend.kind}', "
+        f"drive {cfg.loop.drive.rate_hz:g} Hz, thermal {cfg.loop.thermal.rate_hz:g} Hz, "
+        f"prefix '{cfg.zenoh.prefix}'\n"
+    )
     noise = noise_gains(cfg)
     for i in range(rc.n):
-        out.write(f"  slice {i + 1}: R1={rc.r1[i]:.4g} R2={rc.r2[i]:.4g} R3={rc.r3[i]:.4g} K/W  "
-                  f"C1={rc.c1[i]:.4g} C2={rc.c2[i]:.4g} C3={rc.c3[i]:.4g} J/K  r_air={rc.r_air[i]:.4g} K/W  "
-                  f"R1*C2={rc.r1[i] * rc.c2[i]:.4g} s  noise gain T1 hat {noise['t1_hat'][i]:.3g} degC/degC, "
-                  f"q hat {noise['q_hat'][i]:.3g} W/degC\n")
-    out.write(f"  drive: J_eq={cfg.drive.j_eq:.4g} kg m2, current limit {cfg.drive.current_limit_a:.3g} A, "
-              f"noise gain torque hat {noise['torque_hat']:.3g} N m per rad/s\n")
+        out.write(
+            f"  slice {i + 1}: R1={rc.r1[i]:.4g} R2={rc.r2[i]:.4g} R3={rc.r3[i]:.4g} K/W  "
+            f"C1={rc.c1[i]:.4g} C2={rc.c2[i]:.4g} C3={rc.c3[i]:.4g} J/K  r_air={rc.r_air[i]:.4g} K/W  "
+            f"R1*C2={rc.r1[i] * rc.c2[i]:.4g} s  noise gain T1 hat {noise.t1_hat[i]:.3g} degC/degC, "
+            f"q hat {noise.q_hat[i]:.3g} W/degC\n"
+        )
+    out.write(
+        f"  drive: J_eq={cfg.drive.j_eq:.4g} kg m2, current limit {cfg.drive.current_limit_a:.3g} A, "
+        f"noise gain torque hat {noise.torque_hat:.3g} N m per rad/s\n"
+    )
     return 0

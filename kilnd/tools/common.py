@@ -19,6 +19,7 @@ import math
 import os
 import sys
 from collections.abc import Callable, Iterable
+from pathlib import Path
 from typing import TYPE_CHECKING, TextIO
 
 from kilnd.bus.errors import BusError, zenoh_message
@@ -31,8 +32,21 @@ if TYPE_CHECKING:
     from kilnd.config.zenoh import ZenohSettings
 
 __all__ = [
-    "DEFAULT_KEYEXPR", "EXIT_FAILED", "EXIT_USAGE", "Tool", "ToolError", "add_bus_options", "bus_settings",
-    "check_keyexpr", "column_map", "fraction", "load_recording", "non_negative_float", "positive_float", "positive_int", "run",
+    "DEFAULT_KEYEXPR",
+    "EXIT_FAILED",
+    "EXIT_USAGE",
+    "Tool",
+    "ToolError",
+    "add_bus_options",
+    "bus_settings",
+    "check_keyexpr",
+    "column_map",
+    "fraction",
+    "load_recording",
+    "non_negative_float",
+    "positive_float",
+    "positive_int",
+    "run",
 ]
 
 EXIT_FAILED = 1  # a task that could not start or died (its log says why)
@@ -58,12 +72,17 @@ class Tool:
     def note(self, msg: str) -> None:
         self.say(f"notice: {msg}")
 
-    def config(self, path: str | os.PathLike | None) -> KilndConfig:
+    def config(self, path: str | Path | None) -> KilndConfig:
         """The validated config (default: the shipped lab kiln); ConfigError on a mistake."""
         return load_config(path)
 
-    def recording(self, path: str, cfg: KilndConfig | None, column_map_file: str | None = None,
-                  columns: Iterable[str] | None = None) -> Recording:
+    def recording(
+        self,
+        path: str,
+        cfg: KilndConfig | None,
+        column_map_file: str | None = None,
+        columns: Iterable[str] | None = None,
+    ) -> Recording:
         return load_recording(path, cfg, column_map_file, columns, self.note)
 
 
@@ -92,9 +111,13 @@ def column_map(cfg: KilndConfig | None, column_map_file: str | None) -> dict[str
     return (cfg.recording.columns or None) if cfg is not None else None
 
 
-def load_recording(path: str, cfg: KilndConfig | None, column_map_file: str | None = None,
-                   columns: Iterable[str] | None = None,
-                   note: Callable[[str], None] = lambda msg: None) -> Recording:
+def load_recording(
+    path: str,
+    cfg: KilndConfig | None,
+    column_map_file: str | None = None,
+    columns: Iterable[str] | None = None,
+    note: Callable[[str], None] = lambda msg: None,
+) -> Recording:
     """Read a recording through ``column_map_file`` (else the config's ``[recording] columns``), only
     ``columns`` if given; each notice of the reader goes to ``note``."""
     cmap = column_map(cfg, column_map_file)
@@ -150,30 +173,60 @@ def fraction(s: str) -> float:
 # ---------------------------------------------------------------------------------------------
 # the bus
 # ---------------------------------------------------------------------------------------------
-def add_bus_options(p: argparse.ArgumentParser, *, listen: bool = False, prefix: str | None = None,
-                    modes: tuple[str, ...] = ("peer", "client")) -> None:
+def add_bus_options(
+    p: argparse.ArgumentParser,
+    *,
+    listen: bool = False,
+    prefix: str | None = None,
+    modes: tuple[str, ...] = ("peer", "client"),
+) -> None:
     """The bus options of a client tool: --connect, --mode, --scout, --zenoh-config, and
     --listen and --prefix where the tool takes them (``prefix`` is the help text)."""
-    p.add_argument("--connect", "-e", action="append", default=[], metavar="EP",
-                   help="zenoh endpoint to connect to, e.g. tcp/192.168.1.10:7447 (repeatable; default "
-                        f"{DEFAULT_CONNECT}, where a local kilnd listens{', unless --listen is given' if listen else ''})")
+    p.add_argument(
+        "--connect",
+        "-e",
+        action="append",
+        default=[],
+        metavar="EP",
+        help="zenoh endpoint to connect to, e.g. tcp/192.168.1.10:7447 (repeatable; default "
+        f"{DEFAULT_CONNECT}, where a local kilnd listens{', unless --listen is given' if listen else ''})",
+    )
     if listen:
-        p.add_argument("--listen", "-l", action="append", default=[], metavar="EP", dest="zenoh_listen",
-                       help="zenoh endpoint to listen on, for a daemon configured to connect to it (repeatable)")
+        p.add_argument(
+            "--listen",
+            "-l",
+            action="append",
+            default=[],
+            metavar="EP",
+            dest="zenoh_listen",
+            help="zenoh endpoint to listen on, for a daemon configured to connect to it (repeatable)",
+        )
     p.add_argument("--mode", choices=modes, default=None, help="zenoh mode (default peer)")
-    p.add_argument("--scout", action="store_true",
-                   help="also find peers by multicast scouting (off by default: it sends UDP multicast on "
-                        "every interface)")
-    p.add_argument("--zenoh-config", "-c", metavar="FILE",
-                   help="zenoh JSON5 config file (TLS, access control); the options above override it")
+    p.add_argument(
+        "--scout",
+        action="store_true",
+        help="also find peers by multicast scouting (off by default: it sends UDP multicast on every interface)",
+    )
+    p.add_argument(
+        "--zenoh-config",
+        "-c",
+        metavar="FILE",
+        help="zenoh JSON5 config file (TLS, access control); the options above override it",
+    )
     if prefix is not None:
         p.add_argument("--prefix", metavar="P", help=prefix)
 
 
 def bus_settings(args: argparse.Namespace) -> ZenohSettings:
     """The ZenohSettings of the options :func:`add_bus_options` added (ClientSettingsError)."""
-    return client_settings(mode=args.mode, connect=args.connect, listen=getattr(args, "zenoh_listen", None),
-                           scout=args.scout, config_file=args.zenoh_config, prefix=getattr(args, "prefix", None))
+    return client_settings(
+        mode=args.mode,
+        connect=args.connect,
+        listen=getattr(args, "zenoh_listen", None),
+        scout=args.scout,
+        config_file=args.zenoh_config,
+        prefix=getattr(args, "prefix", None),
+    )
 
 
 def check_keyexpr(keyexpr: str) -> str:

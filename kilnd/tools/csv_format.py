@@ -56,16 +56,25 @@ import os
 import re
 import time
 import tomllib
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
-from typing import Callable, Iterable, Mapping
 
 import numpy as np
 
 __all__ = [
-    "NO_SAMPLE", "QUALITY_SUFFIX", "QUALITIES", "STD_SUFFIX", "Recording", "RecordingError", "RecordingWriter",
-    "load_column_map", "natural_key", "read_recording", "write_history",
+    "NO_SAMPLE",
+    "QUALITY_SUFFIX",
+    "QUALITIES",
+    "STD_SUFFIX",
+    "Recording",
+    "RecordingError",
+    "RecordingWriter",
+    "load_column_map",
+    "natural_key",
+    "read_recording",
+    "write_history",
 ]
 
 QUALITY_SUFFIX = "#quality"
@@ -104,8 +113,13 @@ class Recording:
     lines: np.ndarray | None = None  # the file line of each row, for messages
 
     @classmethod
-    def from_arrays(cls, t, values: Mapping[str, Iterable[float]],
-                    quality: Mapping[str, Iterable[int]] | None = None, path: str = "<memory>") -> "Recording":
+    def from_arrays(
+        cls,
+        t,
+        values: Mapping[str, Iterable[float]],
+        quality: Mapping[str, Iterable[int]] | None = None,
+        path: str = "<memory>",
+    ) -> Recording:
         """Build one in memory: a NaN value without a given quality is 'no sample'."""
         t = np.asarray(t, dtype=float)
         vals, quals = {}, {}
@@ -176,12 +190,13 @@ def load_column_map(path: str | Path) -> dict[str, str]:
         raise RecordingError(f"{p}: the column map is not valid TOML: {exc}") from None
     table = data.get("columns", data)
     if not isinstance(table, dict):
-        raise RecordingError(f"{p}: [columns] must be a table of \"vendor name\" = \"kilnd name\"")
+        raise RecordingError(f'{p}: [columns] must be a table of "vendor name" = "kilnd name"')
     out = {}
     for k, v in table.items():
         if not isinstance(v, str):
-            raise RecordingError(f"{p}: column map entry {k!r} must be a string (a kilnd signal name), "
-                                 f"got {type(v).__name__}")
+            raise RecordingError(
+                f"{p}: column map entry {k!r} must be a string (a kilnd signal name), got {type(v).__name__}"
+            )
         out[str(k)] = v
     return out
 
@@ -200,7 +215,7 @@ def _parse_time(cell: str) -> float:
     except ValueError:
         raise ValueError(f"{cell!r} is neither seconds nor an ISO 8601 date-time") from None
     if d.tzinfo is None:
-        d = d.replace(tzinfo=timezone.utc)
+        d = d.replace(tzinfo=UTC)
     return d.timestamp()
 
 
@@ -213,13 +228,13 @@ class _Column:
         self.index, self.header, self.name, self.kind, self.scale = index, header, name, kind, scale
 
 
-def _header(path: str, raw: list[str], column_map: Mapping[str, str],
-            wanted: set[str] | None) -> tuple[_Column, list[_Column], list[_Column], list[str]]:
+def _header(
+    path: str, raw: list[str], column_map: Mapping[str, str], wanted: set[str] | None
+) -> tuple[_Column, list[_Column], list[_Column], list[str]]:
     notices = []
     if len(raw) == 1 and (";" in raw[0] or "\t" in raw[0]):
         sep = "semicolon" if ";" in raw[0] else "tab"
-        raise RecordingError(f"{path}: line 1: the header looks {sep}-separated; recordings are "
-                             "comma-separated (CSV)")
+        raise RecordingError(f"{path}: line 1: the header looks {sep}-separated; recordings are comma-separated (CSV)")
     names: dict[str, int] = {}
     time_col = None
     values, qualities = [], []
@@ -232,8 +247,10 @@ def _header(path: str, raw: list[str], column_map: Mapping[str, str],
         if not name:
             raise RecordingError(f"{path}: line 1: column {i + 1} has no name")
         if name in names:
-            raise RecordingError(f"{path}: line 1: columns {names[name] + 1} and {i + 1} are both "
-                                 f"{name!r}" + (" (after the column map)" if column_map else ""))
+            raise RecordingError(
+                f"{path}: line 1: columns {names[name] + 1} and {i + 1} are both "
+                f"{name!r}" + (" (after the column map)" if column_map else "")
+            )
         names[name] = i
         if name in _TIME_UNITS:
             if time_col is not None:
@@ -245,17 +262,21 @@ def _header(path: str, raw: list[str], column_map: Mapping[str, str],
             values.append(_Column(i, h, name, "value"))
     unused = [k for k in column_map if k not in used_map]
     if unused:
-        notices.append(f"column map: {len(unused)} column(s) not in the file: "
-                       + ", ".join(repr(k) for k in unused[:5]) + (" ..." if len(unused) > 5 else ""))
+        notices.append(
+            f"column map: {len(unused)} column(s) not in the file: "
+            + ", ".join(repr(k) for k in unused[:5])
+            + (" ..." if len(unused) > 5 else "")
+        )
     if time_col is None:
         shown = ", ".join(repr(h.strip()) for h in raw[:6]) + (", ..." if len(raw) > 6 else "")
-        raise RecordingError(f"{path}: line 1: no time column 't' (columns: {shown}); map yours in a "
-                             "column map, e.g. \"Time\" = \"t\" (seconds or ISO 8601; \"t[min]\" for minutes)")
+        raise RecordingError(
+            f"{path}: line 1: no time column 't' (columns: {shown}); map yours in a "
+            'column map, e.g. "Time" = "t" (seconds or ISO 8601; "t[min]" for minutes)'
+        )
     value_names = {c.name for c in values}
     for q in qualities:
         if q.name not in value_names:
-            raise RecordingError(f"{path}: line 1: quality column {q.header!r} has no value column "
-                                 f"{q.name!r}")
+            raise RecordingError(f"{path}: line 1: quality column {q.header!r} has no value column {q.name!r}")
     if wanted is not None:
         values = [c for c in values if c.name in wanted]
         qualities = [c for c in qualities if c.name in wanted]
@@ -285,8 +306,9 @@ def _convert_values(path: str, col: _Column, cells: list[str], lines: list[int])
                     float(c)
                 except ValueError:
                     hint = " (a decimal comma? recordings use '.')" if re.fullmatch(r"\s*-?\d+,\d+\s*", c) else ""
-                    raise RecordingError(f"{path}: line {lines[k]}: column {col.header!r}: {c!r} is not "
-                                         f"a number{hint}") from None
+                    raise RecordingError(
+                        f"{path}: line {lines[k]}: column {col.header!r}: {c!r} is not a number{hint}"
+                    ) from None
         raise
     return out, filled
 
@@ -296,14 +318,16 @@ def _convert_quality(path: str, col: _Column, cells: list[str], lines: list[int]
     for k, c in enumerate(cells):
         code = _QUALITY_CODE.get(c.strip().lower())
         if code is None:
-            raise RecordingError(f"{path}: line {lines[k]}: column {col.header!r}: quality {c!r} is not "
-                                 "good, uncertain or bad")
+            raise RecordingError(
+                f"{path}: line {lines[k]}: column {col.header!r}: quality {c!r} is not good, uncertain or bad"
+            )
         out[k] = code
     return out
 
 
-def read_recording(path: str | Path, column_map: Mapping[str, str] | None = None, *,
-                   columns: Iterable[str] | None = None) -> Recording:
+def read_recording(
+    path: str | Path, column_map: Mapping[str, str] | None = None, *, columns: Iterable[str] | None = None
+) -> Recording:
     """Read a recording. ``column_map`` renames the file's columns first (vendor name -> kilnd
     name, the time column -> ``t``); ``columns`` (kilnd names) reads only those signals, which
     is faster on a large file. Raises :class:`RecordingError` naming the line of the problem."""
@@ -325,8 +349,9 @@ def read_recording(path: str | Path, column_map: Mapping[str, str] | None = None
             try:
                 raw = next(reader)
             except StopIteration:
-                raise RecordingError(f"{path}: empty file (no header line); a recorder stopped during "
-                                     "its warm-up writes nothing") from None
+                raise RecordingError(
+                    f"{path}: empty file (no header line); a recorder stopped during its warm-up writes nothing"
+                ) from None
             time_col, vcols, qcols, notices = _header(path, raw, column_map, wanted)
             width = len(raw)
             chunk: list[list[str]] = []
@@ -336,12 +361,13 @@ def read_recording(path: str | Path, column_map: Mapping[str, str] | None = None
             def convert() -> None:
                 tcells = [r[time_col.index] for r in chunk]
                 tv = np.empty(len(chunk))
-                for k, c in enumerate(tcells):
+                for k, cell in enumerate(tcells):
                     try:
-                        tv[k] = _parse_time(c) * time_col.scale
+                        tv[k] = _parse_time(cell) * time_col.scale
                     except ValueError as exc:
-                        raise RecordingError(f"{path}: line {chunk_lines[k]}: column {time_col.header!r}: "
-                                             f"{exc}") from None
+                        raise RecordingError(
+                            f"{path}: line {chunk_lines[k]}: column {time_col.header!r}: {exc}"
+                        ) from None
                     if not math.isfinite(tv[k]):
                         raise RecordingError(f"{path}: line {chunk_lines[k]}: time {tcells[k]!r} is not finite")
                 t_parts.append(tv)
@@ -352,7 +378,8 @@ def read_recording(path: str | Path, column_map: Mapping[str, str] | None = None
                     has_parts.setdefault(c.name, []).append(has)
                 for c in qcols:
                     q_parts.setdefault(c.name, []).append(
-                        _convert_quality(path, c, [r[c.index] for r in chunk], chunk_lines))
+                        _convert_quality(path, c, [r[c.index] for r in chunk], chunk_lines)
+                    )
                 chunk.clear()
                 chunk_lines.clear()
 
@@ -365,8 +392,7 @@ def read_recording(path: str | Path, column_map: Mapping[str, str] | None = None
                     if len(row) < width:
                         short = (reader.line_num, len(row))  # an error unless it is the cut-off last line
                         continue
-                    raise RecordingError(f"{path}: line {reader.line_num}: {len(row)} fields, the header "
-                                         f"has {width}")
+                    raise RecordingError(f"{path}: line {reader.line_num}: {len(row)} fields, the header has {width}")
                 chunk.append(row)
                 chunk_lines.append(reader.line_num)
                 if len(chunk) >= _CHUNK_ROWS:
@@ -374,8 +400,7 @@ def read_recording(path: str | Path, column_map: Mapping[str, str] | None = None
             if short is not None:
                 if _ends_with_newline(path):
                     raise RecordingError(f"{path}: line {short[0]}: {short[1]} fields, the header has {width}")
-                notices.append(f"line {short[0]}: the last line is cut off (a writer stopped mid-line); "
-                               "ignored")
+                notices.append(f"line {short[0]}: the last line is cut off (a writer stopped mid-line); ignored")
             if chunk:
                 convert()
         except csv.Error as exc:
@@ -431,10 +456,19 @@ class RecordingWriter:
     stays open for samples of the same ``ts`` after its first one arrived. ``on_notice`` gets
     each one-line notice (a skipped column, late samples)."""
 
-    def __init__(self, path: str | Path, columns: Iterable[str] | None = None, *, warmup_s: float = 2.5,
-                 hold_s: float = 0.25, flush_interval_s: float = 0.5, fsync_interval_s: float | None = None,
-                 overwrite: bool = True, clock: Callable[[], float] = time.monotonic,
-                 on_notice: Callable[[str], None] | None = None) -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        columns: Iterable[str] | None = None,
+        *,
+        warmup_s: float = 2.5,
+        hold_s: float = 0.25,
+        flush_interval_s: float = 0.5,
+        fsync_interval_s: float | None = None,
+        overwrite: bool = True,
+        clock: Callable[[], float] = time.monotonic,
+        on_notice: Callable[[str], None] | None = None,
+    ) -> None:
         if not flush_interval_s > 0 or hold_s < 0 or warmup_s < 0:
             raise ValueError("need flush_interval_s > 0, hold_s >= 0, warmup_s >= 0")
         if columns is not None:
@@ -491,8 +525,9 @@ class RecordingWriter:
     def _check_name(name: str) -> None:
         base = name[: -len(STD_SUFFIX)] if name.endswith(STD_SUFFIX) else name
         if not base or base in _TIME_UNITS or "#" in base:
-            raise ValueError(f"{name!r} cannot be a column name (empty, a time column, or a '#' other "
-                             f"than a final {STD_SUFFIX!r})")
+            raise ValueError(
+                f"{name!r} cannot be a column name (empty, a time column, or a '#' other than a final {STD_SUFFIX!r})"
+            )
 
     # -- samples -------------------------------------------------------------------------------
     def add(self, name: str, ts: float, value, quality: str = "good") -> bool:
@@ -503,8 +538,11 @@ class RecordingWriter:
             n = self.skipped.get(name, 0)
             self.skipped[name] = n + 1
             if n == 0:
-                why = ("first seen after the warm-up, when the header was written" if self._learnt
-                       else "not one of the recording's columns")
+                why = (
+                    "first seen after the warm-up, when the header was written"
+                    if self._learnt
+                    else "not one of the recording's columns"
+                )
                 self._notice(f"{name}: {why}; not recorded")
             return False
         if self.columns is None:
@@ -522,8 +560,10 @@ class RecordingWriter:
         if ts <= self._last_written:
             self.late += 1
             if self.late == 1:
-                self._notice(f"{name}: a sample arrived after its row (t={ts!r}) was written; late samples "
-                             "are dropped and counted")
+                self._notice(
+                    f"{name}: a sample arrived after its row (t={ts!r}) was written; late samples "
+                    "are dropped and counted"
+                )
             return False
         text, finite = _value_text(value)
         if quality not in _QUALITY_CODE or quality == "":
@@ -553,7 +593,7 @@ class RecordingWriter:
                 self.emit(max(due))
         if self._buf and now - self._last_flush >= self.flush_interval_s:
             self.flush()
-        if (self.fsync_interval_s is not None and now - self._last_fsync >= self.fsync_interval_s):
+        if self.fsync_interval_s is not None and now - self._last_fsync >= self.fsync_interval_s:
             os.fsync(self._file.fileno())
             self._last_fsync = now
 
@@ -562,8 +602,7 @@ class RecordingWriter:
         default), in time order."""
         if self.columns is None:
             self._write_header(sorted(self._seen, key=natural_key))
-        stamps = sorted(ts for ts in self._pending
-                        if (upto is None or ts <= upto) and (before is None or ts < before))
+        stamps = sorted(ts for ts in self._pending if (upto is None or ts <= upto) and (before is None or ts < before))
         index, width, buf, single = self._index, self._width, self._buf, self._single
         for ts in stamps:
             cells = [""] * width
@@ -603,21 +642,23 @@ class RecordingWriter:
             self.closed = True
             self._file.close()
 
-    def __enter__(self) -> "RecordingWriter":
+    def __enter__(self) -> RecordingWriter:
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
 
 
-def write_history(path: str | Path, history: Mapping[str, Iterable[tuple[float, object, str]]],
-                  signals: Iterable[str] | None = None) -> int:
+def write_history(
+    path: str | Path, history: Mapping[str, Iterable[tuple[float, object, str]]], signals: Iterable[str] | None = None
+) -> int:
     """Write a MemoryPublisher-style history ({signal: [(ts, value, quality), ...]}) as a
     recording; ``signals`` picks and orders the columns (default: all with a sample, natural
     order). Returns the number of rows."""
     if signals is None:
         signals = sorted((k for k, h in history.items() if h), key=natural_key)
     signals = list(signals)
+
     # Merge the per-signal series (each in time order) so that rows can be written as they
     # complete: memory stays bounded by a block of rows, not the whole history.
     def stream(k: int, name: str):

@@ -42,8 +42,8 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 
@@ -117,8 +117,9 @@ def _corr_time(r: np.ndarray, dt: float) -> float:
     return dt * max(1.0, 1.0 + 2.0 * float(acf[1:k].sum()))
 
 
-def _identify(ls, wf1: np.ndarray, wf2: np.ndarray, af: np.ndarray, dt: float,
-              rel_err: float) -> tuple[np.ndarray, np.ndarray]:
+def _identify(
+    ls, wf1: np.ndarray, wf2: np.ndarray, af: np.ndarray, dt: float, rel_err: float
+) -> tuple[np.ndarray, np.ndarray]:
     """(identified (N, 2), relative standard error (N, 2)) of an estimator after its run, from
     the residual of the filtered derivative at the final estimate."""
     th = ls.theta
@@ -135,9 +136,15 @@ def _identify(ls, wf1: np.ndarray, wf2: np.ndarray, af: np.ndarray, dt: float,
     return identified, rel_se
 
 
-def estimate(cfg: KilndConfig, rec: Recording, q_source: str = "auto", beta: float | None = None,
-             rel_err: float = 0.05, slices: list[int] | None = None,
-             note: Callable[[str], None] = lambda msg: None) -> Estimate:
+def estimate(
+    cfg: KilndConfig,
+    rec: Recording,
+    q_source: str = "auto",
+    beta: float | None = None,
+    rel_err: float = 0.05,
+    slices: list[int] | None = None,
+    note: Callable[[str], None] = lambda msg: None,
+) -> Estimate:
     n_cfg = len(cfg.thermal.slices)
     wanted = list(range(1, n_cfg + 1)) if slices is None else list(slices)
     for i in wanted:
@@ -148,13 +155,14 @@ def estimate(cfg: KilndConfig, rec: Recording, q_source: str = "auto", beta: flo
     for i in wanted:
         lacking = [slice_key(i, n) for n in ("t1", "t2") if slice_key(i, n) not in rec]
         if lacking:
-            note(f"slice {i}: not estimated: the recording lacks {', '.join(lacking)}"
-                 + (" (the validation thermocouple on the inner tube)" if slice_key(i, "t1") in lacking else ""))
+            note(
+                f"slice {i}: not estimated: the recording lacks {', '.join(lacking)}"
+                + (" (the validation thermocouple on the inner tube)" if slice_key(i, "t1") in lacking else "")
+            )
         else:
             usable.append(i)
     if not usable:
-        raise EstimateError("no slice has the validation T1 and T2 (thermal/slice/<n>/t1, t2) the "
-                            "estimator needs")
+        raise EstimateError("no slice has the validation T1 and T2 (thermal/slice/<n>/t1, t2) the estimator needs")
     has_profile = all(truth(slice_key(i, "q")) in rec for i in usable)
     if q_source == "auto":
         q_source = "profile" if has_profile else "burner"
@@ -164,17 +172,21 @@ def estimate(cfg: KilndConfig, rec: Recording, q_source: str = "auto", beta: flo
     if q_source == "profile":
         if not has_profile:
             missing = [truth(slice_key(i, "q")) for i in usable if truth(slice_key(i, "q")) not in rec]
-            raise EstimateError(f"--q-source profile needs the recorded heat rate of every slice; missing "
-                                f"{', '.join(missing[:3])}{' ...' if len(missing) > 3 else ''} "
-                                "(use --q-source burner)")
+            raise EstimateError(
+                f"--q-source profile needs the recorded heat rate of every slice; missing "
+                f"{', '.join(missing[:3])}{' ...' if len(missing) > 3 else ''} "
+                "(use --q-source burner)"
+            )
         q_cols = [truth(slice_key(i, "q")) for i in usable]
         q_desc = "the recorded heat-rate profile (sim/thermal/slice/<n>/q)"
     elif q_source == "burner":
         if "burner/fuel_flow" not in rec:
             raise EstimateError("--q-source burner needs burner/fuel_flow in the recording")
         q_cols = ["burner/fuel_flow"]
-        q_desc = (f"the burner: burner/fuel_flow x {b.heating_value_w_per_unit:g} W/unit x wall_fraction "
-                  f"{b.wall_fraction:g} x heat_share (normalised over the {n_cfg} slices)")
+        q_desc = (
+            f"the burner: burner/fuel_flow x {b.heating_value_w_per_unit:g} W/unit x wall_fraction "
+            f"{b.wall_fraction:g} x heat_share (normalised over the {n_cfg} slices)"
+        )
     else:
         raise EstimateError(f"unknown --q-source {q_source!r} (auto, profile or burner)")
 
@@ -182,7 +194,9 @@ def estimate(cfg: KilndConfig, rec: Recording, q_source: str = "auto", beta: flo
     for i in usable:
         if i not in with_t3:
             note(f"slice {i}: no {slice_key(i, 't3')}: R2 and C2 are not estimated")
-    inputs = {i: [slice_key(i, "t1"), slice_key(i, "t2")] + ([slice_key(i, "t3")] if i in with_t3 else []) for i in usable}
+    inputs = {
+        i: [slice_key(i, "t1"), slice_key(i, "t2")] + ([slice_key(i, "t3")] if i in with_t3 else []) for i in usable
+    }
     names = sorted({n for v in inputs.values() for n in v} | set(q_cols))
     rows = np.nonzero(rec.rows_with(names))[0]
     series, held, start = {}, {}, 0
@@ -255,8 +269,12 @@ def estimate(cfg: KilndConfig, rec: Recording, q_source: str = "auto", beta: flo
         phi2 = l2.theta[:, 1] * u2  # 1/(R2 C2)
     for j, i in enumerate(usable):
         r1_ok, c1_ok = bool(ident1[j, 1]), bool(ident1[j, 0])
-        value = {"r1": float(r1[j]) if r1_ok else math.nan, "c1": float(c1[j]) if c1_ok else math.nan,
-                 "r2": math.nan, "c2": math.nan}
+        value = {
+            "r1": float(r1[j]) if r1_ok else math.nan,
+            "c1": float(c1[j]) if c1_ok else math.nan,
+            "r2": math.nan,
+            "c2": math.nan,
+        }
         se = {"r1": float(se1[j, 1]), "c1": float(se1[j, 0]), "r2": math.inf, "c2": math.inf}
         ok = {"r1": r1_ok, "c1": c1_ok, "r2": False, "c2": False}
         if l2 is not None and i in with_t3:
@@ -316,15 +334,20 @@ def format_toml(est: Estimate, cfg: KilndConfig) -> str:
         lines.append(f"[[thermal.slices]]  # slice {s.slice}")
         lines.append("# " + ", ".join(notes))
         cells = [f"{p} = {_num(s.value[p])}" for p in PARAMS]
-        cells += [f"r3 = {_num(float(rc.r3[k]))}", f"c3 = {_num(float(rc.c3[k]))}",
-                  f"r_air = {_num(float(rc.r_air[k]))}"]
+        cells += [
+            f"r3 = {_num(float(rc.r3[k]))}",
+            f"c3 = {_num(float(rc.c3[k]))}",
+            f"r_air = {_num(float(rc.r_air[k]))}",
+        ]
         lines.append("rc = { " + ", ".join(cells) + " }")
     unexcited = [p for p in PARAMS if any(not s.identified[p] for s in est.slices)]
     if unexcited:
         lines.append("")
-        lines.append(f"# not identified: {', '.join(unexcited)}: the recording does not pin them down to "
-                     f"{est.rel_err * 100:g} %. A longer recording or a varying heat rate (fuel steps, a "
-                     "heat-up) helps; a capacitance needs the latter; R2 and C2 also need R1.")
+        lines.append(
+            f"# not identified: {', '.join(unexcited)}: the recording does not pin them down to "
+            f"{est.rel_err * 100:g} %. A longer recording or a varying heat rate (fuel steps, a "
+            "heat-up) helps; a capacitance needs the latter; R2 and C2 also need R1."
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -342,20 +365,36 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="kilnd estimate",
         description="Identify the slices' R1, C1, R2, C2 from a recording (least squares, thesis eqs "
-                    "6-21) and print them as a config snippet; parameters the data do not excite are "
-                    "marked not identified.")
+        "6-21) and print them as a config snippet; parameters the data do not excite are "
+        "marked not identified.",
+    )
     p.add_argument("recording", metavar="RECORDING")
-    p.add_argument("config", nargs="?", default=None, metavar="CONFIG",
-                   help="TOML config (default config/lab-kiln.toml): slices, burner, starting values")
-    p.add_argument("--q-source", choices=("auto", "profile", "burner"), default="auto",
-                   help="heat rate: the recorded sim/thermal/slice/<n>/q profile, or the burner's fuel "
-                        "flow split over the slices (default: profile when recorded)")
-    p.add_argument("--column-map", metavar="FILE.toml", help='rename the recording\'s columns')
+    p.add_argument(
+        "config",
+        nargs="?",
+        default=None,
+        metavar="CONFIG",
+        help="TOML config (default config/lab-kiln.toml): slices, burner, starting values",
+    )
+    p.add_argument(
+        "--q-source",
+        choices=("auto", "profile", "burner"),
+        default="auto",
+        help="heat rate: the recorded sim/thermal/slice/<n>/q profile, or the burner's fuel "
+        "flow split over the slices (default: profile when recorded)",
+    )
+    p.add_argument("--column-map", metavar="FILE.toml", help="rename the recording's columns")
     p.add_argument("--slices", type=_slices, metavar="N,N", help="only these slices (1-based)")
-    p.add_argument("--beta", type=float, metavar="RAD_S",
-                   help="bandwidth of the derivative filter (default 0.2 / sample interval)")
-    p.add_argument("--rel-err", type=fraction, default=0.05, metavar="FRACTION",
-                   help="relative standard error below which a parameter counts as identified (0.05)")
+    p.add_argument(
+        "--beta", type=float, metavar="RAD_S", help="bandwidth of the derivative filter (default 0.2 / sample interval)"
+    )
+    p.add_argument(
+        "--rel-err",
+        type=fraction,
+        default=0.05,
+        metavar="FRACTION",
+        help="relative standard error below which a parameter counts as identified (0.05)",
+    )
     return p
 
 

@@ -20,9 +20,9 @@ What the helpers do for every figure:
 from __future__ import annotations
 
 import math
-from datetime import datetime, timezone
+from collections.abc import Iterable
+from datetime import UTC, datetime
 from pathlib import Path
-from typing import Iterable
 
 import numpy as np
 
@@ -30,8 +30,19 @@ from kilnd.signals.names import slice_numbers
 from kilnd.tools.common import ToolError
 from kilnd.tools.csv_format import BAD, Recording
 
-__all__ = ["PlotError", "Sources", "TimeAxis", "decimate", "figure_legend", "new_figure", "require_matplotlib",
-           "save", "slice_grid", "slices_of", "time_axis"]
+__all__ = [
+    "PlotError",
+    "Sources",
+    "TimeAxis",
+    "decimate",
+    "figure_legend",
+    "new_figure",
+    "require_matplotlib",
+    "save",
+    "slice_grid",
+    "slices_of",
+    "time_axis",
+]
 
 MAX_POINTS = 4000  # per line: ~2 per pixel of a 6.5-inch axes at 110 dpi, min and max
 GAP_FACTOR = 5.0  # a step longer than this many median intervals breaks the line
@@ -46,8 +57,9 @@ def require_matplotlib(what: str = "plotting") -> None:
     try:
         import matplotlib  # noqa: F401
     except ImportError:
-        raise PlotError(f"{what} needs matplotlib, an optional dependency: pip install -e '.[plot]' "
-                        "(or pip install matplotlib)") from None
+        raise PlotError(
+            f"{what} needs matplotlib, an optional dependency: pip install -e '.[plot]' (or pip install matplotlib)"
+        ) from None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -156,7 +168,7 @@ class TimeAxis:
         # Unix seconds (kilnd's own recordings) name the start; other origins just "start".
         start = ""
         if t0 > 1e9:
-            start = " " + datetime.fromtimestamp(t0, timezone.utc).strftime("%Y-%m-%d %H:%M:%S UTC")
+            start = " " + datetime.fromtimestamp(t0, UTC).strftime("%Y-%m-%d %H:%M:%S UTC")
         self.label = f"time since start{start} ({self.unit})"
 
 
@@ -192,7 +204,7 @@ def slice_grid(slices: list[int], axis: TimeAxis, ylabel: str):
         if k + ncols >= len(slices):  # the lowest plot of its column
             ax.set_xlabel(axis.label)
             ax.xaxis.set_tick_params(labelbottom=True)
-    for ax in axes[len(slices):]:
+    for ax in axes[len(slices) :]:
         ax.set_visible(False)
     return fig, dict(zip(slices, axes))
 
@@ -204,8 +216,9 @@ def figure_legend(fig, axes: Iterable) -> None:
         for h, lab in zip(*ax.get_legend_handles_labels()):
             handles.setdefault(lab, h)
     if handles:
-        fig.legend(list(handles.values()), list(handles), loc="outside lower center",
-                   ncols=min(len(handles), 4), fontsize=8)
+        fig.legend(
+            list(handles.values()), list(handles), loc="outside lower center", ncols=min(len(handles), 4), fontsize=8
+        )
 
 
 def save(fig, path: str | Path, title: str) -> None:

@@ -14,11 +14,18 @@ __all__ = ["build_parser", "main"]
 
 
 def build_parser(prog: str = "kilnd init") -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=prog, description="Write an editable copy of a shipped config (and the "
-                                "files it refers to) into DIR, to adapt for a site.")
+    p = argparse.ArgumentParser(
+        prog=prog,
+        description="Write an editable copy of a shipped config (and the "
+        "files it refers to) into DIR, to adapt for a site.",
+    )
     p.add_argument("dir", metavar="DIR", help="where to write (created if missing)")
-    p.add_argument("--example", default=DEFAULT_EXAMPLE, metavar="NAME",
-                   help=f"which shipped config: {', '.join(example_names())} (default {DEFAULT_EXAMPLE})")
+    p.add_argument(
+        "--example",
+        default=DEFAULT_EXAMPLE,
+        metavar="NAME",
+        help=f"which shipped config: {', '.join(example_names())} (default {DEFAULT_EXAMPLE})",
+    )
     p.add_argument("--force", "-f", action="store_true", help="overwrite files that exist")
     return p
 

@@ -33,11 +33,14 @@ import argparse
 import csv
 import re
 import sys
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Iterator
 
 from kilnd.config.root import KilndConfig
+from kilnd.signals.names import pyrometer_key, slice_key, truth
+from kilnd.tools.common import Tool, column_map, run
+from kilnd.tools.csv_format import STD_SUFFIX, Recording, read_recording
 from kilnd.tools.figures import (
     PlotError,
     Sources,
@@ -51,9 +54,6 @@ from kilnd.tools.figures import (
     slices_of,
     time_axis,
 )
-from kilnd.signals.names import pyrometer_key, slice_key, truth
-from kilnd.tools.common import Tool, column_map, run
-from kilnd.tools.csv_format import STD_SUFFIX, Recording, read_recording
 
 __all__ = ["FIGURES", "build_parser", "draw_t1", "main", "plot_recording", "pyrometer_slices"]
 
@@ -61,9 +61,11 @@ Line = tuple[str, dict]  # a signal and its matplotlib line style
 Pyrometers = dict[int, list[tuple[str, str, int]]]  # slice -> [(signal, pyrometer name, k)]
 
 # Recording columns any figure draws (read only these: a long recording has many others).
-_KNOWN = re.compile(r"(?:sim/)?thermal/slice/\d+/(?:t1|t2|t3|t4|t1_hat|q_hat|q)(?:#std)?"
-                    r"|pyrometer/\d+/temperature"
-                    r"|(?:sim/)?drive/(?:speed|speed_ref|torque_hat|torque|current_ref|armature_current)(?:#std)?")
+_KNOWN = re.compile(
+    r"(?:sim/)?thermal/slice/\d+/(?:t1|t2|t3|t4|t1_hat|q_hat|q)(?:#std)?"
+    r"|pyrometer/\d+/temperature"
+    r"|(?:sim/)?drive/(?:speed|speed_ref|torque_hat|torque|current_ref|armature_current)(?:#std)?"
+)
 DEG = "°C"
 
 
@@ -91,12 +93,25 @@ def _band(ax, src: Sources, axis: TimeAxis, name: str, color: str) -> None:
     if t.size:
         step = max(1, t.size // 8000)  # a band needs no more points than the axes has pixels
         x = (t[::step] - src.t0) / axis.scale
-        ax.fill_between(x, v[::step] - 2 * std[::step], v[::step] + 2 * std[::step], color=color,
-                        alpha=0.2, lw=0, label="±2σ (Kalman)")
+        ax.fill_between(
+            x,
+            v[::step] - 2 * std[::step],
+            v[::step] + 2 * std[::step],
+            color=color,
+            alpha=0.2,
+            lw=0,
+            label="±2σ (Kalman)",
+        )
 
 
-def _per_slice(src: Sources, axis: TimeAxis, slices: list[int], ylabel: str,
-               lines: Callable[[int], Iterator[Line]], band: str | None = None):
+def _per_slice(
+    src: Sources,
+    axis: TimeAxis,
+    slices: list[int],
+    ylabel: str,
+    lines: Callable[[int], Iterator[Line]],
+    band: str | None = None,
+):
     fig, axes = slice_grid(slices, axis, ylabel)
     for n, ax in axes.items():
         if band is not None:
@@ -115,13 +130,20 @@ def _temperature_lines(n: int) -> Iterator[Line]:
 
 def draw_t1(src: Sources, axis: TimeAxis, slices: list[int], pyrometers: Pyrometers, measured: bool = False):
     """Per slice T1 hat against its references; ``measured`` adds T2 and T3 (``replay --plot``)."""
+
     def lines(n: int) -> Iterator[Line]:
         # The observer first, so that the references it should follow stay visible on top.
         yield slice_key(n, "t1_hat"), dict(color="tab:blue", lw=1.2, alpha=0.85, label="T1 hat (observer)")
         yield slice_key(n, "t1"), dict(color="tab:red", lw=0.8, label="T1 validation TC")
         for sig, name, k in pyrometers.get(n, []):
-            yield sig, dict(color=("tab:purple", "tab:pink", "tab:olive", "tab:cyan")[(k - 1) % 4], lw=0.8,
-                            label=f"pyrometer {name}")
+            yield (
+                sig,
+                dict(
+                    color=("tab:purple", "tab:pink", "tab:olive", "tab:cyan")[(k - 1) % 4],
+                    lw=0.8,
+                    label=f"pyrometer {name}",
+                ),
+            )
         yield truth(slice_key(n, "t1")), dict(color="black", lw=1.0, ls="--", label="T1 ground truth (sim)")
         if measured:
             yield from list(_temperature_lines(n))[:2]
@@ -156,9 +178,17 @@ def _torque(src: Sources, axis: TimeAxis, pyrometers: Pyrometers):
     hat, truth = "drive/torque_hat", "sim/drive/torque"
     t, a, b = src.values(hat, truth)
     fig, axes = _panels(axis, 2 if t.size else 1)
-    _panel(axes[0], src, axis, "load torque, motor shaft (N·m)", [
-        (hat, dict(color="tab:blue", lw=1.0, alpha=0.85, label="torque hat (observer)")),
-        (truth, dict(color="black", lw=1.0, ls="--", label="load torque (sim truth)"))], band=hat)
+    _panel(
+        axes[0],
+        src,
+        axis,
+        "load torque, motor shaft (N·m)",
+        [
+            (hat, dict(color="tab:blue", lw=1.0, alpha=0.85, label="torque hat (observer)")),
+            (truth, dict(color="black", lw=1.0, ls="--", label="load torque (sim truth)")),
+        ],
+        band=hat,
+    )
     if t.size:  # Fig 28: the observer's error
         x, e = decimate((t - src.t0) / axis.scale, a - b)
         axes[1].plot(x, e, color="tab:red", lw=0.8, label="torque hat − truth")
@@ -169,16 +199,30 @@ def _torque(src: Sources, axis: TimeAxis, pyrometers: Pyrometers):
 
 
 def _speed(src: Sources, axis: TimeAxis, pyrometers: Pyrometers):
-    panels = [p for p in (
-        ("kiln speed (rpm)", [
-            ("drive/speed", dict(color="tab:blue", lw=1.0, label="kiln speed (encoder)")),
-            ("drive/speed_ref", dict(color="tab:red", lw=1.0, ls="--", label="speed reference (ramped)")),
-            ("sim/drive/speed", dict(color="black", lw=0.8, ls=":", label="kiln speed (sim truth)"))]),
-        ("armature current (A)", [
-            ("drive/current_ref", dict(color="tab:green", lw=1.0, label="current reference (speed PI output)")),
-            ("drive/armature_current", dict(color="tab:gray", lw=0.8, alpha=0.8,
-                                            label="armature current (measured)"))]),
-    ) if src.any(name for name, _ in p[1])]
+    panels = [
+        p
+        for p in (
+            (
+                "kiln speed (rpm)",
+                [
+                    ("drive/speed", dict(color="tab:blue", lw=1.0, label="kiln speed (encoder)")),
+                    ("drive/speed_ref", dict(color="tab:red", lw=1.0, ls="--", label="speed reference (ramped)")),
+                    ("sim/drive/speed", dict(color="black", lw=0.8, ls=":", label="kiln speed (sim truth)")),
+                ],
+            ),
+            (
+                "armature current (A)",
+                [
+                    ("drive/current_ref", dict(color="tab:green", lw=1.0, label="current reference (speed PI output)")),
+                    (
+                        "drive/armature_current",
+                        dict(color="tab:gray", lw=0.8, alpha=0.8, label="armature current (measured)"),
+                    ),
+                ],
+            ),
+        )
+        if src.any(name for name, _ in p[1])
+    ]
     fig, axes = _panels(axis, len(panels))
     for ax, (ylabel, lines) in zip(axes, panels):
         _panel(ax, src, axis, ylabel, lines)
@@ -188,6 +232,7 @@ def _speed(src: Sources, axis: TimeAxis, pyrometers: Pyrometers):
 def _slice_figure(nodes: tuple[str, ...], ylabel: str, lines, band: str | None = None):
     def draw(src: Sources, axis: TimeAxis, pyrometers: Pyrometers):
         return _per_slice(src, axis, slices_of(src, nodes), ylabel, lines, band)
+
     return draw
 
 
@@ -206,26 +251,50 @@ def _t1_slices(src: Sources, pyrometers: Pyrometers) -> list[int]:
 
 
 FIGURES = (
-    FigureSpec("temperatures.png", "Measured temperatures by slice",
-               lambda s, p: bool(slices_of(s, ("t2", "t3", "t4"))), "thermal/slice/N/t2, t3 or t4",
-               _slice_figure(("t2", "t3", "t4"), DEG, _temperature_lines)),
-    FigureSpec("t1.png", "Burning-zone temperature T1: observed vs validation",
-               lambda s, p: bool(_t1_slices(s, p)), "thermal/slice/N/t1_hat, t1 or a pyrometer",
-               lambda s, a, p: draw_t1(s, a, _t1_slices(s, p), p)),
-    FigureSpec("heat_rate.png", "Wall heat rate q_w by slice",
-               lambda s, p: bool(slices_of(s, ("q_hat", "q"))), "thermal/slice/N/q_hat or sim/thermal/slice/N/q",
-               _slice_figure(("q_hat", "q"), "W", _heat_rate_lines)),
-    FigureSpec("torque.png", "Load torque: observed vs actual",
-               lambda s, p: s.any(("drive/torque_hat", "sim/drive/torque")), "drive/torque_hat or sim/drive/torque",
-               _torque),
-    FigureSpec("speed.png", "Kiln speed vs reference, speed PI output",
-               lambda s, p: s.any(("drive/speed", "drive/speed_ref", "sim/drive/speed")),
-               "drive/speed, drive/speed_ref or sim/drive/speed", _speed),
+    FigureSpec(
+        "temperatures.png",
+        "Measured temperatures by slice",
+        lambda s, p: bool(slices_of(s, ("t2", "t3", "t4"))),
+        "thermal/slice/N/t2, t3 or t4",
+        _slice_figure(("t2", "t3", "t4"), DEG, _temperature_lines),
+    ),
+    FigureSpec(
+        "t1.png",
+        "Burning-zone temperature T1: observed vs validation",
+        lambda s, p: bool(_t1_slices(s, p)),
+        "thermal/slice/N/t1_hat, t1 or a pyrometer",
+        lambda s, a, p: draw_t1(s, a, _t1_slices(s, p), p),
+    ),
+    FigureSpec(
+        "heat_rate.png",
+        "Wall heat rate q_w by slice",
+        lambda s, p: bool(slices_of(s, ("q_hat", "q"))),
+        "thermal/slice/N/q_hat or sim/thermal/slice/N/q",
+        _slice_figure(("q_hat", "q"), "W", _heat_rate_lines),
+    ),
+    FigureSpec(
+        "torque.png",
+        "Load torque: observed vs actual",
+        lambda s, p: s.any(("drive/torque_hat", "sim/drive/torque")),
+        "drive/torque_hat or sim/drive/torque",
+        _torque,
+    ),
+    FigureSpec(
+        "speed.png",
+        "Kiln speed vs reference, speed PI output",
+        lambda s, p: s.any(("drive/speed", "drive/speed_ref", "sim/drive/speed")),
+        "drive/speed, drive/speed_ref or sim/drive/speed",
+        _speed,
+    ),
 )
 
 
-def plot_recording(rec: Recording, out_dir: str | Path, pyrometers: Pyrometers | None = None,
-                   note: Callable[[str], None] = lambda msg: None) -> list[Path]:
+def plot_recording(
+    rec: Recording,
+    out_dir: str | Path,
+    pyrometers: Pyrometers | None = None,
+    note: Callable[[str], None] = lambda msg: None,
+) -> list[Path]:
     """Write every figure of :data:`FIGURES` the recording has signals for into ``out_dir``;
     ``note`` gets one line per skipped figure. Raises :class:`PlotError` when there is none."""
     require_matplotlib("kilnd plot")
@@ -234,8 +303,10 @@ def plot_recording(rec: Recording, out_dir: str | Path, pyrometers: Pyrometers |
     todo = [f for f in FIGURES if f.needs(src, pyrometers)]
     if not todo:
         known = ", ".join(f.wants for f in FIGURES)
-        raise PlotError(f"nothing to plot: {rec.path} has none of the signals kilnd plot draws ({known}) "
-                        "with a sample that is not bad; a vendor export needs a column map (--column-map)")
+        raise PlotError(
+            f"nothing to plot: {rec.path} has none of the signals kilnd plot draws ({known}) "
+            "with a sample that is not bad; a vendor export needs a column map (--column-map)"
+        )
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise PlotError(f"--out {out}: exists and is not a directory")
@@ -272,15 +343,21 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="kilnd plot",
         description="Write PNG figures of a recording: temperatures by slice, T1 observed vs validation, "
-                    "heat rate, load torque, speed (temperatures.png, t1.png, heat_rate.png, torque.png, "
-                    "speed.png). A figure whose signals the recording lacks is skipped with a notice.")
+        "heat rate, load torque, speed (temperatures.png, t1.png, heat_rate.png, torque.png, "
+        "speed.png). A figure whose signals the recording lacks is skipped with a notice.",
+    )
     p.add_argument("recording", metavar="RECORDING", help="recording CSV (kilnd record's or replay's format)")
-    p.add_argument("config", nargs="?", default=None, metavar="CONFIG",
-                   help="TOML config (default config/lab-kiln.toml): which pyrometer looks at which slice, "
-                        "[recording] columns")
+    p.add_argument(
+        "config",
+        nargs="?",
+        default=None,
+        metavar="CONFIG",
+        help="TOML config (default config/lab-kiln.toml): which pyrometer looks at which slice, [recording] columns",
+    )
     p.add_argument("--out", "-o", required=True, metavar="DIR", help="directory for the PNG files")
-    p.add_argument("--column-map", metavar="FILE.toml",
-                   help='rename the recording\'s columns: "vendor name" = "kilnd name" pairs')
+    p.add_argument(
+        "--column-map", metavar="FILE.toml", help='rename the recording\'s columns: "vendor name" = "kilnd name" pairs'
+    )
     return p
 
 

@@ -34,12 +34,22 @@ import signal
 import sys
 import threading
 import time
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 from kilnd.bus.encoding import QUALITIES, decode
+from kilnd.tools.common import (
+    DEFAULT_KEYEXPR,
+    Tool,
+    ToolError,
+    add_bus_options,
+    bus_settings,
+    check_keyexpr,
+    non_negative_float,
+    positive_float,
+    run,
+)
 from kilnd.tools.csv_format import STD_SUFFIX, RecordingWriter
-from kilnd.tools.common import (DEFAULT_KEYEXPR, Tool, ToolError, add_bus_options, bus_settings, check_keyexpr,
-                                non_negative_float, positive_float, run)
 
 __all__ = ["ROOTS", "SampleSink", "build_parser", "main", "split_key"]
 
@@ -55,8 +65,9 @@ def split_key(key: str) -> tuple[str, str] | None:
     ``plant/sim/kiln1``). None if the key has no known root."""
     chunks = key.split("/")
     for i, c in enumerate(chunks[:-1]):
-        if c in ROOTS or (c == SIM_ROOT and chunks[i + 1] in ROOTS and chunks[i + 1] != "status"
-                          and i + 2 < len(chunks)):
+        if c in ROOTS or (
+            c == SIM_ROOT and chunks[i + 1] in ROOTS and chunks[i + 1] != "status" and i + 2 < len(chunks)
+        ):
             return "/".join(chunks[:i]), "/".join(chunks[i:])
     return None
 
@@ -65,8 +76,9 @@ class SampleSink:
     """Turns bus samples (key, payload bytes) into writer samples; not thread-safe (the main
     thread alone calls it). Every kind of thing it skips is said once through ``note``."""
 
-    def __init__(self, writer: RecordingWriter, prefix: str | None = None,
-                 note: Callable[[str], None] = lambda msg: None) -> None:
+    def __init__(
+        self, writer: RecordingWriter, prefix: str | None = None, note: Callable[[str], None] = lambda msg: None
+    ) -> None:
         self.writer = writer
         self.prefix = None if prefix is None else prefix.strip("/")
         self.note = note
@@ -86,18 +98,20 @@ class SampleSink:
             if self.prefix == "":
                 signal_ = key
             elif key.startswith(self.prefix + "/"):
-                signal_ = key[len(self.prefix) + 1:]
+                signal_ = key[len(self.prefix) + 1 :]
             else:
                 split = split_key(key)
                 other = split[0] if split else key
-                self._once(f"prefix:{other}", f"{key}: not under the prefix {self.prefix!r}; skipped (one "
-                                              f"daemon per file: record {other}/** separately)")
+                self._once(
+                    f"prefix:{other}",
+                    f"{key}: not under the prefix {self.prefix!r}; skipped (one "
+                    f"daemon per file: record {other}/** separately)",
+                )
                 return None
             return signal_
         split = split_key(key)
         if split is None:
-            self._once(f"key:{key}", f"{key}: not a kilnd signal (no known root such as thermal/ or "
-                                     "drive/); skipped")
+            self._once(f"key:{key}", f"{key}: not a kilnd signal (no known root such as thermal/ or drive/); skipped")
             return None
         self.prefix = split[0]
         self.note(f"prefix {self.prefix!r} (inferred from {key})")
@@ -129,8 +143,9 @@ class SampleSink:
             return False
         quality = obj.get("quality", "good")
         if quality not in QUALITIES:
-            self._once(f"quality:{signal_}", f"{signal_}: quality {quality!r} is not good/uncertain/bad; "
-                                             "recorded as bad")
+            self._once(
+                f"quality:{signal_}", f"{signal_}: quality {quality!r} is not good/uncertain/bad; recorded as bad"
+            )
             quality = "bad"
         if not self.writer.add(signal_, ts, value, quality):
             return False
@@ -141,18 +156,31 @@ class SampleSink:
         return True
 
 
-
 def build_parser(prog: str = "kilnd record") -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=prog, description="Record kilnd signals from the Zenoh bus to a CSV "
-                                "file (the format kilnd replay and kilnd estimate read).")
+    p = argparse.ArgumentParser(
+        prog=prog,
+        description="Record kilnd signals from the Zenoh bus to a CSV "
+        "file (the format kilnd replay and kilnd estimate read).",
+    )
     p.add_argument("out", metavar="OUT.csv", help="the recording to write")
-    p.add_argument("keyexpr", nargs="?", default=DEFAULT_KEYEXPR, metavar="KEYEXPR",
-                   help=f"key expression to subscribe to (default {DEFAULT_KEYEXPR})")
-    add_bus_options(p, listen=True,
-                    prefix="the daemon's key prefix, stripped from the column names (default: inferred)")
+    p.add_argument(
+        "keyexpr",
+        nargs="?",
+        default=DEFAULT_KEYEXPR,
+        metavar="KEYEXPR",
+        help=f"key expression to subscribe to (default {DEFAULT_KEYEXPR})",
+    )
+    add_bus_options(
+        p, listen=True, prefix="the daemon's key prefix, stripped from the column names (default: inferred)"
+    )
     p.add_argument("--duration", "-d", type=positive_float, metavar="S", help="stop after S seconds")
-    p.add_argument("--warmup", type=non_negative_float, default=2.5, metavar="S",
-                   help="seconds of arrivals that decide the columns (default 2.5)")
+    p.add_argument(
+        "--warmup",
+        type=non_negative_float,
+        default=2.5,
+        metavar="S",
+        help="seconds of arrivals that decide the columns (default 2.5)",
+    )
     p.add_argument("--force", "-f", action="store_true", help="overwrite OUT.csv if it exists")
     return p
 
@@ -173,8 +201,9 @@ def _main(args: argparse.Namespace, tool: Tool) -> int:
     check_keyexpr(args.keyexpr)
     settings = bus_settings(args)
     try:
-        writer = RecordingWriter(args.out, None, warmup_s=args.warmup, fsync_interval_s=10.0,
-                                 overwrite=args.force, on_notice=tool.note)
+        writer = RecordingWriter(
+            args.out, None, warmup_s=args.warmup, fsync_interval_s=10.0, overwrite=args.force, on_notice=tool.note
+        )
     except FileExistsError:
         raise ToolError(f"{args.out} exists (--force overwrites it)") from None
     except OSError as exc:
@@ -197,6 +226,7 @@ def _main(args: argparse.Namespace, tool: Tool) -> int:
     stop = threading.Event()
     old = {}
     if threading.current_thread() is threading.main_thread():
+
         def _stop(signum: int, frame: Any) -> None:
             stop.set()
 
@@ -221,8 +251,10 @@ def _main(args: argparse.Namespace, tool: Tool) -> int:
                 break
             if not warned_quiet and sink.samples == 0 and now - start > _QUIET_WARN_S:
                 warned_quiet = True
-                note(f"notice: nothing received in {_QUIET_WARN_S:g} s (is the daemon running and "
-                     "reachable? see --connect / --listen)")
+                note(
+                    f"notice: nothing received in {_QUIET_WARN_S:g} s (is the daemon running and "
+                    "reachable? see --connect / --listen)"
+                )
             stop.wait(_POLL_S if deadline is None else max(0.0, min(_POLL_S, deadline - now)))
     finally:
         if sub is not None:
@@ -240,12 +272,15 @@ def _main(args: argparse.Namespace, tool: Tool) -> int:
     cols = len(writer.columns or [])
     extra = []
     if writer.skipped:
-        extra.append(f"{sum(writer.skipped.values())} samples of {len(writer.skipped)} late-appearing "
-                     "signal(s) skipped")
+        extra.append(
+            f"{sum(writer.skipped.values())} samples of {len(writer.skipped)} late-appearing signal(s) skipped"
+        )
     if writer.late:
         extra.append(f"{writer.late} late samples dropped")
-    note(f"wrote {writer.rows} rows of {cols} signals ({sink.samples} samples) to {args.out}"
-         + (f"; {'; '.join(extra)}" if extra else ""))
+    note(
+        f"wrote {writer.rows} rows of {cols} signals ({sink.samples} samples) to {args.out}"
+        + (f"; {'; '.join(extra)}" if extra else "")
+    )
     return 0
 
 

@@ -43,9 +43,10 @@ import copy
 import math
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, TextIO
+from typing import Any, TextIO
 
 import numpy as np
 
@@ -54,26 +55,34 @@ from kilnd.config import ConfigError, parse_config
 from kilnd.config.root import KilndConfig
 from kilnd.io.hardware import TruthSignal
 from kilnd.io.image import IOImage
-from kilnd.signals.points import Point
 from kilnd.loop.clock import VirtualClock
 from kilnd.loop.runner import TaskRunner
 from kilnd.loop.scheduler import VirtualScheduler
-from kilnd.tools.plot import Pyrometers, draw_t1, pyrometer_slices
-from kilnd.tools.figures import PlotError, Sources, require_matplotlib, save, time_axis
+from kilnd.signals.names import SIM_PREFIX, parse_slice_key, slice_key, slice_numbers, truth
+from kilnd.signals.points import Point
 from kilnd.signals.quality import Quality
+from kilnd.tasks.drive import DriveTask
+from kilnd.tasks.thermal import ThermalTask
 from kilnd.tools.common import Tool, ToolError, run
 from kilnd.tools.csv_format import (
+    STD_SUFFIX,
     Recording,
     RecordingWriter,
-    STD_SUFFIX,
     read_recording,
 )
-from kilnd.tasks.drive import DriveTask
-from kilnd.signals.names import SIM_PREFIX, parse_slice_key, slice_key, slice_numbers, truth
-from kilnd.tasks.thermal import ThermalTask
+from kilnd.tools.figures import PlotError, Sources, require_matplotlib, save, time_axis
+from kilnd.tools.plot import Pyrometers, draw_t1, pyrometer_slices
 
-__all__ = ["RecordedHardware", "ReplayError", "ReplayResult", "TaskReplay", "build_parser", "main",
-           "plot_replay", "replay"]
+__all__ = [
+    "RecordedHardware",
+    "ReplayError",
+    "ReplayResult",
+    "TaskReplay",
+    "build_parser",
+    "main",
+    "plot_replay",
+    "replay",
+]
 
 GOOD, UNCERTAIN, BAD = int(Quality.GOOD), int(Quality.UNCERTAIN), int(Quality.BAD)
 DRIVE_OUTPUTS = ("drive/speed", "drive/motor_speed", "drive/torque_hat", "drive/kiln_torque_hat")
@@ -95,8 +104,14 @@ class RecordedHardware:
     grace for timestamp jitter); see the module docstring for missing signals, empty cells and
     gaps. ``write`` ignores the outputs: a replay observes, it does not control."""
 
-    def __init__(self, recording: Recording, points: list[Point], period: float, t_offset: float,
-                 on_read: Callable[[float], None] | None = None) -> None:
+    def __init__(
+        self,
+        recording: Recording,
+        points: list[Point],
+        period: float,
+        t_offset: float,
+        on_read: Callable[[float], None] | None = None,
+    ) -> None:
         self.truth: list[TruthSignal] = []
         self.period = float(period)
         self.t_offset = float(t_offset)
@@ -183,6 +198,7 @@ class _ReplayPublisher(MemoryPublisher):
         std = extra.get("std")
         if std is not None:
             key = self.suffixes[handle] + STD_SUFFIX
+            assert self.history is not None  # kept: made with keep_history=True
             with self._lock:
                 self.history.setdefault(key, []).append((ts, std, quality))
         return ok
@@ -250,8 +266,7 @@ class ReplayResult:
 SNAP = 1e-3  # a recorded interval this close to the configured period is that period
 
 
-def _interval(recording: Recording, signals: list[str], what: str,
-              configured: float) -> tuple[float, float, float]:
+def _interval(recording: Recording, signals: list[str], what: str, configured: float) -> tuple[float, float, float]:
     """(interval, first, last) of the rows carrying ``signals``. The interval is their median
     spacing, or the configured period when within 0.1 % of it: the recording was then made at
     the configured rate, and the difference is timestamp jitter and resolution (a float of Unix
@@ -260,8 +275,9 @@ def _interval(recording: Recording, signals: list[str], what: str,
     t = recording.t[mask]
     period = recording.median_interval(signals)
     if period is None:
-        raise ReplayError(f"{what}: the recording has {t.size} row(s) with its inputs; replay needs at "
-                          "least two at distinct times")
+        raise ReplayError(
+            f"{what}: the recording has {t.size} row(s) with its inputs; replay needs at least two at distinct times"
+        )
     if abs(period - configured) <= SNAP * configured:
         period = configured
     return period, float(t[0]), float(t[-1])
@@ -278,27 +294,34 @@ def _plan_thermal(cfg: KilndConfig, rec: Recording, note: Callable[[str], None])
     nodes = tuple(ThermalTask(cfg.thermal_part(), _NoHardware(), MemoryPublisher()).nodes)
     runnable = [i for i in range(1, n + 1) if all(slice_key(i, node) in rec for node in nodes)]
     if not runnable:
-        note(f"thermal: not run: the recording has no {', '.join(nodes)} of any configured slice "
-             f"(thermal/slice/<n>/{nodes[0]}, ...), which the observers need")
+        note(
+            f"thermal: not run: the recording has no {', '.join(nodes)} of any configured slice "
+            f"(thermal/slice/<n>/{nodes[0]}, ...), which the observers need"
+        )
         return None
     for p in points:
         if p.signal in rec:
             continue
         parsed = parse_slice_key(p.signal)
         if parsed and parsed[1] in nodes:
-            note(f"{p.signal}: not in the recording; slice {parsed[0]}'s observers do not run (its t1_hat "
-                 "and q_hat are left out of the result)")
+            note(
+                f"{p.signal}: not in the recording; slice {parsed[0]}'s observers do not run (its t1_hat "
+                "and q_hat are left out of the result)"
+            )
         else:
             note(f"{p.signal}: not in the recording; read as bad (the observers do not use it)")
     extra = [i for i in slice_numbers(s for s in rec.signals if not s.startswith(SIM_PREFIX)) if i > n]
     if extra:
-        note(f"thermal: the recording has slices {extra[0]}..{extra[-1]}, the config only {n}; those are "
-             "not replayed")
+        note(f"thermal: the recording has slices {extra[0]}..{extra[-1]}, the config only {n}; those are not replayed")
     present = [p.signal for p in points if p.signal in rec]
     period, first, last = _interval(rec, present, "thermal", 1.0 / cfg.loop.thermal.rate_hz)
     std = cfg.thermal.method == "kalman"
-    outputs = [s for i in runnable for node in ("t1_hat", "q_hat")
-               for s in ((slice_key(i, node), slice_key(i, node) + STD_SUFFIX) if std else (slice_key(i, node),))]
+    outputs = [
+        s
+        for i in runnable
+        for node in ("t1_hat", "q_hat")
+        for s in ((slice_key(i, node), slice_key(i, node) + STD_SUFFIX) if std else (slice_key(i, node),))
+    ]
     return TaskReplay("thermal", period, first, last, outputs, _rate(period, cfg.loop.thermal.rate_hz))
 
 
@@ -306,8 +329,10 @@ def _plan_drive(cfg: KilndConfig, rec: Recording, note: Callable[[str], None]) -
     inputs, _ = cfg.drive_points()
     missing = [p.signal for p in inputs if p.signal not in rec]
     if missing:
-        note(f"drive: not run: the recording lacks {', '.join(missing)} (the drive task's inputs; the bus "
-             "carries no encoder count, so a recording made by 'kilnd record' never has them)")
+        note(
+            f"drive: not run: the recording lacks {', '.join(missing)} (the drive task's inputs; the bus "
+            "carries no encoder count, so a recording made by 'kilnd record' never has them)"
+        )
         return None
     period, first, last = _interval(rec, [p.signal for p in inputs], "drive", 1.0 / cfg.loop.drive.rate_hz)
     outputs = list(DRIVE_OUTPUTS)
@@ -316,8 +341,9 @@ def _plan_drive(cfg: KilndConfig, rec: Recording, note: Callable[[str], None]) -
     return TaskReplay("drive", period, first, last, outputs, _rate(period, cfg.loop.drive.rate_hz))
 
 
-def _replay_config(cfg: KilndConfig, thermal: TaskReplay | None, drive: TaskReplay | None,
-                   note: Callable[[str], None]) -> tuple[KilndConfig, TaskReplay | None]:
+def _replay_config(
+    cfg: KilndConfig, thermal: TaskReplay | None, drive: TaskReplay | None, note: Callable[[str], None]
+) -> tuple[KilndConfig, TaskReplay | None]:
     """The config copy the tasks run with: loop rates from the recording, no sim truth."""
     data = cfg.model_dump()
     data["zenoh"]["publish_sim_truth"] = False
@@ -328,8 +354,10 @@ def _replay_config(cfg: KilndConfig, thermal: TaskReplay | None, drive: TaskRepl
         try:
             base = parse_config(data, "<replay config>")
         except ConfigError as exc:
-            raise ReplayError(f"the config cannot run the thermal task at the recording's sample interval "
-                              f"({thermal.period_s:.6g} s): " + "; ".join(exc.errors)) from None
+            raise ReplayError(
+                f"the config cannot run the thermal task at the recording's sample interval "
+                f"({thermal.period_s:.6g} s): " + "; ".join(exc.errors)
+            ) from None
     else:
         base = cfg
     if drive is None:
@@ -341,8 +369,10 @@ def _replay_config(cfg: KilndConfig, thermal: TaskReplay | None, drive: TaskRepl
     try:
         return parse_config(d, "<replay config>"), drive
     except ConfigError as exc:
-        note(f"drive: not run: the config cannot run it at the recording's sample interval "
-             f"({drive.period_s:.6g} s): " + "; ".join(exc.errors))
+        note(
+            f"drive: not run: the config cannot run it at the recording's sample interval "
+            f"({drive.period_s:.6g} s): " + "; ".join(exc.errors)
+        )
         return base, None
 
 
@@ -367,8 +397,10 @@ class _Progress:
         frac = min(max(done_s / self.total, 0.0), 1.0)
         rate = done_s / 3600.0 / max(now - self.start, 1e-9)
         bar = "#" * int(frac * self.WIDTH)
-        self.stream.write(f"\rreplay [{bar:<{self.WIDTH}}] {frac * 100:5.1f} %  {done_s / 3600:.2f} of "
-                          f"{self.total / 3600:.2f} h  {rate:.3g} h/s ")
+        self.stream.write(
+            f"\rreplay [{bar:<{self.WIDTH}}] {frac * 100:5.1f} %  {done_s / 3600:.2f} of "
+            f"{self.total / 3600:.2f} h  {rate:.3g} h/s "
+        )
         self.stream.flush()
 
     def close(self) -> None:
@@ -387,9 +419,16 @@ def _is_tty(stream: TextIO) -> bool:
 # ---------------------------------------------------------------------------------------------
 # replay
 # ---------------------------------------------------------------------------------------------
-def replay(cfg: KilndConfig, recording: Recording, out_path: str | Path, plot_path: str | Path | None = None,
-           progress: bool = True, *, on_notice: Callable[[str], None] | None = None,
-           stream: TextIO | None = None) -> ReplayResult:
+def replay(
+    cfg: KilndConfig,
+    recording: Recording,
+    out_path: str | Path,
+    plot_path: str | Path | None = None,
+    progress: bool = True,
+    *,
+    on_notice: Callable[[str], None] | None = None,
+    stream: TextIO | None = None,
+) -> ReplayResult:
     """Replay ``recording`` through the tasks ``cfg`` configures; write RESULT.csv (and a plot).
 
     Notices (a signal the recording lacks, a task not run) go to ``on_notice`` (default: one line
@@ -429,13 +468,16 @@ def replay(cfg: KilndConfig, recording: Recording, out_path: str | Path, plot_pa
     writer = RecordingWriter(out_path, signals, hold_s=0.0)
     cycles = [0]
 
+    history = pub.history
+    assert history is not None
+
     def drain(before: float | None) -> None:
-        batch = []
-        for key, hist in pub.history.items():
+        batch: list[tuple[float, str, Any, str]] = []
+        for key, hist in history.items():
             if hist:
                 lim = until.get(key)
                 if lim is not None:
-                    batch.extend((ts, key, v, q) for ts, v, q in hist if ts <= lim)
+                    batch.extend((ts, key, v, q) for ts, v, q in hist if ts is not None and ts <= lim)
                 hist.clear()
         batch.sort(key=lambda s: s[0])
         for ts, key, v, q in batch:
@@ -449,8 +491,10 @@ def replay(cfg: KilndConfig, recording: Recording, out_path: str | Path, plot_pa
         if bar is not None:
             bar.update(rec_t - t_start)
 
-    runners, hardware = [], {}
+    runners: list[TaskRunner] = []
+    hardware = {}
     for plan in plans:
+        task: ThermalTask | DriveTask
         if plan.name == "thermal":
             hw = RecordedHardware(recording, run_cfg.thermal_points(), plan.period_s, t_start, on_read)
             task = ThermalTask(run_cfg.thermal_part(), hw, pub)
@@ -459,8 +503,9 @@ def replay(cfg: KilndConfig, recording: Recording, out_path: str | Path, plot_pa
             hw = RecordedHardware(recording, inputs, plan.period_s, t_start, on_read)
             task = DriveTask(run_cfg.drive_part(), hw, pub)
         hardware[plan.name] = hw
-        runners.append(_PhasedRunner(task, clock, plan.first_t - t_start, stats_interval=math.inf,
-                                     warn_interval=math.inf))
+        runners.append(
+            _PhasedRunner(task, clock, plan.first_t - t_start, stats_interval=math.inf, warn_interval=math.inf)
+        )
     wall0 = time.monotonic()
     try:
         VirtualScheduler(runners, clock).run(t_end - t_start + 0.5 * min(p.period_s for p in plans))
@@ -476,8 +521,16 @@ def replay(cfg: KilndConfig, recording: Recording, out_path: str | Path, plot_pa
     for plan, r in zip(plans, runners):
         hw = hardware[plan.name]
         plan.cycles, plan.fresh, plan.held, plan.empty = r.stats.cycles, hw.fresh, hw.held, hw.empty
-    result = ReplayResult(out_path, None if plot_path is None else str(plot_path),
-                          {p.name: p for p in plans}, signals, writer.rows, t_end - t_start, wall, notices)
+    result = ReplayResult(
+        out_path,
+        None if plot_path is None else str(plot_path),
+        {p.name: p for p in plans},
+        signals,
+        writer.rows,
+        t_end - t_start,
+        wall,
+        notices,
+    )
     if plot_path is not None:
         plot_replay(recording, read_recording(out_path), plot_path, pyrometers=pyrometer_slices(cfg))
     return result
@@ -493,8 +546,13 @@ def _require_matplotlib() -> None:
         raise ReplayError(str(exc)) from None
 
 
-def plot_replay(recording: Recording, result: Recording, path: str | Path, title: str | None = None,
-                pyrometers: Pyrometers | None = None) -> None:
+def plot_replay(
+    recording: Recording,
+    result: Recording,
+    path: str | Path,
+    title: str | None = None,
+    pyrometers: Pyrometers | None = None,
+) -> None:
     """Per slice, measured T2 and T3, the observed T1 hat, the validation T1, the pyrometer aimed
     at the slice and the simulation's ground truth T1 where the recording has them, in degC
     (cf. the thesis's Figs 20-22; the figure of ``kilnd plot``'s t1.png, with the replay's T1
@@ -524,15 +582,17 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="kilnd replay",
         description="Run the configured observers on a recording, faster than real time, and write "
-                    "the virtual signals. The drive, when replayed, observes but does not control.")
+        "the virtual signals. The drive, when replayed, observes but does not control.",
+    )
     p.add_argument("recording", metavar="RECORDING", help="recording CSV (kilnd record's format)")
-    p.add_argument("config", nargs="?", default=None, metavar="CONFIG",
-                   help="TOML config (default config/lab-kiln.toml)")
+    p.add_argument(
+        "config", nargs="?", default=None, metavar="CONFIG", help="TOML config (default config/lab-kiln.toml)"
+    )
     p.add_argument("--out", "-o", required=True, metavar="RESULT.csv", help="where the virtual signals go")
-    p.add_argument("--plot", metavar="FILE.png",
-                   help="draw measured vs observed per slice (needs matplotlib)")
-    p.add_argument("--column-map", metavar="FILE.toml",
-                   help='rename the recording\'s columns: "vendor name" = "kilnd name" pairs')
+    p.add_argument("--plot", metavar="FILE.png", help="draw measured vs observed per slice (needs matplotlib)")
+    p.add_argument(
+        "--column-map", metavar="FILE.toml", help='rename the recording\'s columns: "vendor name" = "kilnd name" pairs'
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
@@ -549,9 +609,11 @@ def _main(args: argparse.Namespace, tool: Tool) -> int:
     for name, tr in sorted(result.tasks.items()):
         gaps = f", {tr.held} held and {tr.empty} empty cycles (gaps)" if tr.held or tr.empty else ""
         tool.say(f"{name}: {tr.cycles} cycles at {tr.period_s:.6g} s{gaps}")
-    tool.say(f"{result.recorded_s / 3600:.3g} h replayed in {result.wall_s:.3g} s "
-             f"({result.speed / 3600:.3g} h/s); wrote {result.rows} rows of {len(result.signals)} signals to "
-             f"{result.out_path}" + (f", plot {result.plot_path}" if result.plot_path else ""))
+    tool.say(
+        f"{result.recorded_s / 3600:.3g} h replayed in {result.wall_s:.3g} s "
+        f"({result.speed / 3600:.3g} h/s); wrote {result.rows} rows of {len(result.signals)} signals to "
+        f"{result.out_path}" + (f", plot {result.plot_path}" if result.plot_path else "")
+    )
     return 0
 
 

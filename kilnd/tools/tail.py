@@ -34,10 +34,20 @@ import signal
 import sys
 import threading
 import time
-from typing import Any, Callable, TextIO
+from collections.abc import Callable
+from typing import Any, TextIO, TypeGuard
 
 from kilnd.bus.encoding import decode
-from kilnd.tools.common import DEFAULT_KEYEXPR, Tool, add_bus_options, bus_settings, check_keyexpr, positive_float, positive_int, run
+from kilnd.tools.common import (
+    DEFAULT_KEYEXPR,
+    Tool,
+    add_bus_options,
+    bus_settings,
+    check_keyexpr,
+    positive_float,
+    positive_int,
+    run,
+)
 
 __all__ = ["main", "build_parser"]
 
@@ -63,15 +73,14 @@ class _Row:
 
 
 class _Collector:
-    def __init__(self, keep_lines: bool, wake_on_sample: bool = True,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(
+        self, keep_lines: bool, wake_on_sample: bool = True, clock: Callable[[], float] = time.monotonic
+    ) -> None:
         self.cond = threading.Condition()
         self.wake_on_sample = wake_on_sample or keep_lines
         self.rows: dict[str, _Row] = {}
         self.alive: dict[str, tuple[bool, float]] = {}
-        self.lines: collections.deque[tuple[str, bytes, bool]] | None = (
-            collections.deque() if keep_lines else None
-        )
+        self.lines: collections.deque[tuple[str, bytes, bool]] | None = collections.deque() if keep_lines else None
         self.dropped = 0
         self.total = 0
         self._clock = clock
@@ -138,7 +147,7 @@ def _fmt_duration(s: float | None) -> str:
 _SCALES = (("", 1.0), ("_s", 1.0), ("_ms", 1e-3), ("_us", 1e-6), ("_ns", 1e-9))
 
 
-def _isnum(v: Any) -> bool:
+def _isnum(v: Any) -> TypeGuard[float]:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
@@ -178,14 +187,21 @@ def status_summary(obj: dict[str, Any]) -> str:
     if lat is None:
         lat = _lookup(obj, "wake_latency", "max")
     comp = _lookup(obj, "compute", "mean")
-    parts = [f"cycles={_fmt_num(cycles)}", f"overruns={_fmt_num(overruns)}",
-             f"lat_max={_fmt_duration(lat)}", f"compute_mean={_fmt_duration(comp)}"]
+    parts = [
+        f"cycles={_fmt_num(cycles)}",
+        f"overruns={_fmt_num(overruns)}",
+        f"lat_max={_fmt_duration(lat)}",
+        f"compute_mean={_fmt_duration(comp)}",
+    ]
     return " ".join(parts)
 
 
 def _scalars(obj: dict[str, Any], skip: tuple[str, ...] = ()) -> str:
-    return " ".join(f"{k}={_fmt_num(v)}" for k, v in obj.items()
-                    if k not in skip and (v is None or isinstance(v, (int, float, str))))
+    return " ".join(
+        f"{k}={_fmt_num(v)}"
+        for k, v in obj.items()
+        if k not in skip and (v is None or isinstance(v, (int, float, str)))
+    )
 
 
 class _View:
@@ -193,8 +209,7 @@ class _View:
 
     __slots__ = ("value", "unit", "quality", "extra", "status")
 
-    def __init__(self, value: str, unit: str = "", quality: str = "", extra: str = "",
-                 status: bool = False) -> None:
+    def __init__(self, value: str, unit: str = "", quality: str = "", extra: str = "", status: bool = False) -> None:
         self.value, self.unit, self.quality, self.extra, self.status = value, unit, quality, extra, status
 
 
@@ -212,10 +227,12 @@ def _view(key: str, payload: bytes, deleted: bool) -> _View:
         return _View(_scalars(obj), status=True)
     unit = obj.get("unit")
     quality = obj.get("quality")
-    return _View(_fmt_num(obj.get("value")),
-                 unit if isinstance(unit, str) else "",
-                 quality if isinstance(quality, str) else "?",
-                 _scalars(obj, ("value", "unit", "quality", "ts")))
+    return _View(
+        _fmt_num(obj.get("value")),
+        unit if isinstance(unit, str) else "",
+        quality if isinstance(quality, str) else "?",
+        _scalars(obj, ("value", "unit", "quality", "ts")),
+    )
 
 
 def format_line(key: str, payload: bytes, deleted: bool = False) -> str:
@@ -237,8 +254,7 @@ def _rate(row: _Row) -> float | None:
 _COLORS = {"good": "32", "uncertain": "33", "bad": "31", "ALIVE": "32", "GONE": "31"}
 
 
-def render_table(col: _Collector, keyexpr: str, now: float, ansi: bool,
-                 max_rows: int | None = None) -> list[str]:
+def render_table(col: _Collector, keyexpr: str, now: float, ansi: bool, max_rows: int | None = None) -> list[str]:
     """The table as lines (caller holds no lock: it takes a snapshot)."""
     with col.cond:
         rows = [(r.key, r.payload, r.deleted, r.last, _rate(r)) for r in col.rows.values()]
@@ -253,11 +269,11 @@ def render_table(col: _Collector, keyexpr: str, now: float, ansi: bool,
         cells = (key, value, v.unit, v.quality, f"{age:.1f}", "" if rate is None else f"{rate:.2f}")
         body.append((cells, v.status, rate is not None and age > max(3.0 / rate, 2.0)))
     for key, (is_alive, since) in sorted(alive.items()):
-        body.append(((key, "", "", "ALIVE" if is_alive else "GONE", f"{now - since:.1f}", ""),
-                     False, False))
+        body.append(((key, "", "", "ALIVE" if is_alive else "GONE", f"{now - since:.1f}", ""), False, False))
     header = ("KEY", "VALUE", "UNIT", "QUALITY", "AGE s", "RATE Hz")
-    widths = [max([len(header[i])] + [len(c[i]) for c, st, _ in body if not (st and 1 <= i <= 3)])
-              for i in range(len(header))]
+    widths = [
+        max([len(header[i])] + [len(c[i]) for c, st, _ in body if not (st and 1 <= i <= 3)]) for i in range(len(header))
+    ]
     widths[1] = min(widths[1], 40)
     span = widths[1] + widths[2] + widths[3] + 4
 
@@ -267,9 +283,12 @@ def render_table(col: _Collector, keyexpr: str, now: float, ansi: bool,
         else:
             value = r[1][: widths[1]]
             numeric = value == "null" or value.lstrip("-")[:1].isdigit()
-            cells = [r[0].ljust(widths[0]),
-                     value.rjust(widths[1]) if numeric else value.ljust(widths[1]),
-                     r[2].ljust(widths[2]), r[3].ljust(widths[3])]
+            cells = [
+                r[0].ljust(widths[0]),
+                value.rjust(widths[1]) if numeric else value.ljust(widths[1]),
+                r[2].ljust(widths[2]),
+                r[3].ljust(widths[3]),
+            ]
             if ansi and r[3] in _COLORS:
                 cells[3] = f"\x1b[{_COLORS[r[3]]}m{cells[3]}\x1b[0m"
         cells += [r[4].rjust(widths[4]), r[5].rjust(widths[5])]
@@ -294,17 +313,21 @@ def render_table(col: _Collector, keyexpr: str, now: float, ansi: bool,
 # --------------------------------------------------------------------------------------------
 def build_parser(prog: str = "kilnd tail") -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=prog, description="Watch kilnd signals on the Zenoh bus.")
-    p.add_argument("keyexpr", nargs="?", default=DEFAULT_KEYEXPR, metavar="KEYEXPR",
-                   help=f"key expression to subscribe to (default {DEFAULT_KEYEXPR})")
+    p.add_argument(
+        "keyexpr",
+        nargs="?",
+        default=DEFAULT_KEYEXPR,
+        metavar="KEYEXPR",
+        help=f"key expression to subscribe to (default {DEFAULT_KEYEXPR})",
+    )
     add_bus_options(p)
-    p.add_argument("--once", action="store_true",
-                   help="print one snapshot of the table after --duration (default 1 s) and exit")
+    p.add_argument(
+        "--once", action="store_true", help="print one snapshot of the table after --duration (default 1 s) and exit"
+    )
     p.add_argument("--count", "-n", type=positive_int, metavar="N", help="exit after N samples")
-    p.add_argument("--duration", "-d", type=positive_float, metavar="S",
-                   help="exit after S seconds")
+    p.add_argument("--duration", "-d", type=positive_float, metavar="S", help="exit after S seconds")
     p.add_argument("--raw", action="store_true", help="print 'key <JSON payload>' per sample")
-    p.add_argument("--lines", action="store_true",
-                   help="one line per sample even on a terminal")
+    p.add_argument("--lines", action="store_true", help="one line per sample even on a terminal")
     return p
 
 
@@ -359,9 +382,9 @@ def _main(args: argparse.Namespace, tool: Tool) -> int:
     try:
         subs.append(session.declare_subscriber(args.keyexpr, col.on_sample))
         if not line_mode:
-            subs.append(session.liveliness().declare_subscriber(args.keyexpr, col.on_alive,
-                                                                history=True))
+            subs.append(session.liveliness().declare_subscriber(args.keyexpr, col.on_alive, history=True))
         if threading.current_thread() is threading.main_thread():
+
             def _term(signum: int, frame: Any) -> None:
                 raise KeyboardInterrupt
 
@@ -414,8 +437,7 @@ def _run_lines(col: _Collector, out: _Out, args: argparse.Namespace, duration: f
             return
 
 
-def _run_table(col: _Collector, out: _Out, args: argparse.Namespace, duration: float | None,
-               ansi: bool) -> None:
+def _run_table(col: _Collector, out: _Out, args: argparse.Namespace, duration: float | None, ansi: bool) -> None:
     start = time.monotonic()
     deadline = None if duration is None else start + duration
     if ansi:
@@ -423,8 +445,7 @@ def _run_table(col: _Collector, out: _Out, args: argparse.Namespace, duration: f
     next_draw = start
     while not out.broken:
         now = time.monotonic()
-        done = (deadline is not None and now >= deadline) or (
-            args.count is not None and col.total >= args.count)
+        done = (deadline is not None and now >= deadline) or (args.count is not None and col.total >= args.count)
         if ansi and (now >= next_draw or done):
             height = shutil.get_terminal_size((120, 40)).lines
             lines = render_table(col, args.keyexpr, now, ansi=True, max_rows=max(height - 3, 1))

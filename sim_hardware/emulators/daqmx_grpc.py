@@ -15,8 +15,8 @@ channels (CreateAICurrentChan), start and stop (StartTask, StopTask, TaskControl
 getters `task.read()` walks (GetChanAttributeInt32/Double/String) and GetErrorString; for
 ni-daqmx also voltage outputs (CreateAOVoltageChan, WriteAnalogScalarF64, WriteAnalogF64) and
 encoders (CreateCIAngEncoderChan, ReadCounterScalarU32, ReadCounterScalarF64, ReadCounterF64Ex,
-GetChanAttributeUInt32/Bool). Any other RPC answers UNIMPLEMENTED, which `nidaqmx` reports as "not supported by the NI gRPC Device
-Server". nidaqmx makes no SessionUtilities calls, so that service is not served.
+GetChanAttributeUInt32/Bool). Any other RPC answers UNIMPLEMENTED, which `nidaqmx` reports as
+"not supported by the NI gRPC Device Server". nidaqmx makes no SessionUtilities calls, so that service is not served.
 
 DAQmx errors are sent as the real server sends them: gRPC status UNKNOWN with the description,
 and the status code in the `ni-error` trailing metadata; nidaqmx raises DaqError(code).
@@ -90,27 +90,26 @@ MESSAGES = {
     INVALID_NUMBER_SAMPLES_TO_READ: "Number of samples to read must be -1 or greater.",
     ATTRIBUTE_INCONSISTENT_ACROSS_CHANNELS: "Property value differs among the channels specified.",
     PHYSICAL_CHAN_DOES_NOT_EXIST: "Physical channel specified does not exist on this device.",
-    ATTR_NOT_SUPPORTED: "Specified property is not supported by the device or is not applicable "
-                        "to the task.",
+    ATTR_NOT_SUPPORTED: "Specified property is not supported by the device or is not applicable to the task.",
     INVALID_DEVICE_ID: "Device identifier is invalid.",
     READ_BUFFER_TOO_SMALL: "Buffer is too small to fit read data.",
     ATTRIBUTE_NOT_SUPPORTED_IN_TASK_CONTEXT: "Specified property is not supported, because it "
-                                             "is not applicable to the task's configuration.",
+    "is not applicable to the task's configuration.",
     CAN_NOT_PERFORM_OP_WHEN_NO_CHANS_IN_TASK: "Specified operation cannot be performed when "
-                                              "there are no channels in the task.",
+    "there are no channels in the task.",
     CHAN_NOT_IN_TASK: "Specified channel is not in the task.",
     CHAN_ALREADY_IN_TASK: "Specified channel cannot be added to the task, because a channel "
-                          "with the same name is already in the task.",
+    "with the same name is already in the task.",
     INVALID_RANGE_SYNTAX: "Syntax for a range of objects in the input string is invalid.",
     READ_CHAN_TYPE_MISMATCH: "Read cannot be performed, because the type of read does not match "
-                             "the type of the channels in the task.",
+    "the type of the channels in the task.",
     WRITE_CHAN_TYPE_MISMATCH: "Write cannot be performed, because the type of write does not "
-                              "match the type of the channels in the task.",
+    "match the type of the channels in the task.",
     MULTI_CHAN_TYPES_IN_TASK: "Channel cannot be added to the task, because the task contains "
-                              "channels of a different type.",
+    "channels of a different type.",
     INVALID_AO_DATA_WRITE: "Attempted writing analog data that is too large or too small.",
     DEV_CANNOT_BE_ACCESSED: "Device cannot be accessed. Possible causes: Device is no longer "
-                            "present in the system. Device is not powered.",
+    "present in the system. Device is not powered.",
 }
 
 # DAQmx constant values (nidaqmx.constants) the service answers with or accepts.
@@ -122,19 +121,29 @@ ANGLE_DEGREES, ANGLE_RADIANS, ANGLE_TICKS = 10146, 10273, 10304
 SHUNT_INTERNAL, SHUNT_DEFAULT = 10200, -1
 RESOLUTION_BITS = 10109
 # Task, read and channel attribute ids (the hex numbers in nidaqmx/task/*.py).
-TASK_NAME, TASK_CHANNELS, TASK_NUM_CHANS, TASK_DEVICES, TASK_NUM_DEVICES = (
-    0x1276, 0x1273, 0x2181, 0x230E, 0x29BA)
+TASK_NAME, TASK_CHANNELS, TASK_NUM_CHANS, TASK_DEVICES, TASK_NUM_DEVICES = (0x1276, 0x1273, 0x2181, 0x230E, 0x29BA)
 READ_CHANNELS_TO_READ, READ_NUM_CHANS = 0x1823, 0x217B
-CHAN_TYPE, AI_MEAS_TYPE, AI_CURRENT_UNITS, AI_SHUNT_LOC, AI_RES_UNITS = (
-    0x187F, 0x0695, 0x0701, 0x17F2, 0x1764)
-AI_MAX, AI_MIN, AI_RNG_HIGH, AI_RNG_LOW, AI_RESOLUTION, AI_SHUNT_R = (
-    0x17DD, 0x17DE, 0x1815, 0x1816, 0x1765, 0x17F3)
+CHAN_TYPE, AI_MEAS_TYPE, AI_CURRENT_UNITS, AI_SHUNT_LOC, AI_RES_UNITS = (0x187F, 0x0695, 0x0701, 0x17F2, 0x1764)
+AI_MAX, AI_MIN, AI_RNG_HIGH, AI_RNG_LOW, AI_RESOLUTION, AI_SHUNT_R = (0x17DD, 0x17DE, 0x1815, 0x1816, 0x1765, 0x17F3)
 PHYSICAL_CHAN_NAME = 0x18F5
 AO_MAX, AO_MIN, AO_OUTPUT_TYPE, AO_VOLTAGE_UNITS, AO_DAC_RNG_HIGH, AO_DAC_RNG_LOW = (
-    0x1186, 0x1187, 0x1108, 0x1184, 0x182E, 0x182D)
+    0x1186,
+    0x1187,
+    0x1108,
+    0x1184,
+    0x182E,
+    0x182D,
+)
 AO_RESOLUTION, AO_RES_UNITS = 0x182C, 0x182B
 CI_MEAS_TYPE, CI_DECODING, CI_ANG_UNITS, CI_PULSES_PER_REV, CI_INITIAL_ANGLE, CI_COUNT, CI_ZIDX_ENABLE = (
-    0x18A0, 0x21E6, 0x18A6, 0x0875, 0x0881, 0x0148, 0x0890)
+    0x18A0,
+    0x21E6,
+    0x18A6,
+    0x0875,
+    0x0881,
+    0x0148,
+    0x0890,
+)
 SYS_MAJOR, SYS_MINOR, SYS_UPDATE = 0x1272, 0x1923, 0x2F22
 TASK_START, TASK_STOP, TASK_ABORT = 0, 1, 6
 
@@ -168,7 +177,8 @@ class Ni9203:
             raise DaqmxStatus(
                 INVALID_ATTRIBUTE_VALUE,
                 f"Property: DAQmx_AI_Max/DAQmx_AI_Min\nRequested Value: [{min_a}, {max_a}] A\n"
-                f"Valid ranges: 0 to 0.02 A, -0.02 to 0.02 A\nDevice: NI 9203")
+                f"Valid ranges: 0 to 0.02 A, -0.02 to 0.02 A\nDevice: NI 9203",
+            )
         return (0.0, cls.NOMINAL_A) if min_a >= 0.0 else (-cls.NOMINAL_A, cls.NOMINAL_A)
 
     @classmethod
@@ -195,9 +205,11 @@ class Ni9263:
         lo, hi = cls.RANGE_V
         for prop, v in (("DAQmx_AO_Min", min_v), ("DAQmx_AO_Max", max_v)):
             if not lo - 1e-9 <= v <= hi + 1e-9:
-                raise DaqmxStatus(INVALID_ATTRIBUTE_VALUE,
-                                  f"Property: {prop}\nRequested Value: {v}\nMaximum Value: {hi:f}\n"
-                                  f"Minimum Value: {lo:f}\nDevice: NI 9263")
+                raise DaqmxStatus(
+                    INVALID_ATTRIBUTE_VALUE,
+                    f"Property: {prop}\nRequested Value: {v}\nMaximum Value: {hi:f}\n"
+                    f"Minimum Value: {lo:f}\nDevice: NI 9263",
+                )
 
     @classmethod
     def convert(cls, volts: float) -> float:
@@ -275,14 +287,33 @@ class DaqmxGrpcEmulator:
     its channels carry what the wiring puts on `device`. `model` defaults to the config's.
     `start()` returns the bound "host:port"."""
 
-    DEVICE_RPCS = frozenset({"CreateAICurrentChan", "CreateAOVoltageChan", "CreateCIAngEncoderChan",
-                             "StartTask", "TaskControl", "ReadAnalogF64", "ReadAnalogScalarF64",
-                             "WriteAnalogF64", "WriteAnalogScalarF64", "ReadCounterScalarU32",
-                             "ReadCounterScalarF64", "ReadCounterF64Ex"})
+    DEVICE_RPCS = frozenset(
+        {
+            "CreateAICurrentChan",
+            "CreateAOVoltageChan",
+            "CreateCIAngEncoderChan",
+            "StartTask",
+            "TaskControl",
+            "ReadAnalogF64",
+            "ReadAnalogScalarF64",
+            "WriteAnalogF64",
+            "WriteAnalogScalarF64",
+            "ReadCounterScalarU32",
+            "ReadCounterScalarF64",
+            "ReadCounterF64Ex",
+        }
+    )
 
-    def __init__(self, kiln: WallClockKiln, device: str, module: str = "cDAQ1Mod1",
-                 host: str = "127.0.0.1", port: int = 0, faults: Faults | None = None,
-                 model: str | None = None) -> None:
+    def __init__(
+        self,
+        kiln: WallClockKiln,
+        device: str,
+        module: str = "cDAQ1Mod1",
+        host: str = "127.0.0.1",
+        port: int = 0,
+        faults: Faults | None = None,
+        model: str | None = None,
+    ) -> None:
         self.kiln = kiln
         self.device = device
         self.module = module
@@ -318,8 +349,10 @@ class DaqmxGrpcEmulator:
             return self.endpoint
         self._stopping.clear()
         # so_reuseport off: a second server on a port in use must fail, not share it.
-        server = grpc.server(futures.ThreadPoolExecutor(max_workers=8, thread_name_prefix="daqmx-emu"),
-                             options=[("grpc.so_reuseport", 0)])
+        server = grpc.server(
+            futures.ThreadPoolExecutor(max_workers=8, thread_name_prefix="daqmx-emu"),
+            options=[("grpc.so_reuseport", 0)],
+        )
         server.add_generic_rpc_handlers([grpc.method_handlers_generic_handler(SERVICE, self._handlers())])
         port = server.add_insecure_port(f"{self.host}:{self.port}")
         if port == 0:
@@ -339,7 +372,7 @@ class DaqmxGrpcEmulator:
         with self._lock:
             self._tasks.clear()
 
-    def __enter__(self) -> "DaqmxGrpcEmulator":
+    def __enter__(self) -> DaqmxGrpcEmulator:
         self.start()
         return self
 
@@ -355,12 +388,17 @@ class DaqmxGrpcEmulator:
             src, sink = w.source(self.device, ch), w.sink(self.device, ch)
             mod, sep, term = ch.rpartition("/")
             kind = _term(term, TERMS[self.model])
-            fits = {"ai": src is not None and src.kind == "current", "ao": sink is not None,
-                    "ctr": src is not None and src.kind == "counter"}
+            fits = {
+                "ai": src is not None and src.kind == "current",
+                "ao": sink is not None,
+                "ctr": src is not None and src.kind == "counter",
+            }
             if kind is None or not fits[kind[0]]:
                 have = ", ".join(f"{k}0-{k}{n - 1} ({wants[k]})" for k, n in TERMS[self.model].items())
-                raise ValueError(f"the wiring puts a {src.kind if src else 'voltage sink'} on "
-                                 f"{self.device}/{ch}: a {self.model} has {have}")
+                raise ValueError(
+                    f"the wiring puts a {src.kind if src else 'voltage sink'} on "
+                    f"{self.device}/{ch}: a {self.model} has {have}"
+                )
             mod = mod if sep else self.module
             self.modules.setdefault(mod.lower(), set()).add(kind[0])
             out[f"{mod}/{term}".lower()] = src if src is not None else sink
@@ -396,8 +434,10 @@ class DaqmxGrpcEmulator:
                 continue  # not served: the client gets UNIMPLEMENTED
             req_t, resp_t = getattr(pb, m.input_type.name), getattr(pb, m.output_type.name)
             handlers[m.name] = grpc.unary_unary_rpc_method_handler(
-                self._wrap(m.name, impl, resp_t), request_deserializer=req_t.FromString,
-                response_serializer=self._serialize)
+                self._wrap(m.name, impl, resp_t),
+                request_deserializer=req_t.FromString,
+                response_serializer=self._serialize,
+            )
         return handlers
 
     def _wrap(self, name: str, impl, resp_t):
@@ -424,6 +464,7 @@ class DaqmxGrpcEmulator:
                 context.abort(grpc.StatusCode.UNKNOWN, str(exc))
             except _RpcAbort as exc:
                 context.abort(exc.code, exc.details)
+
         return handler
 
     def _serialize(self, response) -> bytes:
@@ -504,8 +545,11 @@ class DaqmxGrpcEmulator:
 
     def _rpc_GetTaskAttributeString(self, req, resp) -> None:
         task, attr = self._task(req.task), _enum(req, "attribute")
-        values = {TASK_NAME: task.name, TASK_CHANNELS: flatten_channel_string([c.name for c in task.chans]),
-                  TASK_DEVICES: flatten_channel_string(_devices(task))}
+        values = {
+            TASK_NAME: task.name,
+            TASK_CHANNELS: flatten_channel_string([c.name for c in task.chans]),
+            TASK_DEVICES: flatten_channel_string(_devices(task)),
+        }
         resp.value = _attr(values, attr)
 
     def _rpc_GetTaskAttributeUInt32(self, req, resp) -> None:
@@ -520,12 +564,16 @@ class DaqmxGrpcEmulator:
             raise DaqmxStatus(PHYSICAL_CHAN_DOES_NOT_EXIST, "Physical Channel Name: ''")
         units = _enum(req, "units")
         if units != UNITS_AMPS:  # from-custom-scale needs scales, which are not modelled
-            raise DaqmxStatus(INVALID_ATTRIBUTE_VALUE, f"Property: DAQmx_AI_Current_Units\n"
-                                                       f"Requested Value: {units}\nValid: {UNITS_AMPS}")
+            raise DaqmxStatus(
+                INVALID_ATTRIBUTE_VALUE,
+                f"Property: DAQmx_AI_Current_Units\nRequested Value: {units}\nValid: {UNITS_AMPS}",
+            )
         shunt = _enum(req, "shunt_resistor_loc")
         if shunt not in (SHUNT_INTERNAL, SHUNT_DEFAULT):  # the 9203's shunt is internal only
-            raise DaqmxStatus(INVALID_ATTRIBUTE_VALUE, f"Property: DAQmx_AI_CurrentShunt_Loc\n"
-                                                       f"Requested Value: {shunt}\nValid: {SHUNT_INTERNAL}")
+            raise DaqmxStatus(
+                INVALID_ATTRIBUTE_VALUE,
+                f"Property: DAQmx_AI_CurrentShunt_Loc\nRequested Value: {shunt}\nValid: {SHUNT_INTERNAL}",
+            )
         rng = Ni9203.select_range(req.min_val, req.max_val)
         self._add(task, "ai", physical, req.name_to_assign_to_channel, req.min_val, req.max_val, rng)
 
@@ -534,39 +582,58 @@ class DaqmxGrpcEmulator:
         physical = [self._physical(p, "ao") for p in _unflatten(req.physical_channel)]
         units = _enum(req, "units")
         if units != UNITS_VOLTS:  # custom scales are not modelled
-            raise DaqmxStatus(INVALID_ATTRIBUTE_VALUE, f"Property: DAQmx_AO_Voltage_Units\n"
-                                                       f"Requested Value: {units}\nValid: {UNITS_VOLTS}")
+            raise DaqmxStatus(
+                INVALID_ATTRIBUTE_VALUE,
+                f"Property: DAQmx_AO_Voltage_Units\nRequested Value: {units}\nValid: {UNITS_VOLTS}",
+            )
         Ni9263.check_range(req.min_val, req.max_val)
-        self._add(task, "ao", physical, req.name_to_assign_to_channel, req.min_val, req.max_val,
-                  Ni9263.RANGE_V)
+        self._add(task, "ao", physical, req.name_to_assign_to_channel, req.min_val, req.max_val, Ni9263.RANGE_V)
 
     def _rpc_CreateCIAngEncoderChan(self, req, resp) -> None:
         task = self._task(req.task)
         physical = [self._physical(p, "ctr") for p in _unflatten(req.counter)]
         decoding, units = _enum(req, "decoding_type"), _enum(req, "units")
         if decoding not in TICKS_PER_LINE:  # two-pulse counting on quadrature signals: not modelled
-            raise DaqmxStatus(INVALID_ATTRIBUTE_VALUE, f"Property: DAQmx_CI_Encoder_DecodingType\n"
-                                                       f"Requested Value: {decoding}\nValid: X1, X2, X4")
+            raise DaqmxStatus(
+                INVALID_ATTRIBUTE_VALUE,
+                f"Property: DAQmx_CI_Encoder_DecodingType\nRequested Value: {decoding}\nValid: X1, X2, X4",
+            )
         if units not in (ANGLE_TICKS, ANGLE_DEGREES, ANGLE_RADIANS):
-            raise DaqmxStatus(INVALID_ATTRIBUTE_VALUE, f"Property: DAQmx_CI_AngEncoder_Units\n"
-                                                       f"Requested Value: {units}")
+            raise DaqmxStatus(INVALID_ATTRIBUTE_VALUE, f"Property: DAQmx_CI_AngEncoder_Units\nRequested Value: {units}")
         if req.pulses_per_rev < 1:
-            raise DaqmxStatus(INVALID_ATTRIBUTE_VALUE, f"Property: DAQmx_CI_AngEncoder_PulsesPerRev\n"
-                                                       f"Requested Value: {req.pulses_per_rev}")
+            raise DaqmxStatus(
+                INVALID_ATTRIBUTE_VALUE,
+                f"Property: DAQmx_CI_AngEncoder_PulsesPerRev\nRequested Value: {req.pulses_per_rev}",
+            )
         ticks_per_rev = req.pulses_per_rev * TICKS_PER_LINE[decoding]
-        per_tick = {ANGLE_TICKS: 1.0, ANGLE_DEGREES: 360.0 / ticks_per_rev,
-                    ANGLE_RADIANS: 2.0 * np.pi / ticks_per_rev}[units]
-        cfg = {"decoding": decoding, "units": units, "pulses_per_rev": req.pulses_per_rev,
-               "initial": req.initial_angle, "initial_ticks": round(req.initial_angle / per_tick),
-               "per_tick": per_tick, "zidx": bool(req.zidx_enable)}
+        per_tick = {ANGLE_TICKS: 1.0, ANGLE_DEGREES: 360.0 / ticks_per_rev, ANGLE_RADIANS: 2.0 * np.pi / ticks_per_rev}[
+            units
+        ]
+        cfg = {
+            "decoding": decoding,
+            "units": units,
+            "pulses_per_rev": req.pulses_per_rev,
+            "initial": req.initial_angle,
+            "initial_ticks": round(req.initial_angle / per_tick),
+            "per_tick": per_tick,
+            "zidx": bool(req.zidx_enable),
+        }
         self._add(task, "ctr", physical, req.name_to_assign_to_channel, 0.0, 0.0, (0.0, 0.0), cfg)
 
-    def _add(self, task: _Task, kind: str, physical: list[str], base: str, min_val: float,
-             max_val: float, rng: tuple[float, float], cfg: dict | None = None) -> None:
+    def _add(
+        self,
+        task: _Task,
+        kind: str,
+        physical: list[str],
+        base: str,
+        min_val: float,
+        max_val: float,
+        rng: tuple[float, float],
+        cfg: dict | None = None,
+    ) -> None:
         if not physical:
             raise DaqmxStatus(PHYSICAL_CHAN_DOES_NOT_EXIST, "Physical Channel Name: ''")
-        names = [p if not base else (base if len(physical) == 1 else f"{base}{i}")
-                 for i, p in enumerate(physical)]
+        names = [p if not base else (base if len(physical) == 1 else f"{base}{i}") for i, p in enumerate(physical)]
         with self._lock:
             if any(c.kind != kind for c in task.chans):
                 raise DaqmxStatus(MULTI_CHAN_TYPES_IN_TASK, f"Task Name: {task.name}")
@@ -576,8 +643,7 @@ class DaqmxGrpcEmulator:
                     raise DaqmxStatus(CHAN_ALREADY_IN_TASK, f"Channel Name: {n}")
                 taken.add(n.lower())
             for n, p in zip(names, physical):
-                task.chans.append(_Chan(n, p, kind, min_val, max_val, rng, self.wired.get(p.lower()),
-                                        dict(cfg or {})))
+                task.chans.append(_Chan(n, p, kind, min_val, max_val, rng, self.wired.get(p.lower()), dict(cfg or {})))
 
     def _physical(self, name: str, kind: str = "ai") -> str:
         dev, sep, term = name.strip().partition("/")
@@ -587,8 +653,9 @@ class DaqmxGrpcEmulator:
         t = _term(term, TERMS[self.model])
         if t is None or t[0] != kind or kind not in kinds:
             have = ", ".join(f"{dev}/{k}0:{TERMS[self.model][k] - 1}" for k in sorted(kinds))
-            raise DaqmxStatus(PHYSICAL_CHAN_DOES_NOT_EXIST,
-                              f"Device: {dev}\nPhysical Channel Name: {term}\nAvailable: {have}")
+            raise DaqmxStatus(
+                PHYSICAL_CHAN_DOES_NOT_EXIST, f"Device: {dev}\nPhysical Channel Name: {term}\nAvailable: {have}"
+            )
         return f"{dev}/{kind}{t[1]}"
 
     def _chan_attr(self, req) -> list:
@@ -699,8 +766,10 @@ class DaqmxGrpcEmulator:
             raise DaqmxStatus(WRITE_CHAN_TYPE_MISMATCH, f"Task Name: {task.name}")
         for c, v in zip(task.chans, volts):
             if not (c.min_val <= v <= c.max_val):  # also refuses NaN
-                raise DaqmxStatus(INVALID_AO_DATA_WRITE, f"Channel Name: {c.name}\nValue Passed: {v}\n"
-                                                         f"Maximum: {c.max_val}\nMinimum: {c.min_val}")
+                raise DaqmxStatus(
+                    INVALID_AO_DATA_WRITE,
+                    f"Channel Name: {c.name}\nValue Passed: {v}\nMaximum: {c.max_val}\nMinimum: {c.min_val}",
+                )
         with self.kiln.lock:
             self.kiln.sync(time.monotonic(), ("drive",))  # the plant integrates the old command to now
             for c, v in zip(task.chans, volts):
@@ -715,8 +784,9 @@ class DaqmxGrpcEmulator:
         n, k = req.num_samps_per_chan, len(task.chans)
         data = np.asarray(req.write_array, dtype=float)
         if n < 0 or data.size < n * k:  # the server's own check of the request
-            raise _RpcAbort(grpc.StatusCode.INVALID_ARGUMENT,
-                            f"write_array has {data.size} values for {n} samples of {k} channels")
+            raise _RpcAbort(
+                grpc.StatusCode.INVALID_ARGUMENT, f"write_array has {data.size} values for {n} samples of {k} channels"
+            )
         if k == 0:
             raise DaqmxStatus(CAN_NOT_PERFORM_OP_WHEN_NO_CHANS_IN_TASK, f"Task Name: {task.name}")
         by_channel = _enum(req, "data_layout") == 0  # 0: group by channel, 1: by scan number
@@ -765,8 +835,8 @@ def _term(term: str, terms: dict[str, int]) -> tuple[str, int] | None:
     """("ai", 3) for "ai3" where the module has that channel."""
     t = term.strip().lower()
     for kind, n in terms.items():
-        if t.startswith(kind) and t[len(kind):].isdigit() and int(t[len(kind):]) < n:
-            return kind, int(t[len(kind):])
+        if t.startswith(kind) and t[len(kind) :].isdigit() and int(t[len(kind) :]) < n:
+            return kind, int(t[len(kind) :])
     return None
 
 
@@ -779,19 +849,43 @@ def _attr(values: dict, attr: int):
 def _chan_attributes(c: _Chan) -> dict:
     lo, hi = c.rng
     if c.kind == "ao":
-        return {CHAN_TYPE: CHAN_TYPE_AO, AO_OUTPUT_TYPE: OUTPUT_TYPE_VOLTAGE, AO_VOLTAGE_UNITS: UNITS_VOLTS,
-                AO_MAX: c.max_val, AO_MIN: c.min_val, AO_DAC_RNG_HIGH: hi, AO_DAC_RNG_LOW: lo,
-                AO_RESOLUTION: 16.0, AO_RES_UNITS: RESOLUTION_BITS, PHYSICAL_CHAN_NAME: c.physical}
+        return {
+            CHAN_TYPE: CHAN_TYPE_AO,
+            AO_OUTPUT_TYPE: OUTPUT_TYPE_VOLTAGE,
+            AO_VOLTAGE_UNITS: UNITS_VOLTS,
+            AO_MAX: c.max_val,
+            AO_MIN: c.min_val,
+            AO_DAC_RNG_HIGH: hi,
+            AO_DAC_RNG_LOW: lo,
+            AO_RESOLUTION: 16.0,
+            AO_RES_UNITS: RESOLUTION_BITS,
+            PHYSICAL_CHAN_NAME: c.physical,
+        }
     if c.kind == "ctr":
         k = c.cfg
-        return {CHAN_TYPE: CHAN_TYPE_CI, CI_MEAS_TYPE: CI_MEAS_ANGULAR_ENCODER, CI_DECODING: k["decoding"],
-                CI_ANG_UNITS: k["units"], CI_PULSES_PER_REV: _U32(k["pulses_per_rev"]),
-                CI_INITIAL_ANGLE: float(k["initial"]), CI_ZIDX_ENABLE: k["zidx"],
-                PHYSICAL_CHAN_NAME: c.physical}
-    return {CHAN_TYPE: CHAN_TYPE_AI, AI_MEAS_TYPE: MEAS_TYPE_CURRENT, AI_CURRENT_UNITS: UNITS_AMPS,
-            AI_SHUNT_LOC: SHUNT_INTERNAL, AI_RES_UNITS: RESOLUTION_BITS, AI_MAX: c.max_val,
-            AI_MIN: c.min_val, AI_RNG_HIGH: hi, AI_RNG_LOW: lo, AI_RESOLUTION: 16.0,
-            PHYSICAL_CHAN_NAME: c.physical}
+        return {
+            CHAN_TYPE: CHAN_TYPE_CI,
+            CI_MEAS_TYPE: CI_MEAS_ANGULAR_ENCODER,
+            CI_DECODING: k["decoding"],
+            CI_ANG_UNITS: k["units"],
+            CI_PULSES_PER_REV: _U32(k["pulses_per_rev"]),
+            CI_INITIAL_ANGLE: float(k["initial"]),
+            CI_ZIDX_ENABLE: k["zidx"],
+            PHYSICAL_CHAN_NAME: c.physical,
+        }
+    return {
+        CHAN_TYPE: CHAN_TYPE_AI,
+        AI_MEAS_TYPE: MEAS_TYPE_CURRENT,
+        AI_CURRENT_UNITS: UNITS_AMPS,
+        AI_SHUNT_LOC: SHUNT_INTERNAL,
+        AI_RES_UNITS: RESOLUTION_BITS,
+        AI_MAX: c.max_val,
+        AI_MIN: c.min_val,
+        AI_RNG_HIGH: hi,
+        AI_RNG_LOW: lo,
+        AI_RESOLUTION: 16.0,
+        PHYSICAL_CHAN_NAME: c.physical,
+    }
 
 
 __all__ = ["DaqmxGrpcEmulator", "Ni9203", "Ni9263", "DaqmxStatus"]

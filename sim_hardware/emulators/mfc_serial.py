@@ -23,7 +23,14 @@ from typing import Literal
 import numpy as np
 
 from drivers.mfc.alicat_framing import (
-    GASES, REJECT, FrameError, LineSplitter, Reply, Request, decode_request, encode_reply,
+    GASES,
+    REJECT,
+    FrameError,
+    LineSplitter,
+    Reply,
+    Request,
+    decode_request,
+    encode_reply,
 )
 from sim_hardware.emulators.faults import Faults
 from sim_hardware.plant.burner import MassFlowController
@@ -37,10 +44,19 @@ _STD_P_PSIA = 14.696
 
 
 class MfcSerialEmulator:
-    def __init__(self, kiln: WallClockKiln, mfc_name: Literal["fuel", "air"] = "fuel",
-                 unit_id: str = "A", gas_index: int = 2, faults: Faults | None = None, *,
-                 link: str | None = None, pressure_psia: float = 14.70,
-                 temperature_c: float = 25.0, seed: int = 0) -> None:
+    def __init__(
+        self,
+        kiln: WallClockKiln,
+        mfc_name: Literal["fuel", "air"] = "fuel",
+        unit_id: str = "A",
+        gas_index: int = 2,
+        faults: Faults | None = None,
+        *,
+        link: str | None = None,
+        pressure_psia: float = 14.70,
+        temperature_c: float = 25.0,
+        seed: int = 0,
+    ) -> None:
         if mfc_name not in ("fuel", "air"):
             raise ValueError(f"mfc_name must be 'fuel' or 'air', got {mfc_name!r}")
         if len(unit_id) != 1 or not "A" <= unit_id <= "Z":
@@ -93,8 +109,9 @@ class MfcSerialEmulator:
             path = self.link
         self._endpoint = path
         self._stop.clear()
-        self._thread = threading.Thread(target=self._serve, args=(master, wake_r),
-                                        name=f"mfc-emulator-{self.unit_id}", daemon=True)
+        self._thread = threading.Thread(
+            target=self._serve, args=(master, wake_r), name=f"mfc-emulator-{self.unit_id}", daemon=True
+        )
         self._thread.start()
         return path
 
@@ -118,7 +135,7 @@ class MfcSerialEmulator:
         if self.link is not None and os.path.islink(self.link):
             os.unlink(self.link)
 
-    def __enter__(self) -> "MfcSerialEmulator":
+    def __enter__(self) -> MfcSerialEmulator:
         self.start()
         return self
 
@@ -186,8 +203,9 @@ class MfcSerialEmulator:
         p = self.pressure_psia + self._rng.normal(0.0, 0.005)
         t = self.temperature_c + self._rng.normal(0.0, 0.02)
         vol = flow * (t + 273.15) / _STD_T_K * _STD_P_PSIA / p  # actual litres from standard
-        return encode_reply(Reply(self.unit_id, p, t, vol, flow, sp, GASES[self.gas_index],
-                                  frozenset(self.status_words)))
+        return encode_reply(
+            Reply(self.unit_id, p, t, vol, flow, sp, GASES[self.gas_index], frozenset(self.status_words))
+        )
 
     def _garbage(self) -> bytes:
         g = self._rng.integers(0, 256, size=24, dtype=np.uint8)

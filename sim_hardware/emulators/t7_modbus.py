@@ -71,8 +71,7 @@ DAC_RANGE_V = (0.0, 5.0)
 AIN_RAIL_V = 10.5  # what an input driven past its range (or left floating) reads
 # Mean Seebeck coefficients over each type's usual range, uV/degC: enough for plausible AIN
 # volts and for a wrongly configured type to read visibly wrong.
-SEEBECK_UV = {"B": 6.0, "C": 16.0, "E": 76.0, "J": 55.0, "K": 41.0, "N": 36.0, "R": 11.0,
-              "S": 10.0, "T": 52.0}
+SEEBECK_UV = {"B": 6.0, "C": 16.0, "E": 76.0, "J": 55.0, "K": 41.0, "N": 36.0, "R": 11.0, "S": 10.0, "T": 52.0}
 
 _DEFAULTS = {  # power-up values of the families that are not zero
     ("AIN", "_EF_READ_A"): INVALID,
@@ -114,9 +113,16 @@ def _units(t_c: float, units: int) -> float:
 
 
 class T7ModbusEmulator:
-    def __init__(self, kiln: WallClockKiln, device: str, host: str = "127.0.0.1", port: int = 0,
-                 serial_number: int = 470012345, faults: Faults | None = None,
-                 tick_s: float | None = 0.05) -> None:
+    def __init__(
+        self,
+        kiln: WallClockKiln,
+        device: str,
+        host: str = "127.0.0.1",
+        port: int = 0,
+        serial_number: int = 470012345,
+        faults: Faults | None = None,
+        tick_s: float | None = 0.05,
+    ) -> None:
         self.kiln = kiln
         self.device = device
         self.host = host
@@ -183,7 +189,7 @@ class T7ModbusEmulator:
             self._loop = self._thread = self._server = None
             self._start_offline()
 
-    def __enter__(self) -> "T7ModbusEmulator":
+    def __enter__(self) -> T7ModbusEmulator:
         self.start()
         return self
 
@@ -194,8 +200,7 @@ class T7ModbusEmulator:
         self._sync()  # catch up on the time this emulator was stopped
         with self._wd_lock:
             self.watchdog.boot(time.monotonic())
-        server = ModbusTcpServer(self._build_device(), address=(self.host, self._port),
-                                 trace_packet=self._trace_packet)
+        server = ModbusTcpServer(self._build_device(), address=(self.host, self._port), trace_packet=self._trace_packet)
         await server.serve_forever(background=True)
         if self.tick_s:
             asyncio.get_running_loop().create_task(self._tick(self.tick_s))
@@ -276,17 +281,28 @@ class T7ModbusEmulator:
         blocks = []
         for fam in regmap.FAMILIES:
             value = _DEFAULTS.get((fam.prefix, fam.suffix), 0.0 if fam.dtype == "FLOAT32" else 0)
-            blocks.append(SimData(address=fam.base, count=len(fam.channels), values=value,
-                                  datatype=_DTYPES[fam.dtype], readonly=not fam.writable))
-        singles = {"TEST_FLOAT32": regmap.TEST_FLOAT32_VALUE, "PRODUCT_ID": regmap.PRODUCT_ID_T7,
-                   "SERIAL_NUMBER": self.serial_number}
+            blocks.append(
+                SimData(
+                    address=fam.base,
+                    count=len(fam.channels),
+                    values=value,
+                    datatype=_DTYPES[fam.dtype],
+                    readonly=not fam.writable,
+                )
+            )
+        singles = {
+            "TEST_FLOAT32": regmap.TEST_FLOAT32_VALUE,
+            "PRODUCT_ID": regmap.PRODUCT_ID_T7,
+            "SERIAL_NUMBER": self.serial_number,
+        }
         for reg in regmap.WATCHDOG_REGISTERS:  # from "flash": they survive a reboot
             v = self.watchdog.flash[reg.name]
             singles[reg.name] = float(v) if reg.dtype == "FLOAT32" else int(v)
         for name, value in singles.items():
             reg = regmap.lookup(name)
-            blocks.append(SimData(address=reg.address, values=value, datatype=_DTYPES[reg.dtype],
-                                  readonly=not reg.writable))
+            blocks.append(
+                SimData(address=reg.address, values=value, datatype=_DTYPES[reg.dtype], readonly=not reg.writable)
+            )
         # id 0: answer any unit id, as a T7 does.
         return SimDevice(id=0, simdata=blocks, action=self._action)
 
@@ -367,8 +383,11 @@ class T7ModbusEmulator:
         return fill
 
     def _quad_armed(self, regs: list, start: int, a: int, b: int) -> bool:
-        return all(_u32(regs, _addr(f"DIO{d}_EF_INDEX") - start) == regmap.EF_QUADRATURE
-                   and _u32(regs, _addr(f"DIO{d}_EF_ENABLE") - start) == 1 for d in (a, b))
+        return all(
+            _u32(regs, _addr(f"DIO{d}_EF_INDEX") - start) == regmap.EF_QUADRATURE
+            and _u32(regs, _addr(f"DIO{d}_EF_ENABLE") - start) == 1
+            for d in (a, b)
+        )
 
     def _quad_filler(self, a: int, b: int, src: Source) -> Live:
         addr = _addr(f"DIO{a}_EF_READ_A")
@@ -380,8 +399,9 @@ class T7ModbusEmulator:
         return fill
 
     # -------------------------------------------------------------------------- requests
-    async def _action(self, function_code: int, start: int, address: int, count: int,
-                      regs: list, values: list | None) -> ExcCodes | None:
+    async def _action(
+        self, function_code: int, start: int, address: int, count: int, regs: list, values: list | None
+    ) -> ExcCodes | None:
         f = self.faults
         if f.latency_s > 0.0:
             await asyncio.sleep(f.latency_s)
@@ -437,9 +457,10 @@ class T7ModbusEmulator:
 
     def _on_write(self, now: float, start: int, address: int, values: list, regs: list) -> None:
         # Store first so the effects below see the new values (pymodbus stores them again).
-        regs[address - start:address - start + len(values)] = values
+        regs[address - start : address - start + len(values)] = values
         self.writes.append((address, tuple(values)))
         if self.watchdog.touches(address, len(values)):
+
             def read(name: str) -> float:
                 reg = regmap.lookup(name)
                 i = reg.address - start

@@ -96,8 +96,7 @@ class T7Watchdog:
             return  # a T7 refuses to enable without a timeout (allows() makes sure)
         self._strict = bool(f["WATCHDOG_STRICT_ENABLE_DEFAULT"])
         self._key = int(f["WATCHDOG_STRICT_KEY_DEFAULT"])
-        self._dacs = [(n, float(f[f"WATCHDOG_DAC{n}_DEFAULT"])) for n in (0, 1)
-                      if f[f"WATCHDOG_DAC{n}_ENABLE_DEFAULT"]]
+        self._dacs = [(n, float(f[f"WATCHDOG_DAC{n}_DEFAULT"])) for n in (0, 1) if f[f"WATCHDOG_DAC{n}_ENABLE_DEFAULT"]]
         delay = float(f["WATCHDOG_STARTUP_DELAY_S_DEFAULT"]) if startup else 0.0
         self.enabled = True
         self.deadline = now + (delay or self._timeout)

@@ -42,7 +42,6 @@ from typing import Literal
 import numpy as np
 
 from kilnd.algorithms.pi import PI, current_pi_gains
-
 from kilnd.algorithms.profile import Profile
 
 __all__ = [
@@ -123,8 +122,18 @@ class KilnLoadParams:
     def __post_init__(self) -> None:
         if not self.gear_ratio > 0.0:
             raise ValueError("gear_ratio must be > 0")
-        for name in ("j_kiln", "radius_m", "burden_mass_kg", "mu_c", "kiln_weight_n", "mu_brg",
-                     "bearing_arm_l", "bearing_arm_k", "unbalance_kg_m", "load_noise_std_nm"):
+        for name in (
+            "j_kiln",
+            "radius_m",
+            "burden_mass_kg",
+            "mu_c",
+            "kiln_weight_n",
+            "mu_brg",
+            "bearing_arm_l",
+            "bearing_arm_k",
+            "unbalance_kg_m",
+            "load_noise_std_nm",
+        ):
             if not getattr(self, name) >= 0.0:
                 raise ValueError(f"{name} must be >= 0")
         if not self.breakaway_ratio >= 1.0:
@@ -149,15 +158,13 @@ class KilnLoadParams:
 
     def bearing_torque_nm(self) -> float:
         """|T| of eq 50 at the kiln, N m."""
-        return 2.0 * self.mu_brg * (self.kiln_weight_n / 2.0) * _COS30 * (
-            (self.bearing_arm_l + self.bearing_arm_k) / 2.0
+        return (
+            2.0 * self.mu_brg * (self.kiln_weight_n / 2.0) * _COS30 * ((self.bearing_arm_l + self.bearing_arm_k) / 2.0)
         )
 
     def coulomb_torque_motor_nm(self, burden_kg: float | None = None) -> float:
         """|T_load| at the motor shaft while turning, (F_w R + T) / n, N m."""
-        return (
-            self.burden_friction_force_n(burden_kg) * self.radius_m + self.bearing_torque_nm()
-        ) / self.gear_ratio
+        return (self.burden_friction_force_n(burden_kg) * self.radius_m + self.bearing_torque_nm()) / self.gear_ratio
 
     def omega_eps_motor(self) -> float:
         return self.sign_eps_kiln_rpm / _RPM * self.gear_ratio
@@ -287,9 +294,7 @@ class DrivePlant:
             i = 0
         self._noise_i = i + 1
         a = math.exp(-dt / k.load_noise_tau_s)
-        self.load_noise_nm = a * self.load_noise_nm + k.load_noise_std_nm * math.sqrt(
-            1.0 - a * a
-        ) * self._noise_buf[i]
+        self.load_noise_nm = a * self.load_noise_nm + k.load_noise_std_nm * math.sqrt(1.0 - a * a) * self._noise_buf[i]
 
     # ----------------------------------------------------------------------------- stepping
     def step(self, dt: float, command: float) -> None:

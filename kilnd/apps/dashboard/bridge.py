@@ -19,9 +19,9 @@ from typing import Any
 
 import zenoh
 
+from kilnd.apps.dashboard.state import ALIVE, DashboardState
 from kilnd.bus.encoding import decode
 from kilnd.bus.errors import BusError, zenoh_message
-from kilnd.apps.dashboard.state import ALIVE, DashboardState
 
 __all__ = ["Bridge", "ACK_KEY"]
 
@@ -34,8 +34,14 @@ MAX_ALARM_NAME = 200
 
 
 class Bridge:
-    def __init__(self, session: zenoh.Session, prefix: str, state: DashboardState,
-                 ack_timeout_s: float = 5.0, backlog: int = BACKLOG) -> None:
+    def __init__(
+        self,
+        session: zenoh.Session,
+        prefix: str,
+        state: DashboardState,
+        ack_timeout_s: float = 5.0,
+        backlog: int = BACKLOG,
+    ) -> None:
         self.session = session
         self.prefix = prefix
         self.state = state
@@ -50,8 +56,9 @@ class Bridge:
     def start(self) -> None:
         try:
             self._handles.append(self.session.declare_subscriber(f"{self.prefix}/**", self._on_sample))
-            self._handles.append(self.session.liveliness().declare_subscriber(
-                f"{self.prefix}/{ALIVE}", self._on_alive, history=True))
+            self._handles.append(
+                self.session.liveliness().declare_subscriber(f"{self.prefix}/{ALIVE}", self._on_alive, history=True)
+            )
         except zenoh.ZError as exc:
             raise BusError(f"cannot subscribe to {self.prefix}/**: {zenoh_message(exc)}") from None
 
@@ -60,8 +67,7 @@ class Bridge:
         q = self._queue
         if len(q) == q.maxlen:
             self.dropped += 1
-        q.append((str(sample.key_expr), sample.payload.to_bytes(),
-                  sample.kind == zenoh.SampleKind.DELETE, time.time()))
+        q.append((str(sample.key_expr), sample.payload.to_bytes(), sample.kind == zenoh.SampleKind.DELETE, time.time()))
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         # the token's key is {prefix}/status/alive: queued like a sample, applied by the state
@@ -100,22 +106,31 @@ class Bridge:
         body = json.dumps({"id": cid, "alarm": alarm}).encode()
         replies: list[dict[str, Any]] = []
         try:
-            for reply in self.session.get(key, payload=body, timeout=self.ack_timeout_s,
-                                          consolidation=zenoh.ConsolidationMode.NONE):
+            for reply in self.session.get(
+                key, payload=body, timeout=self.ack_timeout_s, consolidation=zenoh.ConsolidationMode.NONE
+            ):
                 replies.append(_reply(reply))
         except zenoh.ZError as exc:
             log.warning("ack %s id=%s from %s: query failed: %s", alarm, cid, source, zenoh_message(exc))
             return {"ok": False, "id": cid, "alarm": alarm, "error": f"query failed: {zenoh_message(exc)}"}
         if not replies:
-            log.warning("ack %s id=%s from %s: no reply within %.0f s", alarm, cid, source,
-                        self.ack_timeout_s)
-            return {"ok": False, "id": cid, "alarm": alarm,
-                    "error": f"no reply on {key} within {self.ack_timeout_s:g} s "
-                             "(is the daemon running and reachable?)"}
+            log.warning("ack %s id=%s from %s: no reply within %.0f s", alarm, cid, source, self.ack_timeout_s)
+            return {
+                "ok": False,
+                "id": cid,
+                "alarm": alarm,
+                "error": f"no reply on {key} within {self.ack_timeout_s:g} s (is the daemon running and reachable?)",
+            }
         chosen = next((r for r in replies if r.get("accepted") is True), replies[0])
-        log.info("ack %s id=%s from %s: %s (%s)%s", alarm, cid, source,
-                 "accepted" if chosen.get("accepted") else "rejected", chosen.get("reason"),
-                 f" [{len(replies)} replies]" if len(replies) > 1 else "")
+        log.info(
+            "ack %s id=%s from %s: %s (%s)%s",
+            alarm,
+            cid,
+            source,
+            "accepted" if chosen.get("accepted") else "rejected",
+            chosen.get("reason"),
+            f" [{len(replies)} replies]" if len(replies) > 1 else "",
+        )
         return {"ok": True, "id": cid, "alarm": alarm, "reply": chosen, "replies": replies}
 
     def close(self) -> None:
@@ -133,8 +148,7 @@ def _reply(reply: zenoh.Reply) -> dict[str, Any]:
             obj = decode(reply.ok.payload.to_bytes())
         except ValueError as exc:
             return {"accepted": False, "reason": f"unreadable reply: {exc}"}
-        return {"id": obj.get("id"), "accepted": obj.get("accepted") is True,
-                "reason": str(obj.get("reason", ""))}
+        return {"id": obj.get("id"), "accepted": obj.get("accepted") is True, "reason": str(obj.get("reason", ""))}
     err = reply.err
     text = err.payload.to_bytes().decode("utf-8", "replace") if err is not None else "?"
     return {"accepted": False, "reason": f"error reply: {text}"}

@@ -13,8 +13,8 @@ it as soon as one arrives.
 from __future__ import annotations
 
 import re
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Mapping
 
 from kilnd.apps.dashboard.state import DashboardState
 from kilnd.tools.csv_format import Recording, RecordingError, read_recording
@@ -57,8 +57,7 @@ def _load_one(state: DashboardState, rec: Recording) -> int:
     return n
 
 
-def load_history(state: DashboardState, paths: list[str],
-                 column_map: Mapping[str, str] | None = None) -> list[dict]:
+def load_history(state: DashboardState, paths: list[str], column_map: Mapping[str, str] | None = None) -> list[dict]:
     """Read every recording (RecordingError on the first bad one) and preload them oldest
     first, so the trend buffers stay in time order. Returns what was loaded, per file."""
     recs = [read_recording(p, column_map) for p in paths]
@@ -66,9 +65,13 @@ def load_history(state: DashboardState, paths: list[str],
     loaded = []
     for rec in recs:
         n = _load_one(state, rec)
-        info = {"path": str(Path(rec.path).name), "signals": n, "rows": len(rec),
-                "t0": float(rec.t[0]) if len(rec) else None,
-                "t1": float(rec.t[-1]) if len(rec) else None}
+        info = {
+            "path": str(Path(rec.path).name),
+            "signals": n,
+            "rows": len(rec),
+            "t0": float(rec.t[0]) if len(rec) else None,
+            "t1": float(rec.t[-1]) if len(rec) else None,
+        }
         loaded.append(info)
     with state.lock:
         state.history = loaded

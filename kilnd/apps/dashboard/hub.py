@@ -89,8 +89,10 @@ class Hub:
 
     def stats(self) -> list[dict]:
         with self._lock:
-            return [{"peer": c.peer, "queued": len(c.queue), "overflows": c.overflows, "sent": c.sent}
-                    for c in self._clients]
+            return [
+                {"peer": c.peer, "queued": len(c.queue), "overflows": c.overflows, "sent": c.sent}
+                for c in self._clients
+            ]
 
     def close(self) -> None:
         with self._lock:

@@ -43,9 +43,16 @@ BUS_POLL_S = 1.0
 class Dashboard:
     """The running dashboard: state, bus bridge, browser hub, HTTP server and push thread."""
 
-    def __init__(self, session: Any, state: "DashboardState", listen: tuple[str, int] = ("127.0.0.1", 8050),
-                 *, read_only: bool = False, push_interval_s: float = PUSH_INTERVAL_S,
-                 send_timeout_s: float = 10.0) -> None:
+    def __init__(
+        self,
+        session: Any,
+        state: DashboardState,
+        listen: tuple[str, int] = ("127.0.0.1", 8050),
+        *,
+        read_only: bool = False,
+        push_interval_s: float = PUSH_INTERVAL_S,
+        send_timeout_s: float = 10.0,
+    ) -> None:
         from kilnd.apps.dashboard.bridge import Bridge
         from kilnd.apps.dashboard.hub import Hub
         from kilnd.apps.dashboard.web import DashboardHTTPServer, load_static
@@ -151,19 +158,36 @@ def parse_listen(text: str) -> tuple[str, int]:
 
 def build_parser(prog: str = "kilnd dashboard") -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=prog, description="Serve a live web dashboard of a kilnd daemon's bus.")
-    p.add_argument("--listen", "-l", type=parse_listen, default=parse_listen(DEFAULT_LISTEN), metavar="HOST:PORT",
-                   help=f"where the web page is served (default {DEFAULT_LISTEN}: this machine only; "
-                        "another host, e.g. 0.0.0.0:8050, exposes the page and its alarm acknowledge "
-                        "to the network)")
+    p.add_argument(
+        "--listen",
+        "-l",
+        type=parse_listen,
+        default=parse_listen(DEFAULT_LISTEN),
+        metavar="HOST:PORT",
+        help=f"where the web page is served (default {DEFAULT_LISTEN}: this machine only; "
+        "another host, e.g. 0.0.0.0:8050, exposes the page and its alarm acknowledge "
+        "to the network)",
+    )
     add_bus_options(p)
-    p.add_argument("--prefix", default=DEFAULT_PREFIX, metavar="P",
-                   help=f"the daemon's key prefix ([zenoh] prefix; default {DEFAULT_PREFIX})")
-    p.add_argument("--history", nargs="+", default=[], metavar="RECORDING",
-                   help="kilnd recordings (CSV, as `kilnd record` writes) to preload the trends with")
-    p.add_argument("--column-map", metavar="FILE.toml",
-                   help="column map for recordings with other column names (as for kilnd replay)")
-    p.add_argument("--read-only", action="store_true",
-                   help="refuse alarm acknowledges: the page only shows")
+    p.add_argument(
+        "--prefix",
+        default=DEFAULT_PREFIX,
+        metavar="P",
+        help=f"the daemon's key prefix ([zenoh] prefix; default {DEFAULT_PREFIX})",
+    )
+    p.add_argument(
+        "--history",
+        nargs="+",
+        default=[],
+        metavar="RECORDING",
+        help="kilnd recordings (CSV, as `kilnd record` writes) to preload the trends with",
+    )
+    p.add_argument(
+        "--column-map",
+        metavar="FILE.toml",
+        help="column map for recordings with other column names (as for kilnd replay)",
+    )
+    p.add_argument("--read-only", action="store_true", help="refuse alarm acknowledges: the page only shows")
     return p
 
 
@@ -200,14 +224,17 @@ def _main(args: argparse.Namespace, tool: Tool) -> int:
             log.info("history %s: %d signals, %d rows", info["path"], info["signals"], info["rows"])
         dash.start()
         where = ", ".join(settings.connect) or (f"config {args.zenoh_config}" if args.zenoh_config else "scouting")
-        out.write(f"kilnd dashboard: {dash.url}  (bus {where}, prefix {prefix}"
-                  f"{', read-only' if args.read_only else ''})\n")
+        out.write(
+            f"kilnd dashboard: {dash.url}  (bus {where}, prefix {prefix}{', read-only' if args.read_only else ''})\n"
+        )
         out.flush()
         if not dash.http.loopback_only:
-            what = ("the page is" if args.read_only else "the page and its alarm acknowledge are")
-            tool.say(f"warning: listening on {args.listen[0]}: {what} reachable from the network without "
-                     "authentication (put it behind a reverse proxy with TLS and login"
-                     f"{'' if args.read_only else ', or use --read-only'})")
+            what = "the page is" if args.read_only else "the page and its alarm acknowledge are"
+            tool.say(
+                f"warning: listening on {args.listen[0]}: {what} reachable from the network without "
+                "authentication (put it behind a reverse proxy with TLS and login"
+                f"{'' if args.read_only else ', or use --read-only'})"
+            )
 
         def _term(signum: int, frame: Any) -> None:
             raise KeyboardInterrupt

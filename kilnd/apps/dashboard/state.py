@@ -19,12 +19,13 @@ from __future__ import annotations
 import math
 import threading
 import time
-from typing import Any, Callable, Iterable
+from collections.abc import Callable, Iterable
+from typing import Any
 
 import numpy as np
 
-from kilnd.bus.encoding import decode
 from kilnd.apps.dashboard.trends import DEFAULT_TIERS, TierSpec, Trend
+from kilnd.bus.encoding import decode
 
 __all__ = ["DashboardState", "QUALITY_CODES"]
 
@@ -45,8 +46,9 @@ def _num(x: Any) -> float | None:
 
 
 class DashboardState:
-    def __init__(self, prefix: str, tiers: tuple[TierSpec, ...] = DEFAULT_TIERS,
-                 clock: Callable[[], float] = time.time) -> None:
+    def __init__(
+        self, prefix: str, tiers: tuple[TierSpec, ...] = DEFAULT_TIERS, clock: Callable[[], float] = time.time
+    ) -> None:
         self.prefix = prefix
         self._root = prefix + "/"
         self._tiers = tiers
@@ -72,7 +74,7 @@ class DashboardState:
             for key, payload, deleted, rt in batch:
                 if not key.startswith(self._root):
                     continue
-                self._one(key[len(self._root):], payload, deleted, rt)
+                self._one(key[len(self._root) :], payload, deleted, rt)
 
     def _one(self, key: str, payload: bytes, deleted: bool, rt: float) -> None:
         if key == ALIVE:  # the daemon's liveliness token (from the liveliness subscriber)
@@ -82,7 +84,7 @@ class DashboardState:
                 self._d_meta = True
             return
         if key.startswith(ALARMS):
-            name = key[len(ALARMS):]
+            name = key[len(ALARMS) :]
             if deleted:
                 if self.alarms.pop(name, None) is not None:
                     self._d_alarms.add(name)
@@ -99,8 +101,8 @@ class DashboardState:
             obj = self._decode(payload)
             if obj is not None:
                 obj["rt"] = rt
-                self.status[key[len(STATUS):]] = obj
-                self._d_status.add(key[len(STATUS):])
+                self.status[key[len(STATUS) :]] = obj
+                self._d_status.add(key[len(STATUS) :])
             return
         if deleted:
             return
@@ -111,8 +113,13 @@ class DashboardState:
         q = q if q in QUALITY_CODES else "bad"
         v = _num(obj.get("value"))
         ts = _num(obj.get("ts"))
-        entry: dict[str, Any] = {"v": v, "u": obj.get("unit") if isinstance(obj.get("unit"), str) else "",
-                                 "q": q, "ts": ts, "rt": rt}
+        entry: dict[str, Any] = {
+            "v": v,
+            "u": obj.get("unit") if isinstance(obj.get("unit"), str) else "",
+            "q": q,
+            "ts": ts,
+            "rt": rt,
+        }
         std = _num(obj.get("std"))
         if std is not None:
             entry["std"] = std
@@ -154,21 +161,36 @@ class DashboardState:
             cur = self.signals.get(name)
             if cur is None or cur.get("h"):
                 last_v = float(v[-1])
-                self.signals[name] = {"v": last_v if math.isfinite(last_v) else None, "u": unit,
-                                      "q": _QUALITY_NAMES[max(0, min(2, int(q[-1])))],
-                                      "ts": float(t[-1]), "rt": float(t[-1]), "h": True}
+                self.signals[name] = {
+                    "v": last_v if math.isfinite(last_v) else None,
+                    "u": unit,
+                    "q": _QUALITY_NAMES[max(0, min(2, int(q[-1])))],
+                    "ts": float(t[-1]),
+                    "rt": float(t[-1]),
+                    "h": True,
+                }
                 self._d_signals.add(name)
 
     # -- output --------------------------------------------------------------------------------
     def _meta(self, now: float) -> dict[str, Any]:
-        return {"now": now, "prefix": self.prefix, "alive": self.alive, "bus": self.bus,
-                "history": self.history, "rejected": self.rejected}
+        return {
+            "now": now,
+            "prefix": self.prefix,
+            "alive": self.alive,
+            "bus": self.bus,
+            "history": self.history,
+            "rejected": self.rejected,
+        }
 
     def snapshot(self) -> dict[str, Any]:
         with self.lock:
-            return {"type": "snapshot", **self._meta(self._clock()),
-                    "signals": dict(self.signals), "alarms": dict(self.alarms),
-                    "status": dict(self.status)}
+            return {
+                "type": "snapshot",
+                **self._meta(self._clock()),
+                "signals": dict(self.signals),
+                "alarms": dict(self.alarms),
+                "status": dict(self.status),
+            }
 
     def take_update(self) -> dict[str, Any] | None:
         """What changed since the last call (None: nothing); clears the change sets."""
@@ -199,7 +221,10 @@ class DashboardState:
                 if tr is None:
                     continue
                 width, t, v, q = tr.window(t_end, window_s)
-                series[key] = {"step": width, "t": [round(x, 3) for x in t.tolist()],
-                               "v": [x if math.isfinite(x) else None for x in v.tolist()],
-                               "q": q.tolist()}
+                series[key] = {
+                    "step": width,
+                    "t": [round(x, 3) for x in t.tolist()],
+                    "v": [x if math.isfinite(x) else None for x in v.tolist()],
+                    "q": q.tolist(),
+                }
             return {"t_end": t_end, "window": window_s, "series": series}

@@ -33,9 +33,9 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 from urllib.parse import parse_qs, urlsplit
 
-from kilnd.bus.encoding import dumps
 from kilnd.apps.dashboard.bridge import MAX_ALARM_NAME
 from kilnd.apps.dashboard.state import MAX_TREND_KEYS, MAX_WINDOW_S
+from kilnd.bus.encoding import dumps
 
 if TYPE_CHECKING:
     from kilnd.apps.dashboard.server import Dashboard
@@ -52,14 +52,21 @@ KEEPALIVE_S = 15.0  # an SSE comment at least this often keeps proxies and the b
 # its send timeout soon, with little memory held.
 SSE_SNDBUF = 256 * 1024
 MAX_BODY = 4096
-_TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; charset=utf-8",
-          ".css": "text/css; charset=utf-8", ".png": "image/png", ".svg": "image/svg+xml"}
+_TYPES = {
+    ".html": "text/html; charset=utf-8",
+    ".js": "text/javascript; charset=utf-8",
+    ".css": "text/css; charset=utf-8",
+    ".png": "image/png",
+    ".svg": "image/svg+xml",
+}
 _HEADERS = (
     ("X-Content-Type-Options", "nosniff"),
     ("Referrer-Policy", "no-referrer"),
     ("X-Frame-Options", "DENY"),  # nobody frames the ack button under a decoy
-    ("Content-Security-Policy", "default-src 'self'; style-src 'self' 'unsafe-inline'; "
-                                "img-src 'self' data:; frame-ancestors 'none'"),
+    (
+        "Content-Security-Policy",
+        "default-src 'self'; style-src 'self' 'unsafe-inline'; img-src 'self' data:; frame-ancestors 'none'",
+    ),
 )
 
 
@@ -86,7 +93,7 @@ class DashboardHTTPServer(ThreadingHTTPServer):
     daemon_threads = True  # a browser's open stream must not keep the process alive
     allow_reuse_address = True
 
-    def __init__(self, address: tuple[str, int], app: "Dashboard") -> None:
+    def __init__(self, address: tuple[str, int], app: Dashboard) -> None:
         self.address_family = socket.AF_INET6 if ":" in address[0] else socket.AF_INET
         self.app = app
         super().__init__(address, Handler)
@@ -110,12 +117,18 @@ class Handler(BaseHTTPRequestHandler):
     server_version = "kilnd-dashboard"
     sys_version = ""
 
-    def log_message(self, format: str, *args: Any) -> None:  # noqa: A002 (the stdlib's name)
+    def log_message(self, format: str, *args: Any) -> None:
         log.debug("%s %s", self.address_string(), format % args)
 
     # -- responses -----------------------------------------------------------------------------
-    def _headers(self, status: int, ctype: str, length: int | None = None, cache: bool = False,
-                 extra: tuple[tuple[str, str], ...] = ()) -> None:
+    def _headers(
+        self,
+        status: int,
+        ctype: str,
+        length: int | None = None,
+        cache: bool = False,
+        extra: tuple[tuple[str, str], ...] = (),
+    ) -> None:
         self.send_response(status)
         self.send_header("Content-Type", ctype)
         for k, v in extra:
@@ -164,8 +177,7 @@ class Handler(BaseHTTPRequestHandler):
         if url.path == "/api/trend":
             return self._trend(parse_qs(url.query))
         if url.path == "/api/stats":
-            return self._json(200, {"clients": app.hub.stats(), "bus": app.state.bus,
-                                    "read_only": app.read_only})
+            return self._json(200, {"clients": app.hub.stats(), "bus": app.state.bus, "read_only": app.read_only})
         f = app.static.get(url.path)
         if f is None:
             return self._error(404, f"no such page: {url.path}")
@@ -232,15 +244,16 @@ class Handler(BaseHTTPRequestHandler):
         except ValueError:
             return self._error(400, "bad Content-Length")
         if not 0 < length <= MAX_BODY:
-            return self._error(413 if length > MAX_BODY else 400,
-                               f"the body must be 1..{MAX_BODY} bytes, got {length}")
+            return self._error(413 if length > MAX_BODY else 400, f"the body must be 1..{MAX_BODY} bytes, got {length}")
         try:
             body = json.loads(self.rfile.read(length))
         except (ValueError, UnicodeDecodeError):
             return self._error(400, "the body is not valid JSON")
         alarm = body.get("alarm") if isinstance(body, dict) else None
         if not isinstance(alarm, str) or not alarm.strip() or len(alarm) > MAX_ALARM_NAME:
-            return self._error(400, f'the body must be {{"alarm": NAME or "all"}}, a name of 1..{MAX_ALARM_NAME} characters')
+            return self._error(
+                400, f'the body must be {{"alarm": NAME or "all"}}, a name of 1..{MAX_ALARM_NAME} characters'
+            )
         if app.read_only:
             return self._error(403, "this dashboard is read-only (started with --read-only)")
         result = app.bridge.ack(alarm.strip(), source=f"http {self.address_string()}")

@@ -17,8 +17,9 @@ import json
 import logging
 import threading
 import time
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
-from typing import Any, Awaitable, Callable
+from typing import Any
 
 import zenoh
 
@@ -38,8 +39,13 @@ class Inbox:
     ``batch_s`` so that a burst of cycles coalesces into one batch.
     """
 
-    def __init__(self, loop: asyncio.AbstractEventLoop, handle: Callable[[Batch], Awaitable[None]],
-                 max_keys: int = 20_000, batch_s: float = 0.02) -> None:
+    def __init__(
+        self,
+        loop: asyncio.AbstractEventLoop,
+        handle: Callable[[Batch], Awaitable[None]],
+        max_keys: int = 20_000,
+        batch_s: float = 0.02,
+    ) -> None:
         self._loop = loop
         self._handle = handle
         self._max_keys = max_keys
@@ -105,8 +111,7 @@ class CommandOutcome:
     error: str = ""  # an error reply or a reply that is not the daemon's JSON
 
 
-async def send_command(session: zenoh.Session, key: str, payload: dict[str, Any],
-                       timeout: float) -> CommandOutcome:
+async def send_command(session: zenoh.Session, key: str, payload: dict[str, Any], timeout: float) -> CommandOutcome:
     """Send ``payload`` as a query on ``key`` and return the daemon's verdict.
 
     The first well-formed reply decides. A query that ends without a reply before ``timeout``
@@ -133,6 +138,7 @@ async def send_command(session: zenoh.Session, key: str, payload: dict[str, Any]
         def finish() -> None:
             if not done.done():
                 done.set_result(None)
+
         try:
             loop.call_soon_threadsafe(finish)
         except RuntimeError:
@@ -140,14 +146,19 @@ async def send_command(session: zenoh.Session, key: str, payload: dict[str, Any]
 
     t0 = time.monotonic()
     try:
-        session.get(key, zenoh.handlers.Callback(on_reply, on_done), payload=json.dumps(payload),
-                    encoding=zenoh.Encoding.APPLICATION_JSON, timeout=timeout)
+        session.get(
+            key,
+            zenoh.handlers.Callback(on_reply, on_done),
+            payload=json.dumps(payload),
+            encoding=zenoh.Encoding.APPLICATION_JSON,
+            timeout=timeout,
+        )
     except zenoh.ZError as exc:
         return CommandOutcome(answered=False, error=f"query failed: {exc}")
     try:
         # zenoh ends the query at its timeout; the margin covers a late drop callback.
         await asyncio.wait_for(asyncio.shield(done), timeout + 2.0)
-    except asyncio.TimeoutError:
+    except TimeoutError:
         pass
     elapsed = time.monotonic() - t0
     with lock:
@@ -164,8 +175,9 @@ async def send_command(session: zenoh.Session, key: str, payload: dict[str, Any]
             continue
         if isinstance(obj, dict) and isinstance(obj.get("accepted"), bool):
             reason = obj.get("reason")
-            return CommandOutcome(answered=True, accepted=obj["accepted"],
-                                  reason=reason if isinstance(reason, str) else "")
+            return CommandOutcome(
+                answered=True, accepted=obj["accepted"], reason=reason if isinstance(reason, str) else ""
+            )
         errors.append("reply without 'accepted'")
     if errors:
         return CommandOutcome(answered=True, error="; ".join(errors))

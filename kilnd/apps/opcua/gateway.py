@@ -61,54 +61,106 @@ def build_parser(prog: str = "kilnd opcua") -> argparse.ArgumentParser:
     from kilnd.apps.opcua.security import DEFAULT_POLICIES, POLICIES
     from kilnd.apps.opcua.users import ROLES
 
-    p = argparse.ArgumentParser(prog=prog, description="OPC UA gateway of the kilnd bus for a DCS or a "
-                                "historian: every signal as a variable; speed setpoint, drive mode "
-                                "and alarm acknowledge writable by operators.")
-    p.add_argument("config", nargs="?", metavar="CONFIG",
-                   help="the daemon's TOML config: its prefix, where it listens, its speed bound")
-    p.add_argument("--endpoint", default=DEFAULT_ENDPOINT, metavar="URL",
-                   help=f"OPC UA endpoint to serve (default {DEFAULT_ENDPOINT})")
-    p.add_argument("--prefix", metavar="P", help="the daemon's key prefix (default: the CONFIG's, or every "
-                   "prefix seen under kiln/**)")
+    p = argparse.ArgumentParser(
+        prog=prog,
+        description="OPC UA gateway of the kilnd bus for a DCS or a "
+        "historian: every signal as a variable; speed setpoint, drive mode "
+        "and alarm acknowledge writable by operators.",
+    )
+    p.add_argument(
+        "config",
+        nargs="?",
+        metavar="CONFIG",
+        help="the daemon's TOML config: its prefix, where it listens, its speed bound",
+    )
+    p.add_argument(
+        "--endpoint",
+        default=DEFAULT_ENDPOINT,
+        metavar="URL",
+        help=f"OPC UA endpoint to serve (default {DEFAULT_ENDPOINT})",
+    )
+    p.add_argument(
+        "--prefix",
+        metavar="P",
+        help="the daemon's key prefix (default: the CONFIG's, or every prefix seen under kiln/**)",
+    )
     bus = p.add_argument_group("bus (as kilnd tail)")
-    bus.add_argument("--connect", "-e", action="append", default=[], metavar="EP",
-                     help=f"zenoh endpoint to connect to (repeatable; default: where CONFIG's daemon "
-                          f"listens, else {DEFAULT_CONNECT})")
+    bus.add_argument(
+        "--connect",
+        "-e",
+        action="append",
+        default=[],
+        metavar="EP",
+        help=f"zenoh endpoint to connect to (repeatable; default: where CONFIG's daemon "
+        f"listens, else {DEFAULT_CONNECT})",
+    )
     bus.add_argument("--mode", choices=("peer", "client"), default=None, help="zenoh mode (default peer)")
     bus.add_argument("--scout", action="store_true", help="also find peers by multicast scouting")
     bus.add_argument("--zenoh-config", "-c", metavar="FILE", help="zenoh JSON5 config (TLS, access control)")
     sec = p.add_argument_group("security")
-    sec.add_argument("--state-dir", type=Path, metavar="DIR",
-                     help=f"certificates and users (default {default_state_dir()})")
+    sec.add_argument(
+        "--state-dir", type=Path, metavar="DIR", help=f"certificates and users (default {default_state_dir()})"
+    )
     sec.add_argument("--pki", type=Path, metavar="DIR", help="PKI directory (default STATE_DIR/pki)")
     sec.add_argument("--cert", type=Path, metavar="FILE", help="server certificate (default PKI/own/cert.der)")
     sec.add_argument("--key", type=Path, metavar="FILE", help="its private key (default PKI/own/private/key.pem)")
     sec.add_argument("--users", type=Path, metavar="FILE", help="users file (default STATE_DIR/users)")
-    sec.add_argument("--allow-anonymous", action="store_true",
-                     help="accept anonymous logins, as read-only viewers (off by default)")
-    sec.add_argument("--allow-no-security", action="store_true",
-                     help="also offer the None security policy, unsigned and unencrypted (off by default)")
-    sec.add_argument("--security-policy", action="append", choices=sorted(POLICIES), metavar="NAME",
-                     help=f"offer only these policies, all SignAndEncrypt (repeatable; default "
-                          f"{', '.join(DEFAULT_POLICIES)})")
-    p.add_argument("--command-timeout", type=positive_float, default=2.0, metavar="S",
-                   help="how long a write waits for the daemon's reply (default 2; keep it under the "
-                        "clients' request timeout)")
-    p.add_argument("--stale", type=positive_float, default=10.0, metavar="S",
-                   help="a signal silent this long is shown UncertainLastUsableValue (default 10)")
+    sec.add_argument(
+        "--allow-anonymous", action="store_true", help="accept anonymous logins, as read-only viewers (off by default)"
+    )
+    sec.add_argument(
+        "--allow-no-security",
+        action="store_true",
+        help="also offer the None security policy, unsigned and unencrypted (off by default)",
+    )
+    sec.add_argument(
+        "--security-policy",
+        action="append",
+        choices=sorted(POLICIES),
+        metavar="NAME",
+        help=f"offer only these policies, all SignAndEncrypt (repeatable; default {', '.join(DEFAULT_POLICIES)})",
+    )
+    p.add_argument(
+        "--command-timeout",
+        type=positive_float,
+        default=2.0,
+        metavar="S",
+        help="how long a write waits for the daemon's reply (default 2; keep it under the clients' request timeout)",
+    )
+    p.add_argument(
+        "--stale",
+        type=positive_float,
+        default=10.0,
+        metavar="S",
+        help="a signal silent this long is shown UncertainLastUsableValue (default 10)",
+    )
     p.add_argument("--duration", "-d", type=positive_float, metavar="S", help="stop after S seconds")
     p.add_argument("--verbose", "-v", action="store_true", help="log asyncua's own messages too")
     tools = p.add_argument_group("set-up (then exit)")
-    tools.add_argument("--make-cert", action="store_true",
-                       help="create the self-signed application certificate and key if there are none")
-    tools.add_argument("--application-uri", metavar="URI",
-                       help="ApplicationUri of a new certificate (default urn:<hostname>:kilnd:opcua)")
-    tools.add_argument("--hostname", action="append", default=[], metavar="NAME",
-                       help="host name or address of a new certificate (repeatable; default this host's "
-                            "names, localhost and the endpoint's host)")
-    tools.add_argument("--add-user", metavar="NAME",
-                       help="add a user (or set its password and role); the password is read from the "
-                            "terminal twice, or as one line from a pipe")
+    tools.add_argument(
+        "--make-cert",
+        action="store_true",
+        help="create the self-signed application certificate and key if there are none",
+    )
+    tools.add_argument(
+        "--application-uri",
+        metavar="URI",
+        help="ApplicationUri of a new certificate (default urn:<hostname>:kilnd:opcua)",
+    )
+    tools.add_argument(
+        "--hostname",
+        action="append",
+        default=[],
+        metavar="NAME",
+        help="host name or address of a new certificate (repeatable; default this host's "
+        "names, localhost and the endpoint's host)",
+    )
+    tools.add_argument(
+        "--add-user",
+        metavar="NAME",
+        help="add a user (or set its password and role); the password is read from the "
+        "terminal twice, or as one line from a pipe",
+    )
     tools.add_argument("--role", choices=ROLES, default="viewer", help="role of --add-user (default viewer)")
     return p
 
@@ -159,8 +211,8 @@ def _loopback(ep: str) -> str:
 
 
 def _plan(args: argparse.Namespace) -> Plan:
-    from kilnd.signals.names import check_key
     from kilnd.apps.opcua.security import DEFAULT_POLICIES
+    from kilnd.signals.names import check_key
 
     endpoint, host = _endpoint(args.endpoint)
     prefix = args.prefix.strip("/") if args.prefix else None
@@ -180,17 +232,32 @@ def _plan(args: argparse.Namespace) -> Plan:
         except ValueError as exc:
             raise UsageError(str(exc)) from None
     try:
-        settings = client_settings(mode=args.mode, connect=args.connect or config_connect or None,
-                                   scout=args.scout, config_file=args.zenoh_config)
+        settings = client_settings(
+            mode=args.mode,
+            connect=args.connect or config_connect or None,
+            scout=args.scout,
+            config_file=args.zenoh_config,
+        )
     except ClientSettingsError as exc:
         raise UsageError(str(exc)) from None
     pki, users = _paths(args)
-    return Plan(endpoint=endpoint, host=host, prefix=prefix,
-                keyexpr=f"{prefix}/**" if prefix else DEFAULT_KEYEXPR, settings=settings, pki=pki,
-                users=users, allow_anonymous=args.allow_anonymous,
-                policies=list(dict.fromkeys(args.security_policy or DEFAULT_POLICIES)),
-                allow_no_security=args.allow_no_security, command_timeout=args.command_timeout,
-                stale_s=args.stale, duration=args.duration, speed_max_rpm=speed_max, site=site)
+    return Plan(
+        endpoint=endpoint,
+        host=host,
+        prefix=prefix,
+        keyexpr=f"{prefix}/**" if prefix else DEFAULT_KEYEXPR,
+        settings=settings,
+        pki=pki,
+        users=users,
+        allow_anonymous=args.allow_anonymous,
+        policies=list(dict.fromkeys(args.security_policy or DEFAULT_POLICIES)),
+        allow_no_security=args.allow_no_security,
+        command_timeout=args.command_timeout,
+        stale_s=args.stale,
+        duration=args.duration,
+        speed_max_rpm=speed_max,
+        site=site,
+    )
 
 
 def _hostnames(args: argparse.Namespace, endpoint_host: str | None) -> list[str]:
@@ -221,9 +288,11 @@ def _make_cert(args: argparse.Namespace) -> int:
     except (SecurityError, OSError) as exc:
         print(f"kilnd opcua: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    print(f"created {pki.cert} (key {pki.key})\n  ApplicationUri {args.application_uri or default_application_uri()}\n"
-          f"  SHA-1 thumbprint {thumbprint(cert)}\n  give {pki.cert} to the DCS to trust the gateway; put the "
-          f"DCS's certificate in {pki.trusted}/")
+    print(
+        f"created {pki.cert} (key {pki.key})\n  ApplicationUri {args.application_uri or default_application_uri()}\n"
+        f"  SHA-1 thumbprint {thumbprint(cert)}\n  give {pki.cert} to the DCS to trust the gateway; put the "
+        f"DCS's certificate in {pki.trusted}/"
+    )
     return 0
 
 
@@ -257,15 +326,22 @@ def _quiet_asyncua(verbose: bool) -> None:
 async def _serve(plan: Plan, args: argparse.Namespace) -> int:
     from asyncua import Server, ua
 
-    from kilnd.bus.errors import BusError
-    from kilnd.bus.session import open_session
     from kilnd.apps.opcua.bridge import Inbox, send_command
     from kilnd.apps.opcua.mapping import NAMESPACE_URI
-    from kilnd.apps.opcua.security import (POLICIES, ClientTrust, SecurityError, default_application_uri,
-                                      load_own_certificate, make_certificate, thumbprint)
+    from kilnd.apps.opcua.security import (
+        POLICIES,
+        ClientTrust,
+        SecurityError,
+        default_application_uri,
+        load_own_certificate,
+        make_certificate,
+        thumbprint,
+    )
     from kilnd.apps.opcua.space import Space
     from kilnd.apps.opcua.users import GatewayUserManager, UserDirectory, UsersError
     from kilnd.apps.opcua.writes import GatewayAttributeService
+    from kilnd.bus.errors import BusError
+    from kilnd.bus.session import open_session
 
     pki = plan.pki
     try:
@@ -273,12 +349,13 @@ async def _serve(plan: Plan, args: argparse.Namespace) -> int:
     except (UsersError, OSError) as exc:
         raise UsageError(str(exc)) from None
     if not directory.users and not plan.allow_anonymous:
-        raise UsageError(f"no users: add one with `kilnd opcua --add-user NAME --role operator` "
-                         f"(users file {plan.users}), or allow read-only --allow-anonymous")
+        raise UsageError(
+            f"no users: add one with `kilnd opcua --add-user NAME --role operator` "
+            f"(users file {plan.users}), or allow read-only --allow-anonymous"
+        )
     try:
         if not pki.cert.exists() and not pki.key.exists():
-            cert = make_certificate(pki, args.application_uri or default_application_uri(),
-                                    _hostnames(args, plan.host))
+            cert = make_certificate(pki, args.application_uri or default_application_uri(), _hostnames(args, plan.host))
             log.info("created a self-signed application certificate %s (thumbprint %s)", pki.cert, thumbprint(cert))
         cert, app_uri = load_own_certificate(pki)
         pki.make_dirs()
@@ -300,15 +377,15 @@ async def _serve(plan: Plan, args: argparse.Namespace) -> int:
         policies.append(ua.SecurityPolicyType.NoSecurity)
     server.set_security_policy(policies)
     if hasattr(server, "set_identity_tokens"):
-        server.set_identity_tokens([ua.UserNameIdentityToken]
-                                   + ([ua.AnonymousIdentityToken] if plan.allow_anonymous else []))
+        server.set_identity_tokens(
+            [ua.UserNameIdentityToken] + ([ua.AnonymousIdentityToken] if plan.allow_anonymous else [])
+        )
     else:  # asyncua before set_identity_tokens
         server.set_security_IDs(["Username"] + (["Anonymous"] if plan.allow_anonymous else []))
     server.set_certificate_validator(trust.validate)
     server.allow_remote_admin(False)
     ns = await server.register_namespace(NAMESPACE_URI)
-    space = Space(server, ns, plan.prefix, stale_s=plan.stale_s, speed_max_rpm=plan.speed_max_rpm,
-                  site=plan.site)
+    space = Space(server, ns, plan.prefix, stale_s=plan.stale_s, speed_max_rpm=plan.speed_max_rpm, site=plan.site)
     if plan.prefix:
         await space.ensure_kiln(plan.prefix)
 
@@ -320,8 +397,7 @@ async def _serve(plan: Plan, args: argparse.Namespace) -> int:
     async def send(key: str, payload: dict) -> Any:
         return await send_command(session, key, payload, plan.command_timeout)
 
-    server.iserver.attribute_service = GatewayAttributeService(server.iserver.aspace, space, send,
-                                                               plan.command_timeout)
+    server.iserver.attribute_service = GatewayAttributeService(server.iserver.aspace, space, send, plan.command_timeout)
     loop = asyncio.get_running_loop()
     inbox = Inbox(loop, space.apply)
     subs = []
@@ -347,13 +423,23 @@ async def _serve(plan: Plan, args: argparse.Namespace) -> int:
         tasks.append(asyncio.create_task(inbox.run()))
         tasks.append(asyncio.create_task(_sweep(space)))
         anon = "anonymous viewers allowed" if plan.allow_anonymous else "no anonymous"
-        log.info("serving %s for %s: policies %s%s; %d users, %s; ApplicationUri %s, certificate %s "
-                 "(thumbprint %s); trusted clients in %s", plan.endpoint, plan.keyexpr,
-                 ", ".join(plan.policies), " + None" if plan.allow_no_security else "",
-                 len(directory.users), anon, app_uri, pki.cert, thumbprint(cert), pki.trusted)
+        log.info(
+            "serving %s for %s: policies %s%s; %d users, %s; ApplicationUri %s, certificate %s "
+            "(thumbprint %s); trusted clients in %s",
+            plan.endpoint,
+            plan.keyexpr,
+            ", ".join(plan.policies),
+            " + None" if plan.allow_no_security else "",
+            len(directory.users),
+            anon,
+            app_uri,
+            pki.cert,
+            thumbprint(cert),
+            pki.trusted,
+        )
         try:
             await asyncio.wait_for(stop.wait(), plan.duration)
-        except asyncio.TimeoutError:
+        except TimeoutError:
             pass
     finally:
         for t in tasks:
@@ -368,8 +454,12 @@ async def _serve(plan: Plan, args: argparse.Namespace) -> int:
         except Exception:  # not started (the port was taken)
             pass
         session.close()
-    log.info("stopped: %d samples received, %d coalesced, %d refused (address space full)",
-             inbox.received, inbox.coalesced, inbox.refused)
+    log.info(
+        "stopped: %d samples received, %d coalesced, %d refused (address space full)",
+        inbox.received,
+        inbox.coalesced,
+        inbox.refused,
+    )
     return 0
 
 

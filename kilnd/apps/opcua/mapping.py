@@ -21,19 +21,37 @@ gateway restarts, so a DCS may address nodes by NodeId before they first appear.
 from __future__ import annotations
 
 import math
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 
 from asyncua import ua
 
-__all__ = ["NAMESPACE_URI", "GROUPS", "camel", "browse_path", "split_key", "node_id",
-           "eu_information", "quality_status", "source_time", "STALE", "WAITING"]
+__all__ = [
+    "NAMESPACE_URI",
+    "GROUPS",
+    "camel",
+    "browse_path",
+    "split_key",
+    "node_id",
+    "eu_information",
+    "quality_status",
+    "source_time",
+    "STALE",
+    "WAITING",
+]
 
 NAMESPACE_URI = "urn:kilnd:bus"
 
 # First chunk after the prefix -> folder name. "pyrometer/<k>" gets a plural folder above the
 # numbered pyrometers; the others hold their children directly.
-GROUPS = {"thermal": "Thermal", "drive": "Drive", "burner": "Burner", "pyrometer": "Pyrometers",
-          "status": "Status", "alarms": "Alarms", "sim": "Simulation"}
+GROUPS = {
+    "thermal": "Thermal",
+    "drive": "Drive",
+    "burner": "Burner",
+    "pyrometer": "Pyrometers",
+    "status": "Status",
+    "alarms": "Alarms",
+    "sim": "Simulation",
+}
 _PLURAL = {"pyrometer": "Pyrometer"}
 # What the gateway treats as the start of a signal when it infers a prefix from a key.
 _ROOTS = frozenset(GROUPS) - {"sim"}
@@ -87,7 +105,7 @@ def split_key(key: str, prefix: str | None) -> tuple[str, str] | None:
     None when the key is not under ``prefix`` or has no known group."""
     if prefix is not None:
         if key.startswith(prefix + "/") and len(key) > len(prefix) + 1:
-            return prefix, key[len(prefix) + 1:]
+            return prefix, key[len(prefix) + 1 :]
         return None
     chunks = key.split("/")
     for i, c in enumerate(chunks[:-1]):
@@ -139,11 +157,16 @@ def eu_information(unit: str) -> ua.EUInformation:
     minute has none) gets UnitId -1 and the bus spelling as its display name."""
     known = _UNITS.get(unit)
     if known is None:
-        return ua.EUInformation(NamespaceUri="", UnitId=-1, DisplayName=ua.LocalizedText(unit),
-                                Description=ua.LocalizedText(unit))
+        return ua.EUInformation(
+            NamespaceUri="", UnitId=-1, DisplayName=ua.LocalizedText(unit), Description=ua.LocalizedText(unit)
+        )
     code, symbol, name = known
-    return ua.EUInformation(NamespaceUri=_CEFACT, UnitId=_unit_id(code),
-                            DisplayName=ua.LocalizedText(symbol), Description=ua.LocalizedText(name))
+    return ua.EUInformation(
+        NamespaceUri=_CEFACT,
+        UnitId=_unit_id(code),
+        DisplayName=ua.LocalizedText(symbol),
+        Description=ua.LocalizedText(name),
+    )
 
 
 # --------------------------------------------------------------------------------------------
@@ -170,6 +193,6 @@ def source_time(ts: object) -> datetime | None:
     if isinstance(ts, bool) or not isinstance(ts, (int, float)) or not math.isfinite(ts):
         return None
     try:
-        return datetime.fromtimestamp(ts, timezone.utc)
+        return datetime.fromtimestamp(ts, UTC)
     except (OverflowError, OSError, ValueError):
         return None

@@ -24,7 +24,7 @@ import os
 import re
 import socket
 from dataclasses import dataclass
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 from asyncua import ua
@@ -36,8 +36,17 @@ from cryptography import x509
 from cryptography.hazmat.primitives import serialization
 from cryptography.x509.oid import ExtendedKeyUsageOID
 
-__all__ = ["POLICIES", "DEFAULT_POLICIES", "SecurityError", "Pki", "make_certificate",
-           "load_own_certificate", "thumbprint", "ClientTrust", "default_application_uri"]
+__all__ = [
+    "POLICIES",
+    "DEFAULT_POLICIES",
+    "SecurityError",
+    "Pki",
+    "make_certificate",
+    "load_own_certificate",
+    "thumbprint",
+    "ClientTrust",
+    "default_application_uri",
+]
 
 log = logging.getLogger(__name__)
 
@@ -62,7 +71,7 @@ class Pki:
     key: Path
 
     @classmethod
-    def at(cls, root: Path, cert: Path | None = None, key: Path | None = None) -> "Pki":
+    def at(cls, root: Path, cert: Path | None = None, key: Path | None = None) -> Pki:
         return cls(root, cert or root / "own" / "cert.der", key or root / "own" / "private" / "key.pem")
 
     @property
@@ -106,9 +115,13 @@ def make_certificate(pki: Pki, application_uri: str, hostnames: list[str]) -> x5
             dns.append(x509.DNSName(h))
     key = cert_gen.generate_private_key()
     cert = cert_gen.generate_self_signed_app_certificate(
-        key, "kilnd OPC UA gateway", {"organizationName": "kilnd"},
+        key,
+        "kilnd OPC UA gateway",
+        {"organizationName": "kilnd"},
         [x509.UniformResourceIdentifier(application_uri), *dns, *ips],
-        extended=[ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH], days=CERT_DAYS)
+        extended=[ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH],
+        days=CERT_DAYS,
+    )
     fd = os.open(pki.key, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
     with os.fdopen(fd, "wb") as f:
         f.write(cert_gen.dump_private_key_as_pem(key))
@@ -143,21 +156,29 @@ def load_own_certificate(pki: Pki) -> tuple[x509.Certificate, str]:
         raise SecurityError(f"{pki.cert}: not a readable certificate: {exc}") from None
     try:
         data = pki.key.read_bytes()
-        key = (serialization.load_pem_private_key(data, password=None) if data.lstrip().startswith(b"-----BEGIN")
-               else serialization.load_der_private_key(data, password=None))
+        key = (
+            serialization.load_pem_private_key(data, password=None)
+            if data.lstrip().startswith(b"-----BEGIN")
+            else serialization.load_der_private_key(data, password=None)
+        )
     except (OSError, ValueError, TypeError) as exc:
         raise SecurityError(f"{pki.key}: not a readable unencrypted private key: {exc}") from None
     pub = serialization.PublicFormat.SubjectPublicKeyInfo
-    if (key.public_key().public_bytes(serialization.Encoding.DER, pub)
-            != cert.public_key().public_bytes(serialization.Encoding.DER, pub)):
+    if key.public_key().public_bytes(serialization.Encoding.DER, pub) != cert.public_key().public_bytes(
+        serialization.Encoding.DER, pub
+    ):
         raise SecurityError(f"{pki.key} is not the key of {pki.cert}")
     uri = _application_uri(cert)
     if not uri:
         raise SecurityError(f"{pki.cert} has no ApplicationUri (a SubjectAltName URI); OPC UA clients refuse it")
-    now = datetime.now(timezone.utc)
+    now = datetime.now(UTC)
     if cert.not_valid_after_utc < now:
-        log.error("the gateway's certificate %s expired on %s: clients will refuse it; move it and "
-                  "its key away and run kilnd opcua --make-cert", pki.cert, cert.not_valid_after_utc)
+        log.error(
+            "the gateway's certificate %s expired on %s: clients will refuse it; move it and "
+            "its key away and run kilnd opcua --make-cert",
+            pki.cert,
+            cert.not_valid_after_utc,
+        )
     elif (cert.not_valid_after_utc - now).days < 30:
         log.warning("the gateway's certificate %s expires on %s", pki.cert, cert.not_valid_after_utc)
     return cert, uri
@@ -178,7 +199,8 @@ class ClientTrust:
     def _fresh(self) -> None:
         self.store = TrustStore([self.pki.trusted], [self.pki.crl])
         self._validator = CertificateValidator(
-            CertificateValidatorOptions.TRUSTED_VALIDATION | CertificateValidatorOptions.PEER_CLIENT, self.store)
+            CertificateValidatorOptions.TRUSTED_VALIDATION | CertificateValidatorOptions.PEER_CLIENT, self.store
+        )
 
     async def load(self) -> None:
         """(Re)read trusted/ and crl/; an administrator may move certificates in at any time."""
@@ -200,9 +222,13 @@ class ClientTrust:
             name = ua.StatusCode(exc.code).name
             if exc.code == ua.StatusCodes.BadCertificateUntrusted:
                 where = self._file_rejected(cert)
-                log.warning("client %r refused: its certificate (thumbprint %s) is not trusted; "
-                            "to trust it, move %s to %s/", app.ApplicationUri, thumbprint(cert), where,
-                            self.pki.trusted)
+                log.warning(
+                    "client %r refused: its certificate (thumbprint %s) is not trusted; to trust it, move %s to %s/",
+                    app.ApplicationUri,
+                    thumbprint(cert),
+                    where,
+                    self.pki.trusted,
+                )
             else:
                 log.warning("client %r refused: certificate check failed with %s", app.ApplicationUri, name)
             raise

@@ -25,15 +25,25 @@ import json
 import logging
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
-from datetime import datetime, timezone
-from typing import Any, Callable
+from datetime import UTC, datetime
+from typing import Any
 
 from asyncua import Server, ua
 
+from kilnd.apps.opcua.mapping import (
+    STALE,
+    WAITING,
+    browse_path,
+    camel,
+    eu_information,
+    node_id,
+    quality_status,
+    source_time,
+    split_key,
+)
 from kilnd.bus.encoding import decode
-from kilnd.apps.opcua.mapping import (STALE, WAITING, browse_path, camel, eu_information, node_id,
-                                 quality_status, source_time, split_key)
 
 __all__ = ["Space", "CommandNode", "WriteRefused"]
 
@@ -42,11 +52,25 @@ log = logging.getLogger(__name__)
 VT = ua.VariantType
 _RESERVED = ("value", "unit", "quality", "ts")
 # Alarm fields whose type is known before their first non-null value.
-_ALARM_TYPES = {"value": VT.Double, "limit": VT.Double, "since": VT.DateTime, "state": VT.String,
-                "active": VT.Boolean, "acked": VT.Boolean, "latched": VT.Boolean,
-                "severity": VT.String, "message": VT.String, "unit": VT.String, "name": VT.String}
-_DATATYPE = {VT.Double: ua.ObjectIds.Double, VT.Boolean: ua.ObjectIds.Boolean,
-             VT.String: ua.ObjectIds.String, VT.DateTime: ua.ObjectIds.DateTime}
+_ALARM_TYPES = {
+    "value": VT.Double,
+    "limit": VT.Double,
+    "since": VT.DateTime,
+    "state": VT.String,
+    "active": VT.Boolean,
+    "acked": VT.Boolean,
+    "latched": VT.Boolean,
+    "severity": VT.String,
+    "message": VT.String,
+    "unit": VT.String,
+    "name": VT.String,
+}
+_DATATYPE = {
+    VT.Double: ua.ObjectIds.Double,
+    VT.Boolean: ua.ObjectIds.Boolean,
+    VT.String: ua.ObjectIds.String,
+    VT.DateTime: ua.ObjectIds.DateTime,
+}
 _READ = ua.AccessLevel.CurrentRead.mask
 _READ_WRITE = ua.AccessLevel.CurrentRead.mask | ua.AccessLevel.CurrentWrite.mask
 
@@ -73,7 +97,7 @@ class CommandNode:
 
 
 def _now() -> datetime:
-    return datetime.now(timezone.utc)
+    return datetime.now(UTC)
 
 
 def _dv(variant: ua.Variant, code: int, ts: datetime | None) -> ua.DataValue:
@@ -136,9 +160,17 @@ def _bool_arg(v: Any) -> bool:
 
 
 class Space:
-    def __init__(self, server: Server, ns: int, prefix: str | None, stale_s: float = 10.0,
-                 speed_max_rpm: float | None = None, site: str | None = None,
-                 max_nodes: int = 20_000, clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(
+        self,
+        server: Server,
+        ns: int,
+        prefix: str | None,
+        stale_s: float = 10.0,
+        speed_max_rpm: float | None = None,
+        site: str | None = None,
+        max_nodes: int = 20_000,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         self.server = server
         self.ns = ns
         self.prefix = prefix
@@ -179,8 +211,9 @@ class Space:
             raise RuntimeError(f"cannot add node {key}: {res.StatusCode.name}")
         self._made[key] = vtype
 
-    def _object(self, key: str, parent: ua.NodeId, name: str, description: str | None = None,
-                organizes: bool = False) -> ua.NodeId:
+    def _object(
+        self, key: str, parent: ua.NodeId, name: str, description: str | None = None, organizes: bool = False
+    ) -> ua.NodeId:
         nid = node_id(key, self.ns)
         if key in self._made:
             return nid
@@ -199,9 +232,19 @@ class Space:
         self._add(item, key, None)
         return nid
 
-    def _variable(self, key: str, parent: ua.NodeId, name: str, vtype: ua.VariantType, *,
-                  prop: bool = False, analog: bool = False, writable: bool = False,
-                  description: str | None = None, datatype: int | None = None) -> ua.NodeId:
+    def _variable(
+        self,
+        key: str,
+        parent: ua.NodeId,
+        name: str,
+        vtype: ua.VariantType,
+        *,
+        prop: bool = False,
+        analog: bool = False,
+        writable: bool = False,
+        description: str | None = None,
+        datatype: int | None = None,
+    ) -> ua.NodeId:
         nid = node_id(key, self.ns)
         if key in self._made:
             return nid
@@ -211,8 +254,13 @@ class Space:
         item.NodeClass = ua.NodeClass.Variable
         item.ParentNodeId = parent
         item.ReferenceTypeId = ua.NodeId(ua.ObjectIds.HasProperty if prop else ua.ObjectIds.HasComponent)
-        item.TypeDefinition = ua.NodeId(ua.ObjectIds.PropertyType if prop else
-                                        ua.ObjectIds.BaseAnalogType if analog else ua.ObjectIds.BaseDataVariableType)
+        item.TypeDefinition = ua.NodeId(
+            ua.ObjectIds.PropertyType
+            if prop
+            else ua.ObjectIds.BaseAnalogType
+            if analog
+            else ua.ObjectIds.BaseDataVariableType
+        )
         attrs = ua.VariableAttributes()
         attrs.DisplayName = ua.LocalizedText(name)
         attrs.Description = ua.LocalizedText(description or name)
@@ -248,19 +296,48 @@ class Space:
         drive = self._path(prefix, [("drive", "Drive")])
         alarms = self._path(prefix, [("alarms", "Alarms")])
         status = self._path(prefix, [("status", "Status")])
-        self._pending_waiting.append(self._variable(
-            f"{prefix}/status/alive", status, "Alive", VT.Boolean,
-            description="the daemon's liveliness token is present"))
-        self._command(prefix, "drive/speed", drive, "SpeedSetpoint", VT.Double,
-                      lambda v: {"speed_rpm": _float_arg(v)}, echo=True, analog=True, unit="rpm",
-                      description="kiln speed setpoint, rpm: a write is sent as cmd/drive/speed "
-                                  "(the drive ramps to it); reads the daemon's setpoint")
-        self._command(prefix, "drive/mode", drive, "Mode", VT.String,
-                      lambda v: {"mode": _str_arg(v)}, echo=True,
-                      description="drive mode auto|manual|creep|stop: a write is sent as cmd/drive/mode")
-        self._command(prefix, "alarm/ack", alarms, "AcknowledgeAll", VT.Boolean,
-                      lambda v: {"alarm": "all"} if _bool_arg(v) else None, echo=False,
-                      description="write true to acknowledge every alarm (cmd/alarm/ack all)")
+        self._pending_waiting.append(
+            self._variable(
+                f"{prefix}/status/alive",
+                status,
+                "Alive",
+                VT.Boolean,
+                description="the daemon's liveliness token is present",
+            )
+        )
+        self._command(
+            prefix,
+            "drive/speed",
+            drive,
+            "SpeedSetpoint",
+            VT.Double,
+            lambda v: {"speed_rpm": _float_arg(v)},
+            echo=True,
+            analog=True,
+            unit="rpm",
+            description="kiln speed setpoint, rpm: a write is sent as cmd/drive/speed "
+            "(the drive ramps to it); reads the daemon's setpoint",
+        )
+        self._command(
+            prefix,
+            "drive/mode",
+            drive,
+            "Mode",
+            VT.String,
+            lambda v: {"mode": _str_arg(v)},
+            echo=True,
+            description="drive mode auto|manual|creep|stop: a write is sent as cmd/drive/mode",
+        )
+        self._command(
+            prefix,
+            "alarm/ack",
+            alarms,
+            "AcknowledgeAll",
+            VT.Boolean,
+            lambda v: {"alarm": "all"} if _bool_arg(v) else None,
+            echo=False,
+            description="write true to acknowledge every alarm (cmd/alarm/ack all)",
+        )
         return nid
 
     async def ensure_kiln(self, prefix: str) -> ua.NodeId:
@@ -270,25 +347,53 @@ class Space:
             await self.flush_static()
         return nid
 
-    def _command(self, prefix: str, kind: str, parent: ua.NodeId, name: str, vtype: ua.VariantType,
-                 build: Callable[[Any], dict | None], *, echo: bool, key: str | None = None,
-                 analog: bool = False, unit: str | None = None, description: str = "") -> ua.NodeId:
+    def _command(
+        self,
+        prefix: str,
+        kind: str,
+        parent: ua.NodeId,
+        name: str,
+        vtype: ua.VariantType,
+        build: Callable[[Any], dict | None],
+        *,
+        echo: bool,
+        key: str | None = None,
+        analog: bool = False,
+        unit: str | None = None,
+        description: str = "",
+    ) -> ua.NodeId:
         key = key or f"{prefix}/cmd/{kind}"
         nid = self._variable(key, parent, name, vtype, writable=True, analog=analog, description=description)
-        result = self._variable(f"{key}#LastResult", nid, "LastResult", VT.String, prop=True,
-                                description="the daemon's answer to the last write")
-        label = key[len(prefix) + 1:] if key.startswith(prefix + "/") else key
+        result = self._variable(
+            f"{key}#LastResult",
+            nid,
+            "LastResult",
+            VT.String,
+            prop=True,
+            description="the daemon's answer to the last write",
+        )
+        label = key[len(prefix) + 1 :] if key.startswith(prefix + "/") else key
         self.commands[nid] = CommandNode(prefix, kind, f"{name} ({label})", vtype, build, result, echo)
         if unit is not None:
-            self._variable(f"{key}#EngineeringUnits", nid, "EngineeringUnits", VT.ExtensionObject, prop=True,
-                           datatype=ua.ObjectIds.EUInformation)
-            self._pending_static.append((node_id(f"{key}#EngineeringUnits", self.ns),
-                                         ua.Variant(eu_information(unit), VT.ExtensionObject)))
+            self._variable(
+                f"{key}#EngineeringUnits",
+                nid,
+                "EngineeringUnits",
+                VT.ExtensionObject,
+                prop=True,
+                datatype=ua.ObjectIds.EUInformation,
+            )
+            self._pending_static.append(
+                (node_id(f"{key}#EngineeringUnits", self.ns), ua.Variant(eu_information(unit), VT.ExtensionObject))
+            )
         if kind == "drive/speed" and self.speed_max_rpm is not None:
-            self._variable(f"{key}#EURange", nid, "EURange", VT.ExtensionObject, prop=True,
-                           datatype=ua.ObjectIds.Range)
-            self._pending_static.append((node_id(f"{key}#EURange", self.ns), ua.Variant(
-                ua.Range(0.0, float(self.speed_max_rpm)), VT.ExtensionObject)))
+            self._variable(f"{key}#EURange", nid, "EURange", VT.ExtensionObject, prop=True, datatype=ua.ObjectIds.Range)
+            self._pending_static.append(
+                (
+                    node_id(f"{key}#EURange", self.ns),
+                    ua.Variant(ua.Range(0.0, float(self.speed_max_rpm)), VT.ExtensionObject),
+                )
+            )
         if vtype == VT.Boolean:
             self._pending_static.append((nid, ua.Variant(False, VT.Boolean)))
         else:
@@ -302,24 +407,27 @@ class Space:
         for nid, variant in static:
             await self._write(nid, _dv(variant, ua.StatusCodes.Good, None))
         for nid in waiting:
-            await self._write(nid, ua.DataValue(ua.Variant(), StatusCode=ua.StatusCode(WAITING),
-                                                ServerTimestamp=_now()))
+            await self._write(
+                nid, ua.DataValue(ua.Variant(), StatusCode=ua.StatusCode(WAITING), ServerTimestamp=_now())
+            )
 
     # -- samples ----------------------------------------------------------------------------
     async def apply(self, batch: dict[str, tuple[bytes, bool]]) -> None:
         for key, (payload, deleted) in batch.items():
             split = split_key(key, self.prefix)
             if split is None:
-                self._once(f"key:{key}", "%s: not a kilnd key under %s; not shown", key,
-                           self.prefix or "a known prefix")
+                self._once(
+                    f"key:{key}", "%s: not a kilnd key under %s; not shown", key, self.prefix or "a known prefix"
+                )
                 continue
             prefix, signal = split
             if signal.startswith("cmd/"):
                 continue
             if signal == "status/alive":  # a liveliness token: PUT = alive, DELETE = gone
                 await self.ensure_kiln(prefix)
-                await self._write(node_id(key, self.ns), _dv(ua.Variant(not deleted, VT.Boolean),
-                                                             ua.StatusCodes.Good, _now()))
+                await self._write(
+                    node_id(key, self.ns), _dv(ua.Variant(not deleted, VT.Boolean), ua.StatusCodes.Good, _now())
+                )
                 continue
             if deleted or not self._room():
                 continue
@@ -349,10 +457,18 @@ class Space:
         unit = obj.get("unit")
         if isinstance(unit, str) and self._units.get(key) != unit:
             self._units[key] = unit
-            self._variable(f"{key}#EngineeringUnits", nid, "EngineeringUnits", VT.ExtensionObject, prop=True,
-                           datatype=ua.ObjectIds.EUInformation)
-            await self._write(node_id(f"{key}#EngineeringUnits", self.ns),
-                              _dv(ua.Variant(eu_information(unit), VT.ExtensionObject), ua.StatusCodes.Good, None))
+            self._variable(
+                f"{key}#EngineeringUnits",
+                nid,
+                "EngineeringUnits",
+                VT.ExtensionObject,
+                prop=True,
+                datatype=ua.ObjectIds.EUInformation,
+            )
+            await self._write(
+                node_id(f"{key}#EngineeringUnits", self.ns),
+                _dv(ua.Variant(eu_information(unit), VT.ExtensionObject), ua.StatusCodes.Good, None),
+            )
         code = quality_status(obj.get("quality"))
         ts = source_time(obj.get("ts"))
         value = obj.get("value")
@@ -376,9 +492,16 @@ class Space:
             writes.append((pid, pdv))
         return writes
 
-    async def _fields(self, prefix: str, key: str, parent: ua.NodeId, obj: dict,
-                      types: dict[str, ua.VariantType], ts: datetime | None = None,
-                      path: str = "") -> list[tuple[ua.NodeId, ua.DataValue]]:
+    async def _fields(
+        self,
+        prefix: str,
+        key: str,
+        parent: ua.NodeId,
+        obj: dict,
+        types: dict[str, ua.VariantType],
+        ts: datetime | None = None,
+        path: str = "",
+    ) -> list[tuple[ua.NodeId, ua.DataValue]]:
         """The fields of a JSON object as variables under ``parent`` (nested objects nest)."""
         if not path:
             ts = source_time(obj.get("ts"))
@@ -409,10 +532,17 @@ class Space:
         alarms = self._path(prefix, [("alarms", "Alarms")])
         nid = self._object(key, alarms, name.replace("/", "."), f"alarm {name}")
         if f"{key}#Acknowledge" not in self._made:
-            self._command(prefix, "alarm/ack", nid, "Acknowledge", VT.Boolean,
-                          lambda v, n=name: {"alarm": n} if _bool_arg(v) else None, echo=False,
-                          key=f"{key}#Acknowledge",
-                          description=f"write true to acknowledge {name} (cmd/alarm/ack)")
+            self._command(
+                prefix,
+                "alarm/ack",
+                nid,
+                "Acknowledge",
+                VT.Boolean,
+                lambda v, n=name: {"alarm": n} if _bool_arg(v) else None,
+                echo=False,
+                key=f"{key}#Acknowledge",
+                description=f"write true to acknowledge {name} (cmd/alarm/ack)",
+            )
         return await self._fields(prefix, key, nid, obj, _ALARM_TYPES)
 
     async def _drive_status(self, prefix: str, obj: dict) -> list[tuple[ua.NodeId, ua.DataValue]]:
@@ -421,11 +551,19 @@ class Space:
         writes = []
         speed = obj.get("setpoint_rpm", obj.get("speed_target_rpm"))
         if isinstance(speed, (int, float)) and not isinstance(speed, bool):
-            writes.append((node_id(f"{prefix}/cmd/drive/speed", self.ns),
-                           _dv(ua.Variant(float(speed), VT.Double), ua.StatusCodes.Good, ts)))
+            writes.append(
+                (
+                    node_id(f"{prefix}/cmd/drive/speed", self.ns),
+                    _dv(ua.Variant(float(speed), VT.Double), ua.StatusCodes.Good, ts),
+                )
+            )
         if isinstance(obj.get("mode"), str):
-            writes.append((node_id(f"{prefix}/cmd/drive/mode", self.ns),
-                           _dv(ua.Variant(obj["mode"], VT.String), ua.StatusCodes.Good, ts)))
+            writes.append(
+                (
+                    node_id(f"{prefix}/cmd/drive/mode", self.ns),
+                    _dv(ua.Variant(obj["mode"], VT.String), ua.StatusCodes.Good, ts),
+                )
+            )
         for nid, dv in writes:
             await self._write(nid, dv)
         return writes

@@ -30,15 +30,27 @@ import re
 import secrets
 import sys
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, TextIO
+from typing import Any, TextIO
 
 from asyncua.crypto.permission_rules import User, UserRole
 
-__all__ = ["ROLES", "UsersError", "UserRecord", "GatewayUser", "hash_password", "verify_password",
-           "parse_users", "read_users", "add_user", "UserDirectory", "GatewayUserManager",
-           "read_new_password"]
+__all__ = [
+    "ROLES",
+    "UsersError",
+    "UserRecord",
+    "GatewayUser",
+    "hash_password",
+    "verify_password",
+    "parse_users",
+    "read_users",
+    "add_user",
+    "UserDirectory",
+    "GatewayUserManager",
+    "read_new_password",
+]
 
 log = logging.getLogger(__name__)
 
@@ -78,8 +90,9 @@ def _b64(b: bytes) -> str:
 
 def hash_password(password: str, salt: bytes | None = None) -> str:
     salt = secrets.token_bytes(_SALT) if salt is None else salt
-    key = hashlib.scrypt(password.encode("utf-8"), salt=salt, n=1 << _LOG2_N, r=_R, p=_P,
-                         maxmem=128 * 1024 * 1024, dklen=_DKLEN)
+    key = hashlib.scrypt(
+        password.encode("utf-8"), salt=salt, n=1 << _LOG2_N, r=_R, p=_P, maxmem=128 * 1024 * 1024, dklen=_DKLEN
+    )
     return f"scrypt${_LOG2_N}${_R}${_P}${_b64(salt)}${_b64(key)}"
 
 
@@ -98,8 +111,9 @@ def verify_password(password: str, stored: str) -> bool:
         log2n, r, p, salt, want = _parse_hash(stored)
     except ValueError:
         return False
-    got = hashlib.scrypt(password.encode("utf-8"), salt=salt, n=1 << log2n, r=r, p=p,
-                         maxmem=256 * 1024 * 1024, dklen=len(want))
+    got = hashlib.scrypt(
+        password.encode("utf-8"), salt=salt, n=1 << log2n, r=r, p=p, maxmem=256 * 1024 * 1024, dklen=len(want)
+    )
     return hmac.compare_digest(got, want)
 
 
@@ -232,14 +246,16 @@ class GatewayUserManager:
     """asyncua's user manager: username/password against the users file, optional anonymous
     viewers, and the secure channel's client certificate against the trust list."""
 
-    def __init__(self, directory: UserDirectory, allow_anonymous: bool,
-                 channel_trusted: Callable[[bytes], bool] | None) -> None:
+    def __init__(
+        self, directory: UserDirectory, allow_anonymous: bool, channel_trusted: Callable[[bytes], bool] | None
+    ) -> None:
         self.directory = directory
         self.allow_anonymous = allow_anonymous
         self.channel_trusted = channel_trusted
 
-    def get_user(self, iserver: Any, username: str | None = None, password: str | None = None,
-                 certificate: Any = None) -> User | None:
+    def get_user(
+        self, iserver: Any, username: str | None = None, password: str | None = None, certificate: Any = None
+    ) -> User | None:
         if certificate and self.channel_trusted is not None:  # b"" on a None-policy channel
             if not self.channel_trusted(certificate):
                 log.warning("login refused: the secure channel's client certificate is not trusted")

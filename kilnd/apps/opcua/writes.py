@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import itertools
 import logging
-from typing import Awaitable, Callable
+from collections.abc import Awaitable, Callable
 
 from asyncua import ua
 from asyncua.crypto.permission_rules import User, UserRole
@@ -109,8 +109,16 @@ class GatewayAttributeService(AttributeService):
         if code == ua.StatusCodes.Good:
             log.info("write %s = %r by %s: %s (%s id=%s)", cmd.label, value, who, text, key, cid)
         else:
-            log.warning("write %s = %r by %s: %s -> %s (%s id=%s)", cmd.label, value, who, text,
-                        ua.StatusCode(code).name, key, cid)
+            log.warning(
+                "write %s = %r by %s: %s -> %s (%s id=%s)",
+                cmd.label,
+                value,
+                who,
+                text,
+                ua.StatusCode(code).name,
+                key,
+                cid,
+            )
         await self.space.show_result(cmd, text)
         if code == ua.StatusCodes.Good and cmd.echo:
             shown = float(value) if cmd.vtype == ua.VariantType.Double else value
