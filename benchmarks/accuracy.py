@@ -4,7 +4,7 @@ For each scenario it prints the convergence time (from a hot start with a 30 % w
 guess of T1, until the error stays inside the band, within the first constant-heat segment) and
 the steady-state RMS error (over the samples at least `steady_after` past the start and past each
 heat-rate step), for the RISE observers and the Kalman alternative side by side. Gains are the
-ones the configs would use for that slice and sample time (README, "Gains and noise").
+ones the configs would use for that slice and sample time (docs/algorithms.md, "Gains and noise").
 
     python benchmarks/accuracy.py            # all scenarios, about a minute
 """

@@ -13,7 +13,7 @@ q_w is not measured, so something has to be assumed about how the unknown moves.
   "heat_random_walk"  x = [T1, T2, T3, q]    q' = w (density q_heat, W^2/s); T1 follows eq 3.
         The physics is kept whole: the unknown is the heat input, as in the plant, and T1 is the
         exact first-order response of the inner tube to it; q_hat and its std are a state.
-        The default: the best T1 and q in every scenario measured (figures below).
+        The default: the best T1 and q in every scenario measured (docs/benchmarks.md).
   "random_walk"       x = [T1, T2, T3]       T1' = w (density q_t1, K^2/s).  (issue 3 as written)
         Eq 3 then no longer constrains T1; q follows from it over each step,
             q_hat[k] = C1 (T1hat[k] - T1hat[k-1])/dt + mean over the step of (T1hat - T2hat)/R1,
@@ -35,27 +35,15 @@ state - after reset() (large initial covariance), while a slice's measurements a
 (optimal) gain, which converges to the steady-state gain; a slice whose covariance is within
 1e-6 (relative) of the steady state snaps to it and costs only the state update.  A dt more than
 dt_tolerance (10 %) away from the nominal selects (and caches, up to 8) the model and steady
-state for that dt, quantised to 2 % steps.  Step cost, N = 10: ~20 us on the steady state,
-~75 us with any slice off it.
-
-Figures (tests/test_alg_kalman.py scenarios; 0.5 degC noise on T2, T3, T4):
-  thesis slice, 0.1 s, q_heat 0.5: from a hot start with T1 150 K off within 5 degC in 1.4 s;
-    T1 RMS 1.0 degC and q 0.36 W at constant q and 10 s after 10-15 W steps, 1.2 degC / 0.6 W
-    on a +-10 W sine of 120 s, 1.9 degC / 1.3 W over the whole run with the step transients;
-    no noise (sigma_tc 0.01, q_heat 1000): 0.02 degC.  1 s, q_heat 0.3: 1.6 degC, 0.4 W.
-    Models at 0.1 s, constant q: random_walk (q_t1 9) 1.3 degC but q 3.5 W;
-    integrated_random_walk (q_rate 12) 1.7 degC, 0.9 W.  RISE (thesis gains) 3.5 degC, 3.1 W.
-  lab slice heated from ambient, 10 s, q_heat 3: within 20 degC after 9 min, T1 RMS 3.3 degC
-    (1 s: 2.0) over 8.5 h with 800 -> 600 -> 900 W steps; 94 % of errors within 2 std.
-    A 20 % error in C2 costs ~35 degC here (T1 is inferred from C2 dT2/dt, R1 C2 = 4 h): the
-    std does not cover model error - identify C2 first (issue 3, item 3).
+state for that dt, quantised to 2 % steps.  A slice off the steady state costs more per step
+than one on it.  A model error is not covered by the std (T1 is inferred from C2 dT2/dt):
+identify C2 first (issue 3, item 3).
 
 DriveKalman - load torque at the motor shaft from the measured speed and the motor torque k_t i_a
-(two states, pure-float step for 1 kHz).  Lab drive (J_eq 0.232, full load 3 N m), load step
-0.5 -> 3 N m: clean speed (sigma 1e-3 rad/s) within 1 % of full load 21 ms after the step at
-1 kHz (bandwidth 300 rad/s), 20 ms at 100 Hz (200 rad/s); 1 % speed noise (0.019 rad/s): RMS
-0.7 % of full load at 1 kHz (40 rad/s), 0.6 % at 100 Hz (20 rad/s).  RISE: 27 ms clean, >= 6 %
-with 1 % speed noise.
+(two states, pure-float step for 1 kHz).
+
+Measured figures of both (step cost, accuracy in the scenarios of tests/test_alg_kalman.py, the
+comparison with RISE) are in docs/benchmarks.md, "Kalman filter scenarios".
 
 Tuning without spectral densities: a random walk of density q drifts by a standard deviation of
 sqrt(q T) in T seconds, so "X can change by D in T" is q = D^2 / T (random_walk_density and the

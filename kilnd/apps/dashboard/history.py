@@ -21,7 +21,7 @@ from kilnd.tools.csv_format import Recording, RecordingError, read_recording
 
 __all__ = ["load_history", "unit_hint", "RecordingError"]
 
-# The units of kilnd's signals (README "Bus keys"); the first match wins.
+# The units of kilnd's signals (docs/bus-keys.md); the first match wins.
 _UNITS = (
     (re.compile(r"(^|/)t[1-4](_hat)?$|/temperature$"), "degC"),
     (re.compile(r"(^|/)(q|q_hat|heat_rate)$"), "W"),
