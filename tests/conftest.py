@@ -31,6 +31,7 @@ FIXTURE_TIERS = {
     "peer_factory": "integration",  # test_modbus_framing: a Modbus TCP peer on a real socket
     # Module-scoped fixtures are set up before the guard below: name those that start processes.
     "live_recording": "integration",  # test_plot: a daemon and a recorder
+    "helps": "integration",  # test_docs: `kilnd <sub> --help` of each command the docs show
 }
 
 

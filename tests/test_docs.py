@@ -19,7 +19,7 @@ import subprocess
 import sys
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 from urllib.parse import unquote, urlparse
 
@@ -110,7 +110,7 @@ def github_anchor(heading: str) -> str:
     return text.replace(" ", "-")
 
 
-@lru_cache(maxsize=None)
+@cache
 def anchors(page: Path) -> frozenset[str]:
     seen: dict[str, int] = {}
     out = set()
@@ -224,8 +224,9 @@ def commands(page: Path):
 
 
 def _help(sub: str) -> tuple[int, str]:
-    proc = subprocess.run([sys.executable, "-m", "kilnd.cli", sub, "--help"], cwd=ROOT,
-                          capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-m", "kilnd.cli", sub, "--help"], cwd=ROOT, capture_output=True, text=True, timeout=120
+    )
     return proc.returncode, proc.stdout + proc.stderr
 
 
@@ -245,8 +246,11 @@ def helps(shown_commands) -> dict[str, tuple[int, str]]:
 def test_every_command_shown_exists(shown_commands):
     assert len(shown_commands) > 10, "hardly any kilnd commands found: the command pattern is broken"
     known = subcommands()
-    bad = [f"{where}: kilnd {sub}: no such subcommand (known: {', '.join(sorted(known))})"
-           for sub, _, where in shown_commands if sub not in known]
+    bad = [
+        f"{where}: kilnd {sub}: no such subcommand (known: {', '.join(sorted(known))})"
+        for sub, _, where in shown_commands
+        if sub not in known
+    ]
     assert not bad, "unknown kilnd commands in the docs:\n  " + "\n  ".join(bad)
 
 
@@ -273,6 +277,8 @@ def test_every_option_shown_exists(shown_commands, helps):
 def test_readme_is_one_page_with_the_ci_test_command():
     text = README.read_text(encoding="utf-8")
     size = len(text.encode("utf-8"))
-    assert size <= README_MAX_BYTES, f"README.md is {size} bytes; move reference material to docs/ (limit {README_MAX_BYTES})"
+    assert size <= README_MAX_BYTES, (
+        f"README.md is {size} bytes; move reference material to docs/ (limit {README_MAX_BYTES})"
+    )
     for cmd in ("bash scripts/run-sim.sh", "bash scripts/test.sh"):
         assert cmd in text, f"README.md no longer shows {cmd!r} (CI runs README's test command)"

@@ -26,8 +26,7 @@ def installed(tmp_path_factory) -> tuple[Path, Path]:
     """(the fresh venv's kilnd executable, an unrelated working directory)."""
     tmp = tmp_path_factory.mktemp("wheel")
     dist = tmp / "dist"
-    built = _run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-w", str(dist),
-                  str(ROOT)], cwd=tmp)
+    built = _run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-w", str(dist), str(ROOT)], cwd=tmp)
     assert built.returncode == 0, built.stderr[-2000:]
     (wheel,) = dist.glob("kilnd-*.whl")
     env_dir = tmp / "venv"
