@@ -17,10 +17,11 @@ import time
 
 import numpy as np
 
-from kilnd.algorithms.kalman import DriveKalman, SliceKalman
+from kilnd.algorithms.drive_kalman import DriveKalman
 from kilnd.algorithms.pi import PI, speed_pi_gains
 from kilnd.algorithms.profile import Profile
 from kilnd.algorithms.rc_model import SliceRC
+from kilnd.algorithms.slice_kalman import SliceKalman
 from kilnd.algorithms.thermal_observer import HeatRateObserver, T1Observer
 from kilnd.algorithms.torque_observer import LoadTorqueObserver
 from sim_hardware.plant.drive import AmplifierParams, DrivePlant, MotorParams, lab_kiln_load

@@ -18,9 +18,8 @@ import time
 import numpy as np
 import pytest
 
-from kilnd.algorithms.kalman import (
-    DriveKalman,
-    SliceKalman,
+from kilnd.algorithms.drive_kalman import DriveKalman
+from kilnd.algorithms.kalman_noise import (
     q_heat_from_change,
     q_rate_from_change,
     q_t1_from_change,
@@ -37,6 +36,7 @@ from kilnd.algorithms.linalg import (
 from kilnd.algorithms.pi import PI, CascadeSpeedController, speed_pi_gains
 from kilnd.algorithms.profile import Profile
 from kilnd.algorithms.rc_model import SliceRC
+from kilnd.algorithms.slice_kalman import SliceKalman
 from sim_hardware.plant.drive import AmplifierParams, DrivePlant, MotorParams, lab_kiln_load
 from sim_hardware.plant.sensors import Thermocouple
 from sim_hardware.plant.thermal import ThermalPlant

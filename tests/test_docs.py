@@ -282,3 +282,22 @@ def test_readme_is_one_page_with_the_ci_test_command():
     )
     for cmd in ("bash scripts/run-sim.sh", "bash scripts/test.sh"):
         assert cmd in text, f"README.md no longer shows {cmd!r} (CI runs README's test command)"
+
+
+# ---------------------------------------------------------------------------------------------
+# paths
+# ---------------------------------------------------------------------------------------------
+# A path into this repository written in inline code: `kilnd/tools/replay.py`, `config/bench.toml`.
+REPO_PATH = re.compile(r"^(?:kilnd|drivers|sim_hardware|config|scripts|benchmarks|systemd|tests|docs)/[\w./-]*[\w/]$")
+
+
+def test_every_repository_path_shown_exists():
+    bad = []
+    for page in PAGES:
+        for p in pieces(page):
+            if p.kind != "span":
+                continue
+            text = p.text.strip()
+            if REPO_PATH.match(text) and "*" not in text and not (ROOT / text).exists():
+                bad.append(f"{p.where}: {text}: no such file or directory")
+    assert not bad, "paths in the docs that do not exist:\n  " + "\n  ".join(bad)

@@ -9,7 +9,7 @@ from kilnd.config.zenoh import ZenohSettings
 
 __all__ = ["ClientSettingsError", "DEFAULT_CONNECT", "client_settings"]
 
-DEFAULT_CONNECT = "tcp/127.0.0.1:7447"  # where config/lab-kiln.toml makes the daemon listen
+DEFAULT_CONNECT = "tcp/127.0.0.1:7447"  # where the shipped lab-kiln config makes the daemon listen
 
 _FLAGS = {
     "connect": "--connect",

@@ -21,7 +21,7 @@ class Motor(Strict):
 
 
 class TorqueKalman(Strict):
-    """kilnd.algorithms.kalman.DriveKalman: sigma_omega is the std of the speed estimate it
+    """kilnd.algorithms.drive_kalman.DriveKalman: sigma_omega is the std of the speed estimate it
     is fed (rad/s); q_torque the load's random-walk density ((N m)^2/s: about (change in N m)^2
     per second)."""
 

@@ -82,7 +82,7 @@ class RiseGains(Strict):
 
 
 class SliceKalmanSettings(Strict):
-    """The steady-state Kalman filter per slice (kilnd.algorithms.kalman.SliceKalman).
+    """The steady-state Kalman filter per slice (kilnd.algorithms.slice_kalman.SliceKalman).
 
     model heat_random_walk: q_w is a random walk and T1 follows eq 3 (the default: the best
     q hat); random_walk: T1 is a random walk; integrated_random_walk: T1 and dT1/dt. The noise

@@ -15,7 +15,7 @@ import logging
 import math
 from collections.abc import Callable
 
-from kilnd.algorithms.kalman import DriveKalman
+from kilnd.algorithms.drive_kalman import DriveKalman
 from kilnd.algorithms.pi import PI, CascadeSpeedController, current_pi_gains, speed_pi_gains
 from kilnd.algorithms.profile import Profile
 from kilnd.algorithms.speed_estimator import EncoderSpeedEstimator

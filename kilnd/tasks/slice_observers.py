@@ -6,8 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from kilnd.algorithms.kalman import SliceKalman
 from kilnd.algorithms.rc_model import SliceRC
+from kilnd.algorithms.slice_kalman import SliceKalman
 from kilnd.algorithms.thermal_observer import HeatRateObserver, T1Observer
 from kilnd.config.thermal import Thermal
 

@@ -374,7 +374,7 @@ def build_parser() -> argparse.ArgumentParser:
         nargs="?",
         default=None,
         metavar="CONFIG",
-        help="TOML config (default config/lab-kiln.toml): slices, burner, starting values",
+        help="TOML config (default: the shipped lab kiln): slices, burner, starting values",
     )
     p.add_argument(
         "--q-source",

@@ -352,7 +352,7 @@ def build_parser() -> argparse.ArgumentParser:
         nargs="?",
         default=None,
         metavar="CONFIG",
-        help="TOML config (default config/lab-kiln.toml): which pyrometer looks at which slice, [recording] columns",
+        help="TOML config (default: the shipped lab kiln): which pyrometer looks at which slice, [recording] columns",
     )
     p.add_argument("--out", "-o", required=True, metavar="DIR", help="directory for the PNG files")
     p.add_argument(

@@ -586,7 +586,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("recording", metavar="RECORDING", help="recording CSV (kilnd record's format)")
     p.add_argument(
-        "config", nargs="?", default=None, metavar="CONFIG", help="TOML config (default config/lab-kiln.toml)"
+        "config", nargs="?", default=None, metavar="CONFIG", help="TOML config (default: the shipped lab kiln)"
     )
     p.add_argument("--out", "-o", required=True, metavar="RESULT.csv", help="where the virtual signals go")
     p.add_argument("--plot", metavar="FILE.png", help="draw measured vs observed per slice (needs matplotlib)")

@@ -1,4 +1,4 @@
-"""Steady-state Kalman filters: the alternative to the RISE observers (issue 3, item 2).
+"""Steady-state Kalman filter of N kiln slices: the alternative to the RISE T1 and q_w observers.
 
 SliceKalman - inner-tube temperature T1 and wall heat rate q_w of N slices from measured T2, T3
 (thermocouples) and T4 (shell surface, an input), on the RC model of rc_model.py (eqs 3-5):
@@ -39,16 +39,8 @@ state for that dt, quantised to 2 % steps.  A slice off the steady state costs m
 than one on it.  A model error is not covered by the std (T1 is inferred from C2 dT2/dt):
 identify C2 first (issue 3, item 3).
 
-DriveKalman - load torque at the motor shaft from the measured speed and the motor torque k_t i_a
-(two states, pure-float step for 1 kHz).
-
 Measured figures of both (step cost, accuracy in the scenarios of tests/test_alg_kalman.py, the
 comparison with RISE) are in docs/benchmarks.md, "Kalman filter scenarios".
-
-Tuning without spectral densities: a random walk of density q drifts by a standard deviation of
-sqrt(q T) in T seconds, so "X can change by D in T" is q = D^2 / T (random_walk_density and the
-named helpers below); q_torque_for_bandwidth picks the drive's q from a bandwidth.  Larger q:
-faster, noisier.
 """
 
 from __future__ import annotations
@@ -59,23 +51,10 @@ from typing import Literal
 
 import numpy as np
 
-from kilnd.algorithms.linalg import (
-    discretize_foh,
-    discretize_noise,
-    steady_state_kalman,
-)
+from kilnd.algorithms.linalg import discretize_foh, discretize_noise, steady_state_kalman
 from kilnd.algorithms.rc_model import SliceRC
 
-__all__ = [
-    "SliceKalman",
-    "DriveKalman",
-    "random_walk_density",
-    "q_t1_from_change",
-    "q_heat_from_change",
-    "q_rate_from_change",
-    "q_torque_from_change",
-    "q_torque_for_bandwidth",
-]
+__all__ = ["SliceKalman", "ThermalModel"]
 
 ThermalModel = Literal["heat_random_walk", "random_walk", "integrated_random_walk"]
 _MODELS = ("heat_random_walk", "random_walk", "integrated_random_walk")
@@ -84,62 +63,6 @@ _DT_GRID = math.log(1.02)  # off-nominal dt quantised to 2 % steps (model dt wit
 _SNAP = 1e-6  # relative distance of P from the steady state at which a slice snaps to it
 
 
-# --------------------------------------------------------------------------------- tuning helpers
-def random_walk_density(change: float | np.ndarray, horizon_s: float) -> float | np.ndarray:
-    """Spectral density q of a random walk that drifts by `change` (one standard deviation) in
-    `horizon_s` seconds: q = change^2 / horizon_s (units: change^2 / s)."""
-    if not horizon_s > 0.0:
-        raise ValueError("horizon_s must be > 0")
-    c = np.asarray(change, dtype=float)
-    if not np.all(np.isfinite(c)) or np.any(c < 0.0):
-        raise ValueError("change must be finite and >= 0")
-    q = c * c / float(horizon_s)
-    return float(q) if q.ndim == 0 else q
-
-
-def q_heat_from_change(watts, horizon_s: float = 3600.0):
-    """q_heat (W^2/s) for "the heat rate into a slice can change by `watts` in `horizon_s`"
-    (model "heat_random_walk").  Recommended: thesis slice ~5 W in a minute (q_heat 0.3-0.5 at
-    0.1 s and 1 s); lab slice ~100 W in 1 h (q_heat 3, at 1 s and 10 s)."""
-    return random_walk_density(watts, horizon_s)
-
-
-def q_t1_from_change(kelvin, horizon_s: float = 3600.0):
-    """q_t1 (K^2/s) for "T1 can change by `kelvin` in `horizon_s`" (model "random_walk")."""
-    return random_walk_density(kelvin, horizon_s)
-
-
-def q_rate_from_change(kelvin, horizon_s: float = 3600.0):
-    """q_rate (K^2/s^3) for "T1 can leave its straight-line extrapolation by `kelvin` in
-    `horizon_s`" (model "integrated_random_walk": the rate is a random walk, and the position
-    error it integrates to after T has variance q T^3 / 3)."""
-    if not horizon_s > 0.0:
-        raise ValueError("horizon_s must be > 0")
-    q = random_walk_density(kelvin, horizon_s)
-    return q * 3.0 / (float(horizon_s) ** 2)
-
-
-def q_torque_from_change(newton_metres, horizon_s: float = 1.0):
-    """q_torque ((N m)^2/s) for "the load torque at the motor can change by `newton_metres` in
-    `horizon_s`".  Lab drive (J_eq 0.232 kg m2, full load 3 N m), see q_torque_for_bandwidth:
-    clean speed (1e-3 rad/s) q 0.44 at 1 kHz, 0.86 at 100 Hz; 1 % speed noise (0.019 rad/s)
-    q 0.05 at 1 kHz, 0.03 at 100 Hz."""
-    return random_walk_density(newton_metres, horizon_s)
-
-
-def q_torque_for_bandwidth(bandwidth_rad_s: float, j_eq: float, sigma_omega: float, dt: float) -> float:
-    """q_torque ((N m)^2/s) that gives the drive filter error dynamics of natural frequency
-    `bandwidth_rad_s` (damping ~0.7) for speed noise sigma_omega (rad/s) sampled every dt.
-
-    Continuous limit of the two-state filter: w_n^4 = q_torque / (J^2 sigma_omega^2 dt), exact
-    to a few % while w_n dt < 0.3.  The load-torque estimate then settles (2 %) in ~6/w_n and its
-    noise std is about J sigma_omega w_n^1.5 sqrt(1.4 dt) (DriveKalman.torque_std is exact)."""
-    if not (bandwidth_rad_s > 0.0 and j_eq > 0.0 and sigma_omega > 0.0 and dt > 0.0):
-        raise ValueError("bandwidth, j_eq, sigma_omega and dt must be > 0")
-    return float(bandwidth_rad_s) ** 4 * float(j_eq) ** 2 * float(sigma_omega) ** 2 * float(dt)
-
-
-# --------------------------------------------------------------------------------- thermal filter
 def _per_slice(value, n: int, name: str, positive: bool = False) -> np.ndarray:
     arr = np.array(np.broadcast_to(np.asarray(value, dtype=float), (n,)))
     if not np.all(np.isfinite(arr)) or np.any(arr < 0.0) or (positive and np.any(arr <= 0.0)):
@@ -491,233 +414,3 @@ class SliceKalman:
         self._p[:] = p_new
         np.sqrt(p_new[:, 0, 0], out=self.t1_std)
         self.q_std[:] = self._q_std(m.c_q, m.c_prev, p_new, p_prev, self._cross)
-
-
-# --------------------------------------------------------------------------------- drive filter
-class DriveKalman:
-    """Load torque (N m at the motor shaft) from measured speed and motor torque k_t i_a.
-
-        J dw/dt = T_motor - B w - T_load,  T_load' = w (density q_torque),  y = w + v
-
-    j_eq (kg m2) and b_visc (N m s/rad) at the motor shaft; dt nominal sample time (s);
-    sigma_omega speed-measurement noise std (rad/s, > 0); q_torque load random-walk density
-    ((N m)^2/s: q_torque_from_change, q_torque_for_bandwidth); sigma_motor_torque optional noise
-    of the measured motor torque (N m).
-
-    input_hold: how the motor torque runs between the samples k and k+1.  "next" (default): at
-    the value sampled at k+1 - a current-mode amplifier settles the current commanded at k well
-    within the step (its loop crosses over near 1 kHz), so the current sampled at k+1 is the one
-    that flowed; "linear": a ramp between the samples; "previous": held at the sample k.  At
-    100 Hz with a 2 Hz speed loop after a load step, "linear" leaves a lag of dT_m/dt * dt/2
-    (~5 % of full load for 160 ms), "next" none.
-
-    Steady state: the gain is the steady-state gain at the nominal dt (precomputed floats; a dt
-    more than dt_tolerance off selects a cached model for it).  The 2x2 covariance is carried
-    only off the steady state: after reset(..., torque_std0=...) (time-varying gain: a fast
-    start from an unknown load) and after a skipped (non-finite) speed sample, until it is back
-    within 1e-6 of the steady state.  Attributes: torque_hat, omega_hat, torque_std, omega_std;
-    gain (k_omega, k_torque) at the nominal dt; bandwidth_rad_s (natural frequency of the
-    steady-state error dynamics).
-    """
-
-    def __init__(
-        self,
-        j_eq: float,
-        b_visc: float,
-        dt: float,
-        sigma_omega: float,
-        q_torque: float,
-        *,
-        sigma_motor_torque: float = 0.0,
-        input_hold: Literal["next", "linear", "previous"] = "next",
-        dt_tolerance: float = 0.1,
-    ) -> None:
-        if not (
-            j_eq > 0.0
-            and b_visc >= 0.0
-            and dt > 0.0
-            and sigma_omega > 0.0
-            and q_torque > 0.0
-            and sigma_motor_torque >= 0.0
-            and 0.0 <= dt_tolerance < 1.0
-        ):
-            raise ValueError(
-                "need j_eq > 0, b_visc >= 0, dt > 0, sigma_omega > 0, q_torque > 0,"
-                " sigma_motor_torque >= 0, 0 <= dt_tolerance < 1"
-            )
-        if input_hold not in ("next", "linear", "previous"):
-            raise ValueError("input_hold must be 'next', 'linear' or 'previous'")
-        self.j_eq, self.b_visc = float(j_eq), float(b_visc)
-        self.dt = float(dt)
-        self.sigma_omega, self.q_torque = float(sigma_omega), float(q_torque)
-        self.sigma_motor_torque = float(sigma_motor_torque)
-        self.input_hold = input_hold
-        self.dt_tolerance = float(dt_tolerance)
-        self._r = self.sigma_omega**2
-        self._cache: OrderedDict[float, tuple[float, ...]] = OrderedDict()
-        self._nominal = self._coefficients(self.dt)
-        self._use(self._nominal, self.dt * (1.0 - dt_tolerance), self.dt * (1.0 + dt_tolerance))
-        self.reset(0.0)
-
-    def _coefficients(self, dt: float) -> tuple[float, ...]:
-        c = self._cache.get(dt)
-        if c is not None:
-            self._cache.move_to_end(dt)
-            return c
-        j, b = self.j_eq, self.b_visc
-        ac = np.array([[-b / j, -1.0 / j], [0.0, 0.0]])
-        bc = np.array([[1.0 / j], [0.0]])
-        f, g0, g1 = discretize_foh(ac, bc, dt)
-        if self.input_hold == "next":
-            g0, g1 = np.zeros_like(g0), g0 + g1
-        elif self.input_hold == "previous":
-            g0, g1 = g0 + g1, np.zeros_like(g1)
-        qd = discretize_noise(ac, np.diag([0.0, self.q_torque]), dt)
-        st = self.sigma_motor_torque
-        qd = qd + st * st * (g0 @ g0.T + g1 @ g1.T)
-        h = np.array([[1.0, 0.0]])
-        k, _, p = steady_state_kalman(f, h, qd, np.array([[self._r]]))
-        c = (
-            float(f[0, 0]),
-            float(f[0, 1]),
-            float(f[1, 0]),
-            float(f[1, 1]),
-            float(g0[0, 0]),
-            float(g1[0, 0]),
-            float(g0[1, 0]),
-            float(g1[1, 0]),
-            float(k[0, 0]),
-            float(k[1, 0]),
-            float(qd[0, 0]),
-            float(qd[0, 1]),
-            float(qd[1, 1]),
-            float(p[0, 0]),
-            float(p[0, 1]),
-            float(p[1, 1]),
-        )
-        self._cache[dt] = c
-        if len(self._cache) > _CACHE:
-            self._cache.popitem(last=False)
-        return c
-
-    def _use(self, c: tuple[float, ...], lo: float, hi: float) -> None:
-        (
-            self._f00,
-            self._f01,
-            self._f10,
-            self._f11,
-            self._g00,
-            self._g01,
-            self._g10,
-            self._g11,
-            self._k0,
-            self._k1,
-            self._q00,
-            self._q01,
-            self._q11,
-            self._s00,
-            self._s01,
-            self._s11,
-        ) = c
-        self._dt_lo, self._dt_hi = lo, hi
-        self._ss_torque_std = math.sqrt(self._s11)
-        self._ss_omega_std = math.sqrt(self._s00)
-
-    @property
-    def gain(self) -> tuple[float, float]:
-        """Steady-state gain (k_omega, k_torque) at the nominal dt."""
-        return self._nominal[8], self._nominal[9]
-
-    @property
-    def bandwidth_rad_s(self) -> float:
-        """Natural frequency of the steady-state error dynamics at the nominal dt (rad/s)."""
-        f = np.array([[self._nominal[0], self._nominal[1]], [self._nominal[2], self._nominal[3]]])
-        k = np.array([[self._nominal[8]], [self._nominal[9]]])
-        z = np.linalg.eigvals((np.eye(2) - k @ np.array([[1.0, 0.0]])) @ f)
-        return float(np.max(np.abs(np.log(z.astype(complex))))) / self.dt
-
-    def reset(self, omega: float, torque0: float = 0.0, torque_std0: float | None = None) -> None:
-        """Start at omega_hat = omega, torque_hat = torque0.  torque_std0 None: on the
-        steady-state gain from the start; a std (N m): the covariance starts at
-        diag(sigma_omega^2, torque_std0^2) and the time-varying gain converges from it."""
-        self.omega_hat = float(omega)
-        self.torque_hat = float(torque0)
-        self._u_prev: float | None = None
-        if torque_std0 is None:
-            self._at_ss = True
-            self._p00, self._p01, self._p11 = self._s00, self._s01, self._s11
-        else:
-            if not torque_std0 > 0.0:
-                raise ValueError("torque_std0 must be > 0")
-            self._at_ss = False
-            self._p00, self._p01, self._p11 = self._r, 0.0, float(torque_std0) ** 2
-        self.torque_std = math.sqrt(self._p11)
-        self.omega_std = math.sqrt(self._p00)
-
-    @property
-    def at_steady_state(self) -> bool:
-        return self._at_ss
-
-    def _retune(self, dt: float) -> None:
-        if abs(dt - self.dt) <= self.dt_tolerance * self.dt:
-            c = self._nominal
-            lo, hi = self.dt * (1.0 - self.dt_tolerance), self.dt * (1.0 + self.dt_tolerance)
-        else:
-            n = round(math.log(dt / self.dt) / _DT_GRID)
-            c = self._coefficients(self.dt * math.exp(_DT_GRID * n))
-            lo = self.dt * math.exp(_DT_GRID * (n - 0.5))
-            hi = self.dt * math.exp(_DT_GRID * (n + 0.5))
-        if c is not self._nominal or lo != self._dt_lo:
-            self._at_ss = False  # converge to this dt's steady state
-        self._use(c, lo, hi)
-
-    def step(self, omega_meas: float, motor_torque: float, dt: float) -> float:
-        """Advance by dt with the new speed sample (rad/s) and motor torque (N m); returns the
-        load-torque estimate (N m at the motor shaft).  A non-finite speed sample is skipped
-        (prediction only, the std grows)."""
-        if not self._dt_lo <= dt <= self._dt_hi:
-            self._retune(dt)
-        up = self._u_prev
-        if up is None:
-            up = motor_torque
-        if motor_torque - motor_torque != 0.0:  # non-finite: hold the last good one
-            motor_torque = up
-        self._u_prev = motor_torque
-        w, t = self.omega_hat, self.torque_hat
-        wp = self._f00 * w + self._f01 * t + self._g00 * up + self._g01 * motor_torque
-        tp = self._f10 * w + self._f11 * t + self._g10 * up + self._g11 * motor_torque
-        e = omega_meas - wp
-        if self._at_ss and e - e == 0.0:  # steady state and a finite sample: the 1 kHz path
-            self.omega_hat = wp + self._k0 * e
-            self.torque_hat = tp + self._k1 * e
-            return self.torque_hat
-        self._step_covariance(wp, tp, e)
-        return self.torque_hat
-
-    def _step_covariance(self, wp: float, tp: float, e: float) -> None:
-        f00, f01, f10, f11 = self._f00, self._f01, self._f10, self._f11
-        p00, p01, p11 = self._p00, self._p01, self._p11
-        # P- = F P F^T + Q
-        a00 = f00 * p00 + f01 * p01
-        a01 = f00 * p01 + f01 * p11
-        a10 = f10 * p00 + f11 * p01
-        a11 = f10 * p01 + f11 * p11
-        m00 = a00 * f00 + a01 * f01 + self._q00
-        m01 = a00 * f10 + a01 * f11 + self._q01
-        m11 = a10 * f10 + a11 * f11 + self._q11
-        if e - e == 0.0:
-            s = m00 + self._r
-            k0, k1 = m00 / s, m01 / s
-            wp += k0 * e
-            tp += k1 * e
-            m00, m01, m11 = m00 - k0 * m00, m01 - k0 * m01, m11 - k1 * m01
-            tol = 1e-6 * max(self._s00, abs(self._s01), self._s11)
-            if abs(m00 - self._s00) <= tol and abs(m01 - self._s01) <= tol and abs(m11 - self._s11) <= tol:
-                self._at_ss = True
-                m00, m01, m11 = self._s00, self._s01, self._s11
-        else:
-            self._at_ss = False
-        self._p00, self._p01, self._p11 = m00, m01, m11
-        self.omega_hat, self.torque_hat = wp, tp
-        self.torque_std = math.sqrt(m11)
-        self.omega_std = math.sqrt(m00)
