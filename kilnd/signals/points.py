@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-InputKind = Literal["thermocouple", "current_4_20", "analog", "encoder"]
+InputKind = Literal["thermocouple", "current_4_20", "analog", "encoder", "shell_profile"]
 OutputKind = Literal["analog_out"]
 
 
