@@ -25,15 +25,11 @@ import argparse
 import signal
 import sys
 import threading
-import time
 from pathlib import Path
-
-import numpy as np
 
 from kilnd.config import ConfigError, KilndConfig, load_config
 from kilnd.config.examples import example_path
 from sim_hardware.emulators.faults import Faults
-from sim_hardware.kiln import SimDrive, SimThermal
 from sim_hardware.sensor_faults import SensorFaultError
 from sim_hardware.wiring import WallClockKiln
 
@@ -82,14 +78,8 @@ class Bench:
     def __init__(self, cfg: KilndConfig) -> None:
         if cfg.sim is None:
             raise ValueError("the bench needs the config's [sim] table to build the simulated kiln")
-        seeds = np.random.SeedSequence(cfg.sim.seed).spawn(2)
         self.cfg = cfg
-        self.kiln = WallClockKiln(
-            cfg,
-            SimThermal(cfg, np.random.default_rng(seeds[0])),
-            SimDrive(cfg, np.random.default_rng(seeds[1])),
-            time.monotonic(),
-        )
+        self.kiln = WallClockKiln.from_config(cfg)
         self.sensors = self.kiln.faults
         self.faults: dict[str, Faults] = {}
         self.emulators: dict[str, object] = {}

@@ -19,8 +19,11 @@ from __future__ import annotations
 
 import re
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
+
+import numpy as np
 
 from kilnd.config.root import KilndConfig
 from kilnd.io import scaling
@@ -136,6 +139,17 @@ class WallClockKiln:
         self.lock = threading.RLock()
         self._t_thermal = now
         self._t_drive = now
+
+    @classmethod
+    def from_config(cls, cfg: KilndConfig, seed: int | None = None) -> WallClockKiln:
+        """The config's simulated kiln from now on: thermal and drive parts with their own random
+        streams from ``seed`` (default the config's ``sim.seed``)."""
+        if cfg.sim is None:
+            raise ValueError("the simulated kiln needs the config's [sim] table")
+        streams = np.random.SeedSequence(cfg.sim.seed if seed is None else seed).spawn(2)
+        thermal = SimThermal(cfg, np.random.default_rng(streams[0]))
+        drive = SimDrive(cfg, np.random.default_rng(streams[1]))
+        return cls(cfg, thermal, drive, time.monotonic())
 
     def sync(self, now: float, parts: tuple[str, ...] = ("thermal", "drive")) -> None:
         with self.lock:

@@ -1,10 +1,12 @@
-"""A daemon as a user runs it, for tests: `kilnd run` in its own process with an isolated Zenoh
-endpoint and key prefix, and a subscriber session that reaches it."""
+"""kilnd as a user runs it, for tests: any `kilnd ...` command in its own process (`run_kilnd`
+for one that ends, `Proc` for one that keeps running), a daemon with an isolated Zenoh endpoint
+and key prefix, and a subscriber session that reaches it."""
 
 from __future__ import annotations
 
 import json
 import os
+import queue
 import subprocess
 import sys
 import threading
@@ -17,17 +19,86 @@ import zenoh
 from kilnd.config import DEFAULT_CONFIG
 
 ROOT = Path(__file__).resolve().parents[1]
+_ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
+
+
+def kilnd_args(*args: str) -> list[str]:
+    """The command line of `kilnd ARGS...` with this interpreter."""
+    return [sys.executable, "-m", "kilnd.cli", *args]
+
+
+def run_kilnd(*args: str, timeout: float = 60.0, stdin: str | None = None) -> subprocess.CompletedProcess:
+    """Run `kilnd ARGS...` to its end; its stdout and stderr as text."""
+    return subprocess.run(kilnd_args(*args), cwd=ROOT, input=stdin, capture_output=True, text=True, timeout=timeout)
+
+
+class Proc:
+    """A child process whose merged output is drained by a thread (so its pipe never fills):
+    ``lines`` as they came, ``expect(prefix)`` to wait for one, ``send`` to its stdin."""
+
+    def __init__(self, args: list[str], stdin: bool = False) -> None:
+        self.p = subprocess.Popen(
+            args,
+            cwd=ROOT,
+            text=True,
+            stdin=subprocess.PIPE if stdin else subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            env=_ENV,
+        )
+        self.lines: list[str] = []
+        self._new: queue.Queue[str] = queue.Queue()
+        threading.Thread(target=self._drain, daemon=True).start()
+
+    def _drain(self) -> None:
+        assert self.p.stdout is not None
+        for line in self.p.stdout:
+            self.lines.append(line)
+            self._new.put(line.strip())
+
+    def text(self) -> str:
+        return "".join(self.lines)
+
+    def expect(self, prefix: str, timeout: float) -> str:
+        """The next output line that starts with ``prefix``; AssertionError with the output if none comes."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            try:
+                line = self._new.get(timeout=0.1)
+            except queue.Empty:
+                if self.p.poll() is not None:
+                    break
+                continue
+            if line.startswith(prefix):
+                return line
+        raise AssertionError(f"no line starting {prefix!r}; output:\n{self.text()}")
+
+    def send(self, line: str) -> None:
+        assert self.p.stdin is not None
+        self.p.stdin.write(line + "\n")
+        self.p.stdin.flush()
+
+    def stop(self, timeout: float = 15.0) -> int:
+        """SIGTERM, then SIGKILL after ``timeout``; the exit status."""
+        if self.p.poll() is None:
+            self.p.terminate()
+            try:
+                self.p.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.p.kill()
+                self.p.wait(5)
+        return self.p.returncode
 
 
 def start_daemon(cfg: Path, duration: float) -> subprocess.Popen:
     """`kilnd run CFG --duration S` in its own process, output on one text pipe."""
     return subprocess.Popen(
-        [sys.executable, "-m", "kilnd.cli", "run", str(cfg), "--duration", str(duration)],
+        kilnd_args("run", str(cfg), "--duration", str(duration)),
         cwd=ROOT,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        env=_ENV,
     )
 
 

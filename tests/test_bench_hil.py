@@ -4,17 +4,13 @@ a pseudo-terminal) and `kilnd run` as separate processes, watched through a Zeno
 from __future__ import annotations
 
 import json
-import os
-import queue
-import subprocess
-import sys
-import threading
 import time
 from pathlib import Path
 
 import pytest
 import zenoh
 from conftest import wait_until
+from daemon_process import Proc, kilnd_args
 
 from sim_hardware.bench import free_port, isolated_bench_config
 
@@ -23,64 +19,15 @@ pytestmark = pytest.mark.hil  # the protocol emulators, on real sockets / a pty
 ROOT = Path(__file__).resolve().parents[1]
 
 
-class Proc:
-    """A child process whose output lines are collected by a thread (so pipes never fill)."""
-
-    def __init__(self, args: list[str], stdin: bool = False) -> None:
-        self.p = subprocess.Popen(
-            [sys.executable, "-m", "kilnd.cli", *args],
-            cwd=ROOT,
-            text=True,
-            stdin=subprocess.PIPE if stdin else subprocess.DEVNULL,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            env={**os.environ, "PYTHONUNBUFFERED": "1"},
-        )
-        self.lines: queue.Queue[str] = queue.Queue()
-        self.log: list[str] = []
-        threading.Thread(target=self._pump, daemon=True).start()
-
-    def _pump(self) -> None:
-        for line in self.p.stdout:
-            self.log.append(line)
-            self.lines.put(line.strip())
-
-    def expect(self, prefix: str, timeout: float) -> str:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            try:
-                line = self.lines.get(timeout=0.1)
-            except queue.Empty:
-                if self.p.poll() is not None:
-                    break
-                continue
-            if line.startswith(prefix):
-                return line
-        raise AssertionError(f"no line starting {prefix!r}; output:\n{''.join(self.log)}")
-
-    def send(self, line: str) -> None:
-        self.p.stdin.write(line + "\n")
-        self.p.stdin.flush()
-
-    def stop(self) -> None:
-        if self.p.poll() is None:
-            self.p.terminate()
-            try:
-                self.p.wait(10)
-            except subprocess.TimeoutExpired:
-                self.p.kill()
-                self.p.wait(5)
-
-
 @pytest.fixture
 def bench(tmp_path, key_prefix):
     zport = free_port()
     cfg = isolated_bench_config(tmp_path, key_prefix, zport, "[drive]\nspeed_ref_profile = [[0.0, 1.8], [8.0, 2.0]]\n")
-    sim = Proc(["sim-hardware", str(cfg)], stdin=True)
+    sim = Proc(kilnd_args("sim-hardware", str(cfg)), stdin=True)
     daemon = None
     try:
         sim.expect("ready", 30)
-        daemon = Proc(["run", str(cfg), "--duration", "120"])
+        daemon = Proc(kilnd_args("run", str(cfg), "--duration", "120"))
         yield sim, daemon, key_prefix, f"tcp/127.0.0.1:{zport}"
     finally:
         if daemon is not None:
@@ -154,7 +101,7 @@ def test_every_signal_flows_over_the_wire_and_the_drive_follows_a_step(bench):
         assert wait_until(lambda: speed_settled(2.0), 40.0), (
             history.get(f"{prefix}/drive/speed", [])[-5:],
             latest.get(f"{prefix}/status/drive"),
-            daemon.log[-15:],
+            daemon.lines[-15:],
         )
         assert latest[f"{prefix}/drive/speed_ref"]["value"] == pytest.approx(2.0)
 

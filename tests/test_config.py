@@ -1,12 +1,11 @@
 """Config files: validation with field paths, cross-references, eqs 1-2, the CLI's exit codes."""
 
 import math
-import subprocess
-import sys
 import tomllib
 from pathlib import Path
 
 import pytest
+from daemon_process import run_kilnd
 
 from kilnd.config import DEFAULT_CONFIG, ConfigError, load_config, parse_config
 
@@ -143,9 +142,7 @@ def test_span_and_radii_must_be_ordered():
 
 
 def run_cli(*args):
-    return subprocess.run(
-        [sys.executable, "-m", "kilnd.cli", *args], capture_output=True, text=True, cwd=ROOT, timeout=60
-    )
+    return run_kilnd(*args)
 
 
 @pytest.mark.integration

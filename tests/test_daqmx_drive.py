@@ -12,7 +12,6 @@ from pathlib import Path
 
 import grpc
 import nidaqmx
-import numpy as np
 import pytest
 from conftest import wait_until
 from nidaqmx.constants import AngleUnits, EncoderType
@@ -30,7 +29,6 @@ from kilnd.signals.points import Point
 from sim_hardware.bench import free_port, isolated_bench_config
 from sim_hardware.emulators.daqmx_grpc import DaqmxGrpcEmulator, Ni9263
 from sim_hardware.emulators.faults import Faults
-from sim_hardware.kiln import SimDrive, SimThermal
 from sim_hardware.wiring import WallClockKiln
 
 pytestmark = pytest.mark.hil  # the protocol emulators, on real sockets / a pty
@@ -50,9 +48,7 @@ def cfg():
 @pytest.fixture
 def kiln(cfg) -> WallClockKiln:
     """A fresh plant per test: the motor at rest, no command."""
-    return WallClockKiln(
-        cfg, SimThermal(cfg, np.random.default_rng(1)), SimDrive(cfg, np.random.default_rng(2)), time.monotonic()
-    )
+    return WallClockKiln.from_config(cfg, seed=1)
 
 
 @pytest.fixture
@@ -270,9 +266,7 @@ def test_driver_counter_on_its_own_module(cfg, free_tcp_port):
     cfg2 = cfg.model_copy(
         update={"drive": d.model_copy(update={"encoder": d.encoder.model_copy(update={"channel": "cDAQ1Mod3/ctr0"})})}
     )
-    kiln = WallClockKiln(
-        cfg2, SimThermal(cfg2, np.random.default_rng(1)), SimDrive(cfg2, np.random.default_rng(2)), time.monotonic()
-    )
+    kiln = WallClockKiln.from_config(cfg2, seed=1)
     with DaqmxGrpcEmulator(kiln, "ni_drive", module=MODULE, port=free_tcp_port) as emu:
         drv = driver(cfg2, emu)
         drv.open()

@@ -24,7 +24,6 @@ from kilnd.signals.points import Point
 from kilnd.signals.quality import Quality
 from sim_hardware.emulators.daqmx_grpc import DaqmxGrpcEmulator, Ni9203
 from sim_hardware.emulators.faults import Faults
-from sim_hardware.kiln import SimDrive, SimThermal
 from sim_hardware.wiring import WallClockKiln
 
 pytestmark = pytest.mark.hil  # the protocol emulators, on real sockets / a pty
@@ -37,9 +36,7 @@ LSB_UNIPOLAR_A = Ni9203.FULL_SCALE_A / 65536
 def kiln() -> WallClockKiln:
     cfg = kilnd.config.load_config()
     cfg = cfg.model_copy(update={"sim": cfg.sim.model_copy(update={"dropout_rate_per_h": 0.0})})
-    return WallClockKiln(
-        cfg, SimThermal(cfg, np.random.default_rng(1)), SimDrive(cfg, np.random.default_rng(2)), time.monotonic()
-    )
+    return WallClockKiln.from_config(cfg, seed=1)
 
 
 @pytest.fixture

@@ -23,7 +23,15 @@ from pathlib import Path
 
 import pytest
 from conftest import wait_until
-from daemon_process import ROOT, Collector, daemon_config, start_daemon, stop_daemon, subscriber_session
+from daemon_process import (
+    Collector,
+    Proc,
+    daemon_config,
+    run_kilnd,
+    start_daemon,
+    stop_daemon,
+    subscriber_session,
+)
 
 CHROMIUM = os.environ.get("KILND_CHROMIUM", "/usr/bin/chromium")
 CHROMIUM_ARGS = [
@@ -265,13 +273,7 @@ def test_the_ack_endpoint_forwards_only_same_origin_json(dashboard_on, key_prefi
 
 
 def _cli(*args: str, timeout: float = 30.0) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "kilnd.cli", "dashboard", *args],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-    )
+    return run_kilnd("dashboard", *args, timeout=timeout)
 
 
 @pytest.mark.integration
@@ -302,39 +304,6 @@ def alarm_daemon(tmp_path, key_prefix, zenoh_endpoint):
     proc = start_daemon(cfg, 180)
     yield proc, key_prefix, zenoh_endpoint
     stop_daemon(proc)
-
-
-class Proc:
-    """A subprocess whose output is drained by a thread (so its pipe never fills)."""
-
-    def __init__(self, args: list[str]) -> None:
-        self.p = subprocess.Popen(
-            args,
-            cwd=ROOT,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            text=True,
-            env={**os.environ, "PYTHONUNBUFFERED": "1"},
-        )
-        self.lines: list[str] = []
-        threading.Thread(target=self._drain, daemon=True).start()
-
-    def _drain(self) -> None:
-        for line in self.p.stdout:
-            self.lines.append(line)
-
-    def output(self) -> str:
-        return "".join(self.lines)
-
-    def stop(self) -> int:
-        if self.p.poll() is None:
-            self.p.terminate()
-            try:
-                self.p.wait(15)
-            except subprocess.TimeoutExpired:
-                self.p.kill()
-                self.p.wait(5)
-        return self.p.returncode
 
 
 def _browser():
@@ -383,8 +352,8 @@ def test_dashboard_in_a_browser(alarm_daemon, tmp_path):
     )
     try:
         bus.declare_subscriber(f"{prefix}/**", got)
-        assert wait_until(lambda: re.search(r"http://127\.0\.0\.1:\d+/", dash.output()), 30.0), dash.output()
-        url = re.search(r"http://127\.0\.0\.1:\d+/", dash.output()).group()
+        assert wait_until(lambda: re.search(r"http://127\.0\.0\.1:\d+/", dash.text()), 30.0), dash.text()
+        url = re.search(r"http://127\.0\.0\.1:\d+/", dash.text()).group()
         t1_key = f"{prefix}/thermal/slice/1/t1_hat"
         alarm_key = f"{prefix}/alarms/bzt_high"
         assert wait_until(lambda: t1_key in got.keys(), 60.0), proc.poll()
@@ -476,9 +445,9 @@ def test_dashboard_in_a_browser(alarm_daemon, tmp_path):
             assert not errors, errors
             browser.close()
         assert proc.poll() is None, proc.stdout.read()
-        out = dash.output()
+        out = dash.text()
     finally:
         bus.close()
         rc = dash.stop()
-    assert rc == 0, dash.output()
+    assert rc == 0, dash.text()
     assert "ack bzt_high id=dash-" in out and "accepted" in out  # every forwarded command is logged

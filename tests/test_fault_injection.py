@@ -10,7 +10,8 @@ import time
 
 import pytest
 from conftest import wait_until
-from test_bench_hil import Proc, subscribe
+from daemon_process import Proc, kilnd_args
+from test_bench_hil import subscribe
 
 from sim_hardware.bench import free_port, isolated_bench_config
 
@@ -24,11 +25,11 @@ def _cycles(latest, prefix):
 def test_sensor_faults_degrade_only_their_signals_and_raise_alarms(tmp_path, key_prefix):
     zport = free_port()
     cfg = isolated_bench_config(tmp_path, key_prefix, zport, "[signals]\nfrozen_s = 3.0\n[thermal]\nsettle_s = 0.0\n")
-    sim = Proc(["sim-hardware", str(cfg)], stdin=True)
+    sim = Proc(kilnd_args("sim-hardware", str(cfg)), stdin=True)
     daemon = session = sub = None
     try:
         sim.expect("ready", 30)
-        daemon = Proc(["run", str(cfg), "--duration", "120"])
+        daemon = Proc(kilnd_args("run", str(cfg), "--duration", "120"))
         session, sub, latest, history = subscribe(f"tcp/127.0.0.1:{zport}", f"{key_prefix}/**")
         p = key_prefix
 
@@ -43,7 +44,7 @@ def test_sensor_faults_degrade_only_their_signals_and_raise_alarms(tmp_path, key
                 and q("thermal/slice/3/t1_hat") == "good"
             ),
             40.0,
-        ), daemon.log[-20:]
+        ), daemon.lines[-20:]
         cycles0, t0 = _cycles(latest, p), time.monotonic()
 
         # Open thermocouple: the T7 returns -9999; that signal is bad (device), its slice's

@@ -6,7 +6,6 @@ from __future__ import annotations
 import math
 import time
 
-import numpy as np
 import pytest
 import serial  # pyserial, a test dependency
 
@@ -18,7 +17,6 @@ from kilnd.io.scaling import BAD, GOOD, UNCERTAIN
 from kilnd.signals.points import Point
 from sim_hardware.emulators.faults import Faults
 from sim_hardware.emulators.mfc_serial import MfcSerialEmulator
-from sim_hardware.kiln import SimDrive, SimThermal
 from sim_hardware.wiring import WallClockKiln
 
 pytestmark = pytest.mark.hil  # the protocol emulators, on real sockets / a pty
@@ -40,9 +38,7 @@ def cfg():
 
 @pytest.fixture
 def kiln(cfg):
-    return WallClockKiln(
-        cfg, SimThermal(cfg, np.random.default_rng(1)), SimDrive(cfg, np.random.default_rng(2)), time.monotonic()
-    )
+    return WallClockKiln.from_config(cfg, seed=1)
 
 
 @pytest.fixture

@@ -10,11 +10,9 @@ from __future__ import annotations
 
 import asyncio
 import math
-import os
 import shutil
 import subprocess
 import sys
-import threading
 import time
 import uuid
 from datetime import UTC, datetime
@@ -28,7 +26,7 @@ from conftest import _free_port, wait_until
 from cryptography import x509
 from cryptography.hazmat.primitives import serialization
 from cryptography.x509.oid import ExtendedKeyUsageOID
-from daemon_process import ROOT, daemon_config
+from daemon_process import Proc, daemon_config, run_kilnd
 
 from kilnd.apps.opcua import mapping
 from kilnd.apps.opcua.bridge import CommandOutcome
@@ -44,50 +42,8 @@ SLICES = 10  # lab kiln
 STALE_S = 4.0
 
 
-class Proc:
-    """A child process whose merged output is collected by a thread (so it never blocks)."""
-
-    def __init__(self, args: list[str], **kw) -> None:
-        self.lines: list[str] = []
-        self.p = subprocess.Popen(
-            args,
-            cwd=ROOT,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            text=True,
-            env={**os.environ, "PYTHONUNBUFFERED": "1"},
-            **kw,
-        )
-        self._t = threading.Thread(target=self._read, daemon=True)
-        self._t.start()
-
-    def _read(self) -> None:
-        for line in self.p.stdout:
-            self.lines.append(line)
-
-    def text(self) -> str:
-        return "".join(self.lines)
-
-    def stop(self, timeout: float = 20.0) -> int:
-        if self.p.poll() is None:
-            self.p.terminate()
-            try:
-                self.p.wait(timeout)
-            except subprocess.TimeoutExpired:
-                self.p.kill()
-                self.p.wait(10)
-        return self.p.returncode
-
-
 def _kilnd(*args: str, stdin: str | None = None) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "kilnd.cli", "opcua", *args],
-        cwd=ROOT,
-        input=stdin,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    return run_kilnd("opcua", *args, stdin=stdin, timeout=120)
 
 
 def _client_cert(folder: Path, name: str) -> tuple[Path, Path]:

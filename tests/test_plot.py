@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import _free_port, wait_until
-from daemon_process import daemon_config
+from daemon_process import daemon_config, run_kilnd
 
 from kilnd.config import load_config
 from kilnd.tools.csv_format import BAD, GOOD, Recording, read_recording, write_history
@@ -99,9 +99,7 @@ def live_recording(tmp_path_factory) -> Path:
 
 
 def run_cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "kilnd.cli", "plot", *args], cwd=ROOT, capture_output=True, text=True, timeout=300
-    )
+    return run_kilnd("plot", *args, timeout=300)
 
 
 def notices(err: str) -> list[str]:

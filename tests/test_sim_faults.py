@@ -15,7 +15,6 @@ import tomllib
 
 import grpc
 import nidaqmx
-import numpy as np
 import pytest
 from conftest import wait_until
 
@@ -37,7 +36,6 @@ from kilnd.tasks.thermal import ThermalTask
 from sim_hardware.bench import Bench, free_port, isolated_bench_config
 from sim_hardware.emulators.daqmx_grpc import DaqmxGrpcEmulator, Ni9203
 from sim_hardware.emulators.t7_modbus import T7ModbusEmulator
-from sim_hardware.kiln import SimDrive, SimThermal
 from sim_hardware.sensor_faults import FLOATING_INPUT_V, SensorFaultError
 from sim_hardware.wiring import WallClockKiln
 
@@ -63,10 +61,7 @@ def cfg():
 
 @pytest.fixture
 def kiln(cfg):
-    s1, s2 = np.random.SeedSequence(5).spawn(2)
-    return WallClockKiln(
-        cfg, SimThermal(cfg, np.random.default_rng(s1)), SimDrive(cfg, np.random.default_rng(s2)), time.monotonic()
-    )
+    return WallClockKiln.from_config(cfg, seed=5)
 
 
 @pytest.fixture

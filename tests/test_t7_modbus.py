@@ -27,7 +27,6 @@ from kilnd.io import scaling
 from kilnd.signals.points import Point
 from sim_hardware.emulators.faults import Faults
 from sim_hardware.emulators.t7_modbus import T7ModbusEmulator
-from sim_hardware.kiln import SimDrive, SimThermal
 from sim_hardware.wiring import WallClockKiln
 
 pytestmark = pytest.mark.hil  # the protocol emulators, on real sockets / a pty
@@ -39,9 +38,7 @@ _SLICE = re.compile(r"^thermal/slice/(\d+)/(t[1-4])$")
 
 def make_kiln(cfg, seed: int = 1) -> WallClockKiln:
     s1, s2 = np.random.SeedSequence(seed).spawn(2)
-    return WallClockKiln(
-        cfg, SimThermal(cfg, np.random.default_rng(s1)), SimDrive(cfg, np.random.default_rng(s2)), time.monotonic()
-    )
+    return WallClockKiln.from_config(cfg, seed=1)
 
 
 @pytest.fixture(scope="module")

@@ -7,7 +7,6 @@ import math
 import struct
 import time
 
-import numpy as np
 import pytest
 from conftest import wait_until
 
@@ -21,7 +20,6 @@ from kilnd.config import ConfigError, load_config, parse_config
 from kilnd.config.base import Device
 from sim_hardware.emulators.t7_modbus import T7ModbusEmulator
 from sim_hardware.emulators.t7_watchdog import T7Watchdog as EmulatedWatchdog
-from sim_hardware.kiln import SimDrive, SimThermal
 from sim_hardware.wiring import WallClockKiln
 
 pytestmark = pytest.mark.hil  # the protocol emulators, on real sockets / a pty
@@ -55,10 +53,7 @@ def cfg():
 
 @pytest.fixture
 def kiln(cfg):
-    s1, s2 = np.random.SeedSequence(3).spawn(2)
-    return WallClockKiln(
-        cfg, SimThermal(cfg, np.random.default_rng(s1)), SimDrive(cfg, np.random.default_rng(s2)), time.monotonic()
-    )
+    return WallClockKiln.from_config(cfg, seed=3)
 
 
 @pytest.fixture
