@@ -130,44 +130,25 @@ def load_recording(
 # ---------------------------------------------------------------------------------------------
 # argument types
 # ---------------------------------------------------------------------------------------------
-def positive_int(s: str) -> int:
-    try:
-        n = int(s)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {s}") from None
-    if n <= 0:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {s}")
-    return n
+def _number(convert: Callable[[str], float], ok: Callable[[float], bool], what: str) -> Callable[[str], float]:
+    """An argparse type: ``convert`` the text, then refuse it unless ``ok`` (message: ``what``)."""
+
+    def parse(s: str) -> float:
+        try:
+            x = convert(s)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be {what}, got {s}") from None
+        if not ok(x):
+            raise argparse.ArgumentTypeError(f"must be {what}, got {s}")
+        return x
+
+    return parse
 
 
-def positive_float(s: str) -> float:
-    try:
-        x = float(s)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {s}") from None
-    if not (x > 0 and math.isfinite(x)):
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {s}")
-    return x
-
-
-def non_negative_float(s: str) -> float:
-    try:
-        x = float(s)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number >= 0, got {s}") from None
-    if not (x >= 0 and math.isfinite(x)):
-        raise argparse.ArgumentTypeError(f"must be a number >= 0, got {s}")
-    return x
-
-
-def fraction(s: str) -> float:
-    try:
-        x = float(s)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be between 0 and 1 (e.g. 0.05 for 5 %), got {s}") from None
-    if not 0 < x < 1:
-        raise argparse.ArgumentTypeError(f"must be between 0 and 1 (e.g. 0.05 for 5 %), got {s}")
-    return x
+positive_int = _number(int, lambda n: n > 0, "a positive integer")
+positive_float = _number(float, lambda x: x > 0 and math.isfinite(x), "a positive number")
+non_negative_float = _number(float, lambda x: x >= 0 and math.isfinite(x), "a number >= 0")
+fraction = _number(float, lambda x: 0 < x < 1, "between 0 and 1 (e.g. 0.05 for 5 %)")
 
 
 # ---------------------------------------------------------------------------------------------

@@ -36,10 +36,10 @@ written again. The timer keeps running while the emulator is stopped (an unplugg
 not stop a T7), so a stopped emulator's DACs go safe at the deadline too. `writes` logs the
 accepted writes as (address, registers), for tests of what a driver writes in what order.
 
-While serving, a ticker advances the plant every `tick_s` as well. The plant steps the drive in
-50 us substeps, so catching up costs ~15 ms of CPU per second of wall time: without the ticker
-the first request after a pause of a few seconds (daemon start-up, a reconnect backoff) would
-block this server past any client's timeout. The same catch-up is done at start().
+While serving, a ticker advances the plant every `tick_s` as well. Catching the plant up costs
+CPU time in proportion to the time it has to cover: without the ticker the first request after
+a pause of a few seconds (daemon start-up, a reconnect backoff) would block this server past any
+client's timeout. The same catch-up is done at start().
 """
 
 from __future__ import annotations
