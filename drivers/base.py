@@ -40,3 +40,7 @@ class DeviceDriver(Protocol):
 
     def close(self) -> None:
         """Release the device. Never raises."""
+
+    # Optional: ``bind_image(image)``, to fill the task's image beyond ``values`` (a profile's
+    # preallocated AxialProfile) or read other devices' points (``derived = True``), see
+    # drivers.hardware.

@@ -7,6 +7,11 @@ transaction is usually over by then, and the drive's safe state must not trip on
 exponential backoff. While it is out, read()
 and write() skip it without waiting, so the task keeps its period and the other devices keep
 their signals. When the reopen succeeds the driver rejoins at the next cycle.
+
+A driver may also take the task's image (``bind_image(image)``, called before its first read
+with it): a shell scanner fills the image's preallocated profile, a sector scanner reads the
+loops other devices read. Such a *derived* driver (``derived = True``) is read after the others,
+so it sees this cycle's values.
 """
 
 from __future__ import annotations
@@ -66,6 +71,9 @@ class DeviceHardware:
             outs = [i for i, p in enumerate(outputs) if p.device == dev]
             drv = make(dev, [inputs[i] for i in ins], [outputs[i] for i in outs])
             self.slots[dev] = _Slot(drv, ins, outs, [0.0] * len(ins), [BAD] * len(ins), [0.0] * len(outs))
+        # derived drivers last (stable otherwise)
+        self.slots = dict(sorted(self.slots.items(), key=lambda kv: bool(getattr(kv[1].driver, "derived", False))))
+        self._bound: IOImage | None = None
 
     # -- lifecycle ------------------------------------------------------------------------
     def open(self) -> None:
@@ -88,6 +96,8 @@ class DeviceHardware:
 
     # -- cycle ----------------------------------------------------------------------------
     def read(self, t: float, dt: float, image: IOImage) -> None:
+        if image is not self._bound:
+            self._bind(image)
         value, quality, stamp = image.value, image.quality, image.stamp
         for name, slot in self.slots.items():
             if not slot.in_idx:
@@ -105,6 +115,13 @@ class DeviceHardware:
                     continue
             for i in slot.in_idx:  # device out: its points are BAD, values keep their last
                 quality[i] = BAD
+
+    def _bind(self, image: IOImage) -> None:
+        self._bound = image
+        for slot in self.slots.values():
+            bind = getattr(slot.driver, "bind_image", None)
+            if bind is not None:
+                bind(image)
 
     def write(self, t: float, dt: float, image: IOImage) -> None:
         for name, slot in self.slots.items():

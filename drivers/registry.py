@@ -15,6 +15,8 @@ TRANSPORTS: dict[str, str] = {
     "ljm": "drivers.labjack.t7:T7Driver",
     "nidaqmx": "drivers.ni.daqmx:Ni9203Driver",
     "serial": "drivers.mfc.alicat:AlicatDriver",
+    "opcua": "drivers.scanner.opcua:ScannerOpcuaDriver",
+    "analog-inputs": "drivers.scanner.sectors:ScannerSectorsDriver",
 }
 
 

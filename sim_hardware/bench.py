@@ -9,6 +9,7 @@ line per device and then `ready`, and takes control lines on standard input:
 
     stop DEVICE | start DEVICE | fault DEVICE ok|silent|garbage|truncated|error
     latency DEVICE SECONDS | status | quit
+    fault SCANNER ok|silent|stuck|skip|dust | lap SCANNER SECONDS   (a shell scanner, OPC UA)
     sensor DEVICE CHANNEL MODE [VALUE] | sensor SIGNAL MODE [VALUE] | sensor list | sensor clear-all
     watchdog DEVICE     (a T7's watchdog: on/off, timeout, mode, how often it ran out)
 
@@ -17,6 +18,11 @@ protocol: MODE is open, current MA (loops), value X, offset X (X in the input's 
 V, counts), freeze or clear; e.g. `sensor t7 AIN50 open`, `sensor ni ai0 current 2.0`,
 `sensor thermal/slice/3/t2 freeze`, `sensor t7 AIN50 clear`. The config's [[sim.faults]] are
 scheduled at start, in seconds since the bench started.
+
+A shell scanner (model scanner-opcua, transport opcua) is served as an OPC UA server at its
+configured endpoint; its sector outputs (scanner-sectors) are loop currents on the analog inputs
+the config names. Both show one revolution source (sim_hardware.scanner_wiring): `lap` sets its
+revolution period (30 s at start), `fault SCANNER stuck|skip|dust|silent` its faults.
 """
 
 from __future__ import annotations
@@ -27,6 +33,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from urllib.parse import urlsplit
 
 import numpy as np
 
@@ -34,6 +41,7 @@ from kilnd.config import ConfigError, KilndConfig, load_config
 from kilnd.config.examples import example_path
 from sim_hardware.emulators.faults import Faults
 from sim_hardware.kiln import SimDrive, SimThermal
+from sim_hardware.scanner_wiring import scanner_source, wire_sectors
 from sim_hardware.sensor_faults import SensorFaultError
 from sim_hardware.wiring import WallClockKiln
 
@@ -63,6 +71,8 @@ def isolated_bench_config(
             devices.append(f'[devices.{name}]\ngrpc_address = "127.0.0.1:{free_port()}"')
         elif dev.transport == "serial":
             devices.append(f'[devices.{name}]\nserial_port = "{Path(directory) / name.replace("_", "-")}"')
+        elif dev.transport == "opcua":
+            devices.append(f'[devices.{name}]\nendpoint = "opc.tcp://127.0.0.1:{free_port()}"')
     path = Path(directory) / Path(base).name
     path.write_text(f'''extends = "{Path(base).resolve()}"
 [zenoh]
@@ -91,6 +101,9 @@ class Bench:
             time.monotonic(),
         )
         self.sensors = self.kiln.faults
+        self.scanner = scanner_source(cfg)  # one shell scanner's revolutions, for every view of it
+        if self.scanner is not None:
+            wire_sectors(self.kiln, self.scanner)
         self.faults: dict[str, Faults] = {}
         self.emulators: dict[str, object] = {}
         for name, dev in cfg.devices.items():
@@ -126,6 +139,21 @@ class Bench:
             Path(dev.serial_port).parent.mkdir(parents=True, exist_ok=True)
             # The pty's /dev/pts/N changes on every start; the daemon opens the stable link.
             return MfcSerialEmulator(self.kiln, which, unit_id=dev.unit_id, faults=faults, link=dev.serial_port)
+        if dev.transport == "opcua":
+            from sim_hardware.emulators.scanner_opcua import ScannerOpcuaEmulator
+
+            assert self.scanner is not None and dev.endpoint is not None
+            url = urlsplit(dev.endpoint)
+            c = dev.calibration
+            return ScannerOpcuaEmulator(
+                self.scanner,
+                name,
+                host=url.hostname or "127.0.0.1",
+                port=url.port or 4840,
+                path=url.path,
+                faults=faults,
+                calibration=(c.offset_m, c.scale, c.direction),
+            )
         return None  # ljm (native library) and devices without a transport: nothing to serve
 
     def start(self, name: str | None = None) -> dict[str, str]:
@@ -153,7 +181,7 @@ class Bench:
                 f"{n}={'up' if e.running else 'down'}/{self.faults[n].mode}/{self.faults[n].latency_s:g}s"
                 for n, e in self.emulators.items()
             )
-        if cmd in ("stop", "start", "fault", "latency") and (not args or args[0] not in self.emulators):
+        if cmd in ("stop", "start", "fault", "latency", "lap") and (not args or args[0] not in self.emulators):
             return f"error: unknown device {args[0] if args else '(none)'}; have {', '.join(self.emulators)}"
         if cmd == "stop" and len(args) == 1:
             self.stop(args[0])
@@ -161,7 +189,15 @@ class Bench:
         if cmd == "start" and len(args) == 1:
             ep = self.start(args[0])[args[0]]
             return f"ok {args[0]} {ep}"
-        if cmd == "fault" and len(args) == 2 and args[1] in MODES:
+        if cmd == "lap" and len(args) == 2 and hasattr(self.scanner, "set_lap"):
+            try:
+                seconds = float(args[1])
+            except ValueError:
+                seconds = -1.0
+            if 0.05 <= seconds <= 600.0:
+                self.scanner.set_lap(seconds)  # type: ignore[union-attr]
+                return f"ok {args[0]} lap {seconds:g}"
+        if cmd == "fault" and len(args) == 2 and args[1] in getattr(self.emulators[args[0]], "modes", MODES):
             self.faults[args[0]].mode = args[1]
             return f"ok {args[0]} fault {args[1]}"
         if cmd == "latency" and len(args) == 2:

@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from kilnd.algorithms.rise import rise_stability
+from kilnd.config.scanner import scanner_problems
 
 # Gains are checked at 1.5x the nominal period: the loop hands the algorithms the measured dt,
 # which jitters above the period.
@@ -23,6 +24,7 @@ def problems(cfg) -> list[str]:
     out += _output_ranges_and_t7(cfg)
     out += _rates(cfg)
     out += _observer_gains(cfg)
+    out += scanner_problems(cfg)
     return out
 
 

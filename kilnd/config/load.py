@@ -9,6 +9,7 @@ from pydantic import ValidationError
 
 from kilnd.config.examples import DEFAULT_EXAMPLE, example_path
 from kilnd.config.root import KilndConfig
+from kilnd.config.scanner import DEVICE_MODELS
 
 DEFAULT_CONFIG = example_path(DEFAULT_EXAMPLE)  # the simulated lab kiln, shipped as package data
 
@@ -30,6 +31,8 @@ class ConfigError(Exception):
 def _loc(loc: tuple) -> str:
     out = ""
     for part in loc:
+        if part in DEVICE_MODELS:  # the tag pydantic puts in a [devices] entry's path
+            continue
         if isinstance(part, int):
             out += f"[{part}]"
         else:
@@ -41,9 +44,16 @@ def format_validation_error(exc: ValidationError) -> list[str]:
     lines = []
     for err in exc.errors(include_url=False):
         msg = err["msg"].removeprefix("Value error, ")
+        loc = _loc(err["loc"])
         if err["type"] == "extra_forbidden":
             msg = "unknown key"
-        lines.append(f"{_loc(err['loc'])}: {msg}")
+        elif err["type"] in ("union_tag_not_found", "union_tag_invalid"):  # a device's model
+            loc += ".model"
+            got = err.get("ctx", {}).get("tag")
+            msg = (
+                "missing" if got is None else f"{got!r} is not a known model"
+            ) + f"; one of {', '.join(DEVICE_MODELS)}"
+        lines.append(f"{loc}: {msg}")
     return lines
 
 

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 from kilnd.algorithms.rc_model import Shell, SliceRC, convective_resistance, layer_rc
-from kilnd.config.base import Device, Strict
+from kilnd.config.base import Strict
 from kilnd.config.drive import Drive
 from kilnd.config.loop import Loop
 from kilnd.config.parts import DrivePart, ThermalPart
 from kilnd.config.points import drive_points, thermal_points
 from kilnd.config.process import Burner, Pyrometer
 from kilnd.config.safety import Alarms, InputChecks
+from kilnd.config.scanner import AnyDevice, scanner_inputs
 from kilnd.config.sim import Sim
 from kilnd.config.thermal import Geometry, Material, Thermal
 from kilnd.config.zenoh import ZenohSettings
@@ -32,7 +33,7 @@ class KilndConfig(Strict):
     backend: Backend = Backend()
     zenoh: ZenohSettings = ZenohSettings()
     loop: Loop = Loop()
-    devices: dict[str, Device]
+    devices: dict[str, AnyDevice]  # a scanner is a device too (kilnd.config.scanner)
     materials: dict[str, Material] = {}
     geometries: dict[str, Geometry] = {}
     thermal: Thermal
@@ -65,6 +66,7 @@ class KilndConfig(Strict):
         yield "drive.encoder", d.encoder
         yield "drive.armature_current", d.armature_current
         yield "drive.command", d.command
+        yield from scanner_inputs(self.devices)
 
     def slice_rc(self) -> SliceRC:
         """R/C of every slice: given directly, or derived from geometry and materials (eqs 1-2)."""

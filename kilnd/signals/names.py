@@ -20,10 +20,13 @@ __all__ = [
     "DRIVE_ENCODER",
     "DRIVE_SIGNALS",
     "DRIVE_STATUS",
+    "SHELL_PROFILE",
     "SIM_PREFIX",
+    "TI_PROFILE",
     "check_key",
     "parse_slice_key",
     "pyrometer_key",
+    "sector_key",
     "slice_key",
     "slice_numbers",
     "truth",
@@ -40,6 +43,9 @@ DRIVE_STATUS = "status/drive"
 BURNER_FUEL = "burner/fuel_flow"
 BURNER_AIR = "burner/air_flow"
 BURNER_HEAT = "burner/heat_rate"
+# Axial profiles (kilnd.signals.profiles' payload), one message per revolution.
+SHELL_PROFILE = "shell/profile"  # the shell scanner's image along the kiln
+TI_PROFILE = "thermal/profile/ti_hat"  # the inner temperature estimated per section
 
 # (name, unit) of everything the drive task publishes, in the order it puts them.
 DRIVE_SIGNALS = (
@@ -69,6 +75,11 @@ def truth(name: str) -> str:
 def pyrometer_key(k: int) -> str:
     """The k-th pyrometer (from 1, in config order)."""
     return f"pyrometer/{k}/temperature"
+
+
+def sector_key(k: int, stat: str) -> str:
+    """``shell/sector/{k}/{stat}``: a shell scanner's sector k (from 1) output, stat mean/min/max."""
+    return f"shell/sector/{k}/{stat}"
 
 
 def parse_slice_key(name: str) -> tuple[int, str] | None:
