@@ -173,7 +173,8 @@ def dumps(obj: Any) -> bytes:
 
 
 def decode(payload: bytes | bytearray | memoryview | str) -> dict[str, Any]:
-    """Parse a JSON object payload (a signal or a status object); unknown fields are kept.
+    """Parse a JSON object payload (a signal, a status object, or an axial profile with its
+    arrays: ``kilnd.signals.profiles.parse_profile`` checks one); unknown fields are kept.
 
     Raises ValueError with a short reason when the payload is not UTF-8 JSON or not an object.
     """

@@ -25,6 +25,13 @@ One header line, then one row per sample time::
   an empty value with quality ``bad``, and reads back as NaN with quality bad whatever label it
   has.
 
+Axial profiles (``shell/profile``, ``thermal/profile/ti_hat``: hundreds of points a
+revolution) are not columns here. They go in **long format** beside the recording, in
+``<name>.profiles.csv`` (``t,signal,revolution,position_m,value,quality``, one row per point
+and revolution; :mod:`kilnd.tools.profile_csv`), which :func:`read_recording` reads into
+``Recording.profiles`` when it is there. A recording of profiles alone is a header-only
+``<name>.csv`` and its profiles file.
+
 Reading: :func:`read_recording` gives numpy arrays per column (:class:`Recording`), with errors
 that name the line (:class:`RecordingError`). A column map renames a vendor's columns
 (``{"Slice1_TC_N": "thermal/slice/1/t2", "Time": "t"}``; ``"t[min]"``, ``"t[h]"``, ``"t[ms]"``
@@ -111,6 +118,8 @@ class Recording:
     path: str = "<memory>"
     notices: list[str] = field(default_factory=list)
     lines: np.ndarray | None = None  # the file line of each row, for messages
+    # signal -> its revolutions, from <name>.profiles.csv (kilnd.tools.profile_csv.ProfileSeries)
+    profiles: dict = field(default_factory=dict)
 
     @classmethod
     def from_arrays(
@@ -407,7 +416,10 @@ def read_recording(
             raise RecordingError(f"{path}: line {reader.line_num}: not valid CSV: {exc}") from None
         except UnicodeDecodeError as exc:
             raise RecordingError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start} of a block)") from None
+    profiles = _profiles_beside(path, wanted)
     if not t_parts:
+        if profiles:  # a recording of profiles alone
+            return Recording(np.zeros(0), {}, {}, path, notices, np.zeros(0, dtype=np.int64), profiles)
         raise RecordingError(f"{path}: no data rows after the header")
     t = np.concatenate(t_parts)
     lines = np.concatenate(line_parts)
@@ -428,7 +440,14 @@ def read_recording(
             q = np.where(has, GOOD, NO_SAMPLE)
         q = np.where((q >= 0) & ~np.isfinite(v), BAD, q).astype(np.int8)
         values[c.name], quality[c.name] = v, q
-    return Recording(t, values, quality, path, notices, lines)
+    return Recording(t, values, quality, path, notices, lines, profiles)
+
+
+def _profiles_beside(path: str, wanted: set[str] | None) -> dict:
+    from kilnd.tools.profile_csv import profiles_path, read_profiles
+
+    side = profiles_path(path)
+    return read_profiles(side, wanted) if side.exists() else {}
 
 
 # ---------------------------------------------------------------------------------------------

@@ -13,6 +13,10 @@ skipped with a notice), flushed at least every 0.5 s, so that a recorder killed 
 SIGKILL loses at most about the last second. SIGINT and SIGTERM stop it cleanly: the rows still
 open are written, the file is flushed and fsynced.
 
+Axial profiles (``shell/profile``, ``thermal/profile/ti_hat``) go to ``OUT.profiles.csv`` beside
+the recording, in long format, one row per point and revolution (:mod:`kilnd.tools.profile_csv`);
+they need no warm-up: a profile arriving every 30 s is recorded whenever it first comes.
+
 Skipped: ``status/**`` objects (loop statistics, device health: not signals), payloads that are
 not kilnd signals (no ``value`` or ``ts``), and keys under another prefix than the first one
 seen (one daemon per file; each is named once on stderr). The ``std`` a Kalman filter publishes
@@ -38,6 +42,7 @@ from collections.abc import Callable
 from typing import Any
 
 from kilnd.bus.encoding import QUALITIES, decode
+from kilnd.signals.profiles import is_profile, parse_profile
 from kilnd.tools.common import (
     DEFAULT_KEYEXPR,
     Tool,
@@ -50,10 +55,11 @@ from kilnd.tools.common import (
     run,
 )
 from kilnd.tools.csv_format import STD_SUFFIX, RecordingWriter
+from kilnd.tools.profile_csv import ProfileWriter, profiles_path
 
 __all__ = ["ROOTS", "SampleSink", "build_parser", "main", "split_key"]
 
-ROOTS = ("thermal", "drive", "burner", "pyrometer", "status")  # signal roots after the prefix
+ROOTS = ("thermal", "drive", "burner", "pyrometer", "shell", "status")  # signal roots after the prefix
 SIM_ROOT = "sim"  # ground truth: sim/<one of ROOTS but status>/...
 _POLL_S = 0.05  # the main loop's period: decode, write due rows, flush when due
 _QUIET_WARN_S = 5.0  # say so once if nothing has arrived after this long
@@ -77,12 +83,18 @@ class SampleSink:
     thread alone calls it). Every kind of thing it skips is said once through ``note``."""
 
     def __init__(
-        self, writer: RecordingWriter, prefix: str | None = None, note: Callable[[str], None] = lambda msg: None
+        self,
+        writer: RecordingWriter,
+        prefix: str | None = None,
+        note: Callable[[str], None] = lambda msg: None,
+        profiles: ProfileWriter | None = None,
     ) -> None:
         self.writer = writer
+        self.profiles = profiles
         self.prefix = None if prefix is None else prefix.strip("/")
         self.note = note
         self.samples = 0
+        self.revolutions = 0
         self.status = 0
         self.skipped = 0
         self._said: set[str] = set()
@@ -130,6 +142,8 @@ class SampleSink:
         except ValueError as exc:
             self._once(f"payload:{signal_}", f"{signal_}: {exc}; skipped")
             return False
+        if is_profile(obj):
+            return self._profile(signal_, obj)
         if "value" not in obj:
             self._once(f"payload:{signal_}", f"{signal_}: not a signal sample (no 'value'); skipped")
             return False
@@ -153,6 +167,20 @@ class SampleSink:
         if isinstance(std, (int, float)) and not isinstance(std, bool):
             self.writer.add(signal_ + STD_SUFFIX, ts, std, quality)
         self.samples += 1
+        return True
+
+    def _profile(self, signal_: str, obj: dict) -> bool:
+        if self.profiles is None:
+            self._once(f"profile:{signal_}", f"{signal_}: an axial profile, and no profiles file; skipped")
+            return False
+        try:
+            pos, vals, codes, _unit, ts, rev = parse_profile(obj)
+        except ValueError as exc:
+            self._once(f"profile:{signal_}", f"{signal_}: {exc}; skipped")
+            return False
+        if not self.profiles.add(signal_, ts, rev, pos, vals, codes):
+            return False
+        self.revolutions += 1
         return True
 
 
@@ -208,11 +236,17 @@ def _main(args: argparse.Namespace, tool: Tool) -> int:
         raise ToolError(f"{args.out} exists (--force overwrites it)") from None
     except OSError as exc:
         raise ToolError(f"{args.out}: {exc.strerror}") from None
-    sink = SampleSink(writer, args.prefix, note=tool.note)
+    try:
+        profiles = ProfileWriter(profiles_path(args.out), overwrite=args.force)
+    except FileExistsError:
+        writer.close()
+        raise ToolError(f"{profiles_path(args.out)} exists (--force overwrites it)") from None
+    sink = SampleSink(writer, args.prefix, note=tool.note, profiles=profiles)
     try:
         session = open_session(settings)
     except BaseException:
         writer.close()
+        profiles.close()
         raise
 
     # Zenoh's thread only appends (deque.append is atomic); decoding and writing are this thread's.
@@ -246,10 +280,11 @@ def _main(args: argparse.Namespace, tool: Tool) -> int:
                 key, payload = inbox.popleft()
                 sink.handle(key, payload)
             writer.tick()
+            profiles.tick()
             now = time.monotonic()
             if deadline is not None and now >= deadline:
                 break
-            if not warned_quiet and sink.samples == 0 and now - start > _QUIET_WARN_S:
+            if not warned_quiet and sink.samples + sink.revolutions == 0 and now - start > _QUIET_WARN_S:
                 warned_quiet = True
                 note(
                     f"notice: nothing received in {_QUIET_WARN_S:g} s (is the daemon running and "
@@ -266,7 +301,10 @@ def _main(args: argparse.Namespace, tool: Tool) -> int:
         while inbox:
             key, payload = inbox.popleft()
             sink.handle(key, payload)
+        if sink.revolutions and writer.columns is None and not writer.rows:
+            writer.emit()  # profiles alone: a header-only recording beside its profiles file
         writer.close()
+        profiles.close()
         for sig, handler in old.items():
             signal.signal(sig, handler)
     cols = len(writer.columns or [])
@@ -277,6 +315,10 @@ def _main(args: argparse.Namespace, tool: Tool) -> int:
         )
     if writer.late:
         extra.append(f"{writer.late} late samples dropped")
+    if profiles.late:
+        extra.append(f"{profiles.late} late revolutions dropped")
+    if sink.revolutions:
+        extra.append(f"{profiles.revolutions} revolutions ({profiles.points} points) to {profiles.path}")
     note(
         f"wrote {writer.rows} rows of {cols} signals ({sink.samples} samples) to {args.out}"
         + (f"; {'; '.join(extra)}" if extra else "")

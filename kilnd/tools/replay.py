@@ -30,6 +30,12 @@ from other initial states, and differs from the live values until that transient
 every n-th cycle ran its observers n times more often than the rows show; replay can only step
 at the rows.
 
+Axial profiles. A point of kind ``shell_profile`` (a shell scanner's profile) is filled from the
+recording's profiles file (``<name>.profiles.csv``, :mod:`kilnd.tools.profile_csv`): each
+cycle gives the task's preallocated AxialProfile the latest recorded revolution at or before its
+time, and the point's value is that revolution's counter, its quality the revolution's as a
+whole (the worst label of the points with a value); older than three revolution intervals, BAD.
+
 The drive observes but does not control: its speed PI runs, but ``RecordedHardware.write``
 drops the command, so the recorded plant never saw it; only the estimates (speed, motor speed,
 load torque) are written. The bus carries no encoder count, so a recording made by
@@ -53,8 +59,9 @@ import numpy as np
 from kilnd.bus.memory import MemoryPublisher
 from kilnd.config import ConfigError, parse_config
 from kilnd.config.root import KilndConfig
+from kilnd.config.scanner import scanner_points
 from kilnd.io.hardware import TruthSignal
-from kilnd.io.image import IOImage
+from kilnd.io.image import PROFILE_KIND, IOImage
 from kilnd.loop.clock import VirtualClock
 from kilnd.loop.runner import TaskRunner
 from kilnd.loop.scheduler import VirtualScheduler
@@ -72,6 +79,7 @@ from kilnd.tools.csv_format import (
 )
 from kilnd.tools.figures import PlotError, Sources, require_matplotlib, save, time_axis
 from kilnd.tools.plot import Pyrometers, draw_t1, pyrometer_slices
+from kilnd.tools.profile_csv import ProfileSeries
 
 __all__ = [
     "RecordedHardware",
@@ -117,7 +125,17 @@ class RecordedHardware:
         self.t_offset = float(t_offset)
         self.on_read = on_read
         self.signals = [p.signal for p in points]
-        self.missing = [s for s in self.signals if s not in recording]
+        # profile points: (index, their revolutions) from the profiles file
+        self._profiles = [
+            (j, p.signal, _RecordedProfile(recording.profiles[p.signal]) if p.signal in recording.profiles else None)
+            for j, p in enumerate(points)
+            if p.kind == PROFILE_KIND
+        ]
+        self.missing = [
+            p.signal
+            for p in points
+            if p.signal not in recording and not (p.kind == PROFILE_KIND and p.signal in recording.profiles)
+        ]
         rows = np.nonzero(recording.rows_with(self.signals))[0]
         self.row_t = recording.t[rows]
         n = len(self.signals)
@@ -163,6 +181,11 @@ class RecordedHardware:
         image.value[:] = values
         image.quality[:] = quality
         image.stamp[:] = [t] * len(values)
+        for j, signal, rp in self._profiles:
+            if rp is None:
+                image.value[j], image.quality[j] = math.nan, BAD
+            else:
+                image.value[j], image.quality[j] = rp.fill(limit, image.profiles[signal])
 
     def write(self, t: float, dt: float, image: IOImage) -> None:
         pass  # the recorded plant never sees a replay's commands
@@ -174,6 +197,37 @@ class RecordedHardware:
         if self.missing:
             return {"recording": f"{len(self.missing)} signal(s) not recorded"}
         return {"recording": "ok"}
+
+
+class _RecordedProfile:
+    """One profile signal's recorded revolutions, handed to an image's AxialProfile in time."""
+
+    def __init__(self, series: ProfileSeries) -> None:
+        self.series = series
+        n = len(series)
+        self.quality = np.full(n, BAD, dtype=np.int8)
+        for k in range(n):
+            _, v, q = series.at(k)
+            has = np.isfinite(v)
+            if has.any():
+                self.quality[k] = int(q[has].max())
+        gaps = np.diff(series.t)
+        self.stale_s = 3.0 * float(np.median(gaps)) if gaps.size else math.inf
+        self._k = -1
+
+    def fill(self, t: float, profile) -> tuple[float, int]:
+        """(value, quality) of the point at recording time ``t``; the profile gets the latest
+        revolution at or before ``t`` when it is a new one."""
+        s = self.series
+        k = s.latest(t)
+        if k < 0:
+            return math.nan, BAD
+        if k != self._k:
+            pos, vals, q = s.at(k)
+            profile.set(pos, vals, q, int(s.revolution[k]), float(s.t[k]))
+            self._k = k
+        quality = int(self.quality[k]) if t - s.t[k] <= self.stale_s else BAD
+        return float(s.revolution[k]), quality
 
 
 class _ReplayPublisher(MemoryPublisher):
@@ -574,6 +628,7 @@ def needed_signals(cfg: KilndConfig) -> set[str]:
     """The recording columns a replay with ``cfg`` can use (inputs, and what the plot shows)."""
     out = {p.signal for p in cfg.thermal_points()}
     out |= {p.signal for p in cfg.drive_points()[0]}
+    out |= {p.signal for p in scanner_points(cfg.devices)}
     out |= {truth(slice_key(i, "t1")) for i in range(1, len(cfg.thermal.slices) + 1)}
     return out
 

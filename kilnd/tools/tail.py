@@ -15,6 +15,12 @@ Status objects under ``*/status/loop/*`` are summarised as
     {"cycles": 1234, "overruns": 0, "latency_us": {"min":..,"mean":..,"max":..},
      "compute_us": {"min":..,"mean":..,"max":..}, ...}
 
+An axial profile (``shell/profile``, ``thermal/profile/ti_hat``: the payload of
+:mod:`kilnd.signals.profiles`) is one row too: the hottest point and where as its value, its
+unit, its quality as a whole (:mod:`kilnd.tools.profile_view`), and after the rate the point
+count, min and mean, the revolution and the points per quality; ``--lines`` prints the same on
+one line, ``--raw`` the payload itself (one line of JSON).
+
 Unsuffixed groups are seconds (``"latency": {"max": 8.5e-5}``); flat names (``latency_max_us``)
 and a ``"phases": {"compute": {...}}`` nesting are understood too.
 
@@ -38,6 +44,7 @@ from collections.abc import Callable
 from typing import Any, TextIO, TypeGuard
 
 from kilnd.bus.encoding import decode
+from kilnd.signals.profiles import is_profile
 from kilnd.tools.common import (
     DEFAULT_KEYEXPR,
     Tool,
@@ -205,12 +212,26 @@ def _scalars(obj: dict[str, Any], skip: tuple[str, ...] = ()) -> str:
 
 
 class _View:
-    """What one payload shows: value text, unit, quality, extras."""
+    """What one payload shows: value text, unit, quality, extras (``trail``: shown whole after
+    the rate, as a profile's details are)."""
 
-    __slots__ = ("value", "unit", "quality", "extra", "status")
+    __slots__ = ("value", "unit", "quality", "extra", "status", "trail")
 
-    def __init__(self, value: str, unit: str = "", quality: str = "", extra: str = "", status: bool = False) -> None:
+    def __init__(
+        self, value: str, unit: str = "", quality: str = "", extra: str = "", status: bool = False, trail: str = ""
+    ) -> None:
         self.value, self.unit, self.quality, self.extra, self.status = value, unit, quality, extra, status
+        self.trail = trail
+
+
+def _profile_view(obj: dict[str, Any]) -> _View:
+    from kilnd.tools.profile_view import summarise
+
+    try:
+        s = summarise(obj)
+    except ValueError as exc:
+        return _View(f"<malformed profile: {exc}>", status=True)
+    return _View(s.value_text(), s.unit, s.quality, trail=s.details())
 
 
 def _view(key: str, payload: bytes, deleted: bool) -> _View:
@@ -223,6 +244,8 @@ def _view(key: str, payload: bytes, deleted: bool) -> _View:
         return _View(f"<non-JSON {len(payload)} B: {text!r}>")
     if _STATUS_LOOP.search(key):
         return _View(status_summary(obj), status=True)
+    if is_profile(obj):
+        return _profile_view(obj)
     if "value" not in obj:
         return _View(_scalars(obj), status=True)
     unit = obj.get("unit")
@@ -241,7 +264,8 @@ def format_line(key: str, payload: bytes, deleted: bool = False) -> str:
     if v.status or not v.quality:
         return f"{key} {v.value}"
     line = f"{key} {v.value} {v.unit or '-'} {v.quality}"
-    return f"{line} {v.extra}" if v.extra else line
+    extra = " ".join(x for x in (v.extra, v.trail) if x)
+    return f"{line} {extra}" if extra else line
 
 
 def _rate(row: _Row) -> float | None:
@@ -260,24 +284,25 @@ def render_table(col: _Collector, keyexpr: str, now: float, ansi: bool, max_rows
         rows = [(r.key, r.payload, r.deleted, r.last, _rate(r)) for r in col.rows.values()]
         alive = dict(col.alive)
         total = col.total
-    # (cells, is_status, is_stale); a status summary is printed after the rate column
-    body: list[tuple[tuple[str, ...], bool, bool]] = []
+    # (cells, is_status, is_stale, trail); a status summary and a trail are printed after the rate
+    body: list[tuple[tuple[str, ...], bool, bool, str]] = []
     for key, payload, deleted, last, rate in sorted(rows):
         v = _view(key, payload, deleted)
         age = now - last
         value = v.value if not v.extra else f"{v.value}  ({v.extra})"
         cells = (key, value, v.unit, v.quality, f"{age:.1f}", "" if rate is None else f"{rate:.2f}")
-        body.append((cells, v.status, rate is not None and age > max(3.0 / rate, 2.0)))
+        body.append((cells, v.status, rate is not None and age > max(3.0 / rate, 2.0), v.trail))
     for key, (is_alive, since) in sorted(alive.items()):
-        body.append(((key, "", "", "ALIVE" if is_alive else "GONE", f"{now - since:.1f}", ""), False, False))
+        body.append(((key, "", "", "ALIVE" if is_alive else "GONE", f"{now - since:.1f}", ""), False, False, ""))
     header = ("KEY", "VALUE", "UNIT", "QUALITY", "AGE s", "RATE Hz")
     widths = [
-        max([len(header[i])] + [len(c[i]) for c, st, _ in body if not (st and 1 <= i <= 3)]) for i in range(len(header))
+        max([len(header[i])] + [len(c[i]) for c, st, _, _ in body if not (st and 1 <= i <= 3)])
+        for i in range(len(header))
     ]
     widths[1] = min(widths[1], 40)
     span = widths[1] + widths[2] + widths[3] + 4
 
-    def fmt(r: tuple[str, ...], status: bool = False, dim: bool = False) -> str:
+    def fmt(r: tuple[str, ...], status: bool = False, dim: bool = False, trail: str = "") -> str:
         if status:  # age and rate stay aligned; the summary trails the row
             cells = [r[0].ljust(widths[0]), "".ljust(span - 4)]
         else:
@@ -294,6 +319,8 @@ def render_table(col: _Collector, keyexpr: str, now: float, ansi: bool, max_rows
         cells += [r[4].rjust(widths[4]), r[5].rjust(widths[5])]
         if status:
             cells.append(r[1])
+        if trail:
+            cells.append(trail)
         line = "  ".join(cells).rstrip()
         return f"\x1b[2m{line}\x1b[0m" if ansi and dim else line
 
@@ -301,7 +328,7 @@ def render_table(col: _Collector, keyexpr: str, now: float, ansi: bool, max_rows
     if ansi:
         title += "   (Ctrl-C to quit)"
     out = [title, fmt(header)]
-    lines = [fmt(cells, status, stale) for cells, status, stale in body]
+    lines = [fmt(cells, status, stale, trail) for cells, status, stale, trail in body]
     if max_rows is not None and len(lines) > max_rows:
         hidden = len(lines) - max_rows + 1
         lines = lines[: max_rows - 1] + [f"... {hidden} more keys"]
