@@ -5,7 +5,7 @@ documented in one place.
 
 **Browse paths.** A signal key after the prefix becomes a path under ``Kiln(<prefix>)``: the
 first chunk is a group (``thermal`` -> ``Thermal``, ``drive`` -> ``Drive``, ``burner`` ->
-``Burner``, ``pyrometer`` -> ``Pyrometers``, ``status`` -> ``Status``, ``alarms`` -> ``Alarms``,
+``Burner``, ``pyrometer`` -> ``Pyrometers``, ``shell`` -> ``Shell``, ``status`` -> ``Status``, ``alarms`` -> ``Alarms``,
 ``sim`` -> ``Simulation``, whose next chunk is a group again); a chunk followed by a number
 merges with it, zero-padded to two digits (``slice/3`` -> ``Slice03``, ``pyrometer/1`` ->
 ``Pyrometer01``); every other chunk is CamelCased, keeping a trailing ``_hat`` (the estimate
@@ -48,6 +48,7 @@ GROUPS = {
     "drive": "Drive",
     "burner": "Burner",
     "pyrometer": "Pyrometers",
+    "shell": "Shell",
     "status": "Status",
     "alarms": "Alarms",
     "sim": "Simulation",

@@ -16,6 +16,9 @@ their read value is the daemon's ``status/drive`` setpoint and mode), ``Alarms/A
 (writable) and ``Status/Alive`` (the daemon's liveliness token). Each writable node has a
 ``LastResult`` property: the daemon's reason for the last write through it.
 
+An axial profile (``shell/profile``, ``thermal/profile/ti_hat``: kilnd.signals.profiles'
+payload) becomes an object of array variables (:mod:`kilnd.apps.opcua.profiles`).
+
 A key silent for ``stale_s`` keeps its value with UncertainLastUsableValue (bad stays bad).
 """
 
@@ -43,7 +46,9 @@ from kilnd.apps.opcua.mapping import (
     source_time,
     split_key,
 )
+from kilnd.apps.opcua.profiles import profile_nodes
 from kilnd.bus.encoding import decode
+from kilnd.signals.profiles import is_profile
 
 __all__ = ["Space", "CommandNode", "WriteRefused"]
 
@@ -70,6 +75,8 @@ _DATATYPE = {
     VT.Boolean: ua.ObjectIds.Boolean,
     VT.String: ua.ObjectIds.String,
     VT.DateTime: ua.ObjectIds.DateTime,
+    VT.Byte: ua.ObjectIds.Byte,
+    VT.Int64: ua.ObjectIds.Int64,
 }
 _READ = ua.AccessLevel.CurrentRead.mask
 _READ_WRITE = ua.AccessLevel.CurrentRead.mask | ua.AccessLevel.CurrentWrite.mask
@@ -244,6 +251,7 @@ class Space:
         writable: bool = False,
         description: str | None = None,
         datatype: int | None = None,
+        array: bool = False,
     ) -> ua.NodeId:
         nid = node_id(key, self.ns)
         if key in self._made:
@@ -265,7 +273,9 @@ class Space:
         attrs.DisplayName = ua.LocalizedText(name)
         attrs.Description = ua.LocalizedText(description or name)
         attrs.DataType = ua.NodeId(datatype if datatype is not None else _DATATYPE.get(vtype, vtype.value))
-        attrs.ValueRank = ua.ValueRank.Scalar
+        attrs.ValueRank = ua.ValueRank.OneDimension if array else ua.ValueRank.Scalar
+        if array:
+            attrs.ArrayDimensions = [0]  # any length: a profile's point count may change
         attrs.AccessLevel = attrs.UserAccessLevel = _READ_WRITE if writable else _READ
         attrs.Historizing = False
         attrs.Value = ua.Variant()  # null until the first write: its type comes from DataType
@@ -439,6 +449,8 @@ class Space:
             await self.ensure_kiln(prefix)
             if signal.startswith("alarms/") and len(signal) > 7:
                 writes = await self._alarm(prefix, signal[7:], obj)
+            elif is_profile(obj) and not signal.startswith("status/"):
+                writes = await profile_nodes(self, prefix, signal, obj)
             elif "value" in obj and not signal.startswith("status/"):
                 writes = await self._signal(prefix, signal, obj)
             else:
