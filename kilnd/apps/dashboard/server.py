@@ -2,7 +2,7 @@
 
     kilnd dashboard [--listen HOST:PORT] [--connect EP ...] [--prefix P] [--history RECORDING ...]
                     [--column-map FILE.toml] [--mode peer|client] [--scout] [--zenoh-config FILE]
-                    [--read-only]
+                    [--read-only] [--hot-spot C]
 
 It joins the Zenoh network like ``kilnd tail`` (connects to ``tcp/127.0.0.1:7447``, where a
 local daemon listens, unless given ``--connect``), so the daemon may run on another machine.
@@ -25,7 +25,8 @@ import threading
 import time
 from typing import TYPE_CHECKING, Any
 
-from kilnd.tools.common import Tool, ToolError, add_bus_options, bus_settings, run
+from kilnd.apps.dashboard.profiles import HOT_SPOT_C
+from kilnd.tools.common import Tool, ToolError, add_bus_options, bus_settings, positive_float, run
 
 if TYPE_CHECKING:
     from kilnd.apps.dashboard.state import DashboardState
@@ -188,6 +189,13 @@ def build_parser(prog: str = "kilnd dashboard") -> argparse.ArgumentParser:
         help="column map for recordings with other column names (as for kilnd replay)",
     )
     p.add_argument("--read-only", action="store_true", help="refuse alarm acknowledges: the page only shows")
+    p.add_argument(
+        "--hot-spot",
+        type=positive_float,
+        default=HOT_SPOT_C,
+        metavar="C",
+        help=f"shell temperature from which the kiln strip marks a hot spot (default {HOT_SPOT_C:g} degC)",
+    )
     return p
 
 
@@ -209,7 +217,7 @@ def _main(args: argparse.Namespace, tool: Tool) -> int:
     if not logging.getLogger().handlers:  # `kilnd dashboard` has set it up already
         setup_logging("INFO")
 
-    state = DashboardState(prefix)
+    state = DashboardState(prefix, hot_c=args.hot_spot)
     # Read before joining the bus: a bad file is a quick, clear error, not a half-started page.
     cmap = load_column_map(args.column_map) if args.column_map else None
     loaded = load_history(state, args.history, cmap) if args.history else []

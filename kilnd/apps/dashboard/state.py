@@ -11,7 +11,11 @@ Messages to the browser use short field names because a thermal cycle changes ~1
 once: ``{"v": value, "u": unit, "q": quality, "ts": the sample's own time, "rt": when this
 server received it (wall s), "std": ..., "h": true when it comes from a recording}``. Ages are
 computed from ``rt`` against the message's ``now``, both this server's clock, so neither the
-daemon's clock nor the browser's needs to agree with it.
+daemon's clock nor the browser's needs to agree with it. A signal's ``position_m`` (the burning
+zone's, with ``thermal/bzt_hat``) is sent as ``pos``.
+
+Axial profiles (``shell/profile``, ``thermal/profile/ti_hat``) are kept apart, with their heat
+map (:mod:`kilnd.apps.dashboard.profiles`), and sent under ``profiles`` once per revolution.
 """
 
 from __future__ import annotations
@@ -24,8 +28,10 @@ from typing import Any
 
 import numpy as np
 
+from kilnd.apps.dashboard.profiles import HOT_SPOT_C, ProfileStore
 from kilnd.apps.dashboard.trends import DEFAULT_TIERS, TierSpec, Trend
 from kilnd.bus.encoding import decode
+from kilnd.signals.profiles import is_profile
 
 __all__ = ["DashboardState", "QUALITY_CODES"]
 
@@ -47,7 +53,11 @@ def _num(x: Any) -> float | None:
 
 class DashboardState:
     def __init__(
-        self, prefix: str, tiers: tuple[TierSpec, ...] = DEFAULT_TIERS, clock: Callable[[], float] = time.time
+        self,
+        prefix: str,
+        tiers: tuple[TierSpec, ...] = DEFAULT_TIERS,
+        clock: Callable[[], float] = time.time,
+        hot_c: float = HOT_SPOT_C,
     ) -> None:
         self.prefix = prefix
         self._root = prefix + "/"
@@ -62,6 +72,8 @@ class DashboardState:
         self.bus: dict[str, Any] = {}
         self.history: list[dict[str, Any]] = []  # the recordings preloaded
         self.rejected = 0  # payloads that were not JSON objects
+        self.profiles = ProfileStore(hot_c)
+        self._d_profiles: set[str] = set()
         self._d_signals: set[str] = set()
         self._d_alarms: set[str] = set()
         self._d_status: set[str] = set()
@@ -107,6 +119,10 @@ class DashboardState:
         if deleted:
             return
         obj = self._decode(payload)
+        if obj is not None and is_profile(obj):
+            if self.profiles.add(key, obj, rt):
+                self._d_profiles.add(key)
+            return
         if obj is None or "value" not in obj:
             return
         q = obj.get("quality")
@@ -123,6 +139,9 @@ class DashboardState:
         std = _num(obj.get("std"))
         if std is not None:
             entry["std"] = std
+        pos = _num(obj.get("position_m"))
+        if pos is not None:
+            entry["pos"] = pos
         self.signals[key] = entry
         self._d_signals.add(key)
         trend = self.trends.get(key)
@@ -190,12 +209,13 @@ class DashboardState:
                 "signals": dict(self.signals),
                 "alarms": dict(self.alarms),
                 "status": dict(self.status),
+                "profiles": dict(self.profiles.latest),
             }
 
     def take_update(self) -> dict[str, Any] | None:
         """What changed since the last call (None: nothing); clears the change sets."""
         with self.lock:
-            if not (self._d_signals or self._d_alarms or self._d_status or self._d_meta):
+            if not (self._d_signals or self._d_alarms or self._d_status or self._d_meta or self._d_profiles):
                 return None
             msg: dict[str, Any] = {"type": "update", "now": self._clock()}
             if self._d_meta:
@@ -203,11 +223,19 @@ class DashboardState:
             msg["signals"] = {k: self.signals[k] for k in self._d_signals if k in self.signals}
             msg["alarms"] = {k: self.alarms.get(k) for k in self._d_alarms}  # None: removed
             msg["status"] = {k: self.status[k] for k in self._d_status}
+            if self._d_profiles:
+                msg["profiles"] = {k: self.profiles.take_update(k) for k in self._d_profiles}
+                self._d_profiles.clear()
             self._d_signals.clear()
             self._d_alarms.clear()
             self._d_status.clear()
             self._d_meta = False
             return msg
+
+    def heatmap(self, key: str, window_s: float) -> dict[str, Any] | None:
+        """A profile's heat map over the last ``window_s`` (None: no such profile)."""
+        with self.lock:
+            return self.profiles.heatmap(key, window_s)
 
     def trend(self, keys: list[str], window_s: float) -> dict[str, Any]:
         """The trend of each key over the last ``window_s`` before the newest sample of any

@@ -4,6 +4,7 @@
     GET  /events           Server-Sent Events: a snapshot, then updates every push interval
     GET  /api/snapshot     the same snapshot as JSON
     GET  /api/trend?key=K&key=K2&window=S   trend points of the last S seconds (decimated)
+    GET  /api/heatmap?key=K&window=S   a profile's heat map (revolutions x position) of the last S s
     GET  /api/stats        connected browsers, their queue overflows, bus drops
     POST /api/ack          {"alarm": NAME | "all"} -> cmd/alarm/ack on the bus, and its reply
 
@@ -176,6 +177,8 @@ class Handler(BaseHTTPRequestHandler):
             return self._json(200, app.state.snapshot())
         if url.path == "/api/trend":
             return self._trend(parse_qs(url.query))
+        if url.path == "/api/heatmap":
+            return self._heatmap(parse_qs(url.query))
         if url.path == "/api/stats":
             return self._json(200, {"clients": app.hub.stats(), "bus": app.state.bus, "read_only": app.read_only})
         f = app.static.get(url.path)
@@ -196,6 +199,19 @@ class Handler(BaseHTTPRequestHandler):
         if not (0 < window <= MAX_WINDOW_S and math.isfinite(window)):
             return self._error(400, f"window must be in (0, {MAX_WINDOW_S:g}] seconds")
         self._json(200, self.server.app.state.trend(keys, window))
+
+    def _heatmap(self, query: dict[str, list[str]]) -> None:
+        key = (query.get("key") or [""])[0]
+        try:
+            window = float(query.get("window", ["7200"])[0])
+        except ValueError:
+            return self._error(400, "window must be a number of seconds")
+        if not (0 < window <= MAX_WINDOW_S and math.isfinite(window)):
+            return self._error(400, f"window must be in (0, {MAX_WINDOW_S:g}] seconds")
+        heat = self.server.app.state.heatmap(key, window)
+        if heat is None:
+            return self._error(404, f"no profile {key!r} on the bus")
+        self._json(200, heat)
 
     def _events(self) -> None:
         app = self.server.app

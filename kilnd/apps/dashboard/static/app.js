@@ -6,6 +6,7 @@ import { $, fmtAge, fmtClock, natural, store } from "./util.js";
 import { S, apply, hooks } from "./model.js";
 import { needTrends, renderCharts } from "./charts.js";
 import { renderStrip } from "./kiln.js";
+import { renderProfiles } from "./profiles.js";
 import { renderAlarms } from "./alarms.js";
 import { renderDrive, renderHealth, renderTable } from "./panels.js";
 
@@ -46,6 +47,7 @@ function render() {
   }
   renderHeader();
   renderStrip();
+  renderProfiles();
   renderAlarms();
   renderDrive();
   renderHealth();

@@ -5,7 +5,7 @@ import { needTrends } from "./charts.js";
 
 const STOPS = [[100, [44, 47, 107]], [400, [122, 42, 140]], [700, [194, 60, 79]], [1000, [238, 106, 31]],
   [1250, [249, 179, 43]], [1450, [252, 239, 160]]];
-function tempRGB(t) {
+export function tempRGB(t) {
   if (t == null || !Number.isFinite(t)) return [58, 63, 70];
   if (t <= STOPS[0][0]) return STOPS[0][1];
   for (let i = 1; i < STOPS.length; i++) {

@@ -2,13 +2,13 @@
 import { store } from "./util.js";
 
 // set by app.js / charts.js: the model asks for a redraw or new trend data, never draws itself
-export const hooks = { render: () => {}, needTrends: () => {} };
+export const hooks = { render: () => {}, needTrends: () => {}, profile: () => {} };
 
 export const S = {
   signals: {}, alarms: {}, status: {}, alive: null, bus: {}, prefix: "", history: [],
   offset: 0, tEnd: null, iv: {}, stream: "connecting",
   slice: store.get("slice", null), custom: store.get("custom", null), window: store.get("window", 900),
-  prevLoop: {},
+  prevLoop: {}, profiles: {},
 };
 export const serverNow = () => Date.now() / 1000 + S.offset;
 export function stale(key, sig) {
@@ -21,7 +21,7 @@ export const quality = (key, sig) => (!sig ? "stale" : stale(key, sig) ? "stale"
 export function apply(msg) {
   if (msg.now != null) S.offset = msg.now - Date.now() / 1000;
   const snap = msg.type === "snapshot";
-  if (snap) { S.signals = {}; S.alarms = {}; S.status = {}; }
+  if (snap) { S.signals = {}; S.alarms = {}; S.status = {}; S.profiles = {}; }
   for (const f of ["prefix", "alive", "bus", "history"]) if (f in msg) S[f] = msg[f];
   for (const [k, s] of Object.entries(msg.signals || {})) {
     const old = S.signals[k];
@@ -36,6 +36,7 @@ export function apply(msg) {
     if (k.startsWith("loop/")) { const p = S.status[k]; if (p && p.ts !== st.ts) S.prevLoop[k] = p; }
     S.status[k] = st;
   }
+  for (const [k, p] of Object.entries(msg.profiles || {})) { S.profiles[k] = p; hooks.profile(k, p, snap); }
   if (S.tEnd == null) { // history only: the newest recorded sample
     for (const s of Object.values(S.signals)) if (s.ts != null && (S.tEnd == null || s.ts > S.tEnd)) S.tEnd = s.ts;
   }
