@@ -24,7 +24,7 @@ from kilnd.config.scanner import ScannerOpcua, ScannerSectors, sector_refs
 from kilnd.io import scaling
 from kilnd.signals.names import sector_key
 from kilnd.signals.points import Point
-from sim_hardware.emulators.scanner_opcua import Revolution, ScannerSource, StandInScanner, sector_stats
+from sim_hardware.scanner_source import Revolution, ScannerSource, StandInScanner, sector_stats
 from sim_hardware.wiring import Source, WallClockKiln
 
 __all__ = ["FAILURE_MA", "scanner_source", "wire_sectors"]

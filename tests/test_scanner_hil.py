@@ -20,7 +20,8 @@ from kilnd.io.image import IOImage
 from kilnd.signals.quality import Quality
 from sim_hardware.bench import Bench, free_port, isolated_bench_config
 from sim_hardware.emulators.faults import Faults
-from sim_hardware.emulators.scanner_opcua import ScannerOpcuaEmulator, StandInScanner, sector_stats
+from sim_hardware.emulators.scanner_opcua import ScannerOpcuaEmulator
+from sim_hardware.scanner_source import StandInScanner, sector_stats
 
 pytestmark = [pytest.mark.hil, pytest.mark.slow]  # the protocol emulators, on real sockets; seconds each
 
