@@ -44,6 +44,7 @@ __all__ = [
     "ScannerSectors",
     "Sector",
     "SectorChecks",
+    "describe",
     "scanner_inputs",
     "scanner_points",
     "scanner_problems",
@@ -253,6 +254,25 @@ def scanner_inputs(devices: dict[str, Any]):
         if isinstance(dev, ScannerSectors):
             for k, stat, ref in sector_refs(dev):
                 yield f"devices.{name}.sectors[{k - 1}].{stat}", ref
+
+
+def describe(name: str, dev: ScannerOpcua | ScannerSectors) -> str:
+    """One line for ``kilnd check-config``."""
+    limit = dev.checks.hot_spot_c
+    hot = f"hot spots from {limit:g} {dev.unit}" if limit is not None else "no hot-spot limit"
+    if isinstance(dev, ScannerOpcua):
+        c, k = dev.checks, dev.calibration
+        sign = "+" if k.direction > 0 else "-"
+        return (
+            f"scanner {name}: OPC UA at {dev.endpoint or '(no endpoint)'}, profile {dev.signal} of up to "
+            f"{dev.capacity} points, kiln z = {k.offset_m:g} {sign} {k.scale:g} x s m, "
+            f"{len(c.blocked_m)} blocked band(s), {hot}, BAD after {c.max_lap_s:g} s without a revolution"
+        )
+    devices = sorted({ref.device for _, _, ref in sector_refs(dev)})
+    return (
+        f"scanner {name}: {len(dev.sectors)} sector outputs over {dev.sectors[0].start_m:g}-"
+        f"{dev.sectors[-1].end_m:g} m on {', '.join(devices)}, profile {dev.signal}, {hot}"
+    )
 
 
 def scanner_problems(cfg: Any) -> list[str]:

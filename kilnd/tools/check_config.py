@@ -8,6 +8,7 @@ import sys
 
 from kilnd.config import DEFAULT_CONFIG
 from kilnd.config.checks import noise_gains
+from kilnd.config.scanner import ScannerOpcua, ScannerSectors, describe
 from kilnd.tools.common import Tool, run
 
 __all__ = ["build_parser", "main"]
@@ -54,4 +55,7 @@ def _main(args: argparse.Namespace, tool: Tool) -> int:
         f"  drive: J_eq={cfg.drive.j_eq:.4g} kg m2, current limit {cfg.drive.current_limit_a:.3g} A, "
         f"noise gain torque hat {noise.torque_hat:.3g} N m per rad/s\n"
     )
+    for name, dev in cfg.devices.items():
+        if isinstance(dev, (ScannerOpcua, ScannerSectors)):
+            out.write(f"  {describe(name, dev)}\n")
     return 0
