@@ -71,6 +71,30 @@ def test_the_store_keeps_the_latest_profile_and_a_bounded_heat_map_of_maxima():
     assert st.latest["thermal/profile/ti_hat"]["hot"] == []  # hot spots are the shell's
 
 
+def test_a_recordings_profiles_preload_the_heat_map(tmp_path):
+    from kilnd.apps.dashboard.history import load_history
+    from kilnd.apps.dashboard.state import DashboardState
+    from kilnd.signals.profiles import parse_profile
+    from kilnd.tools.csv_format import RecordingWriter
+    from kilnd.tools.profile_csv import ProfileWriter, profiles_path
+
+    out = tmp_path / "run.csv"
+    pw = ProfileWriter(profiles_path(out))
+    for rev in range(1, 11):
+        pos, vals, q, _, ts, _ = parse_profile(shell(rev))
+        pw.add("shell/profile", ts, rev, pos, vals, q)
+    pw.close()
+    RecordingWriter(out, []).close()  # a recording of profiles alone
+    state = DashboardState("kiln/prod")
+    state.profiles.rows = 8
+    loaded = load_history(state, [str(out)])
+    assert loaded[0]["signals"] == 1
+    heat = state.heatmap("shell/profile", 1e9)
+    assert heat["rev"] == list(range(3, 11))  # what the heat map keeps
+    snap = state.snapshot()["profiles"]["shell/profile"]
+    assert snap["rev"] == 10 and snap["hot"]
+
+
 # -- the page ---------------------------------------------------------------------------------
 @pytest.mark.browser
 @pytest.mark.slow

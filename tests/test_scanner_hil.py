@@ -145,6 +145,16 @@ def test_span_layout_spreads_the_points_from_start_to_end(free_tcp_port):
         r.emu.stop()
 
 
+def test_a_node_the_server_does_not_know_is_a_clear_open_failure(free_tcp_port):
+    r = _rig(free_tcp_port, nodes={"temperatures": "ShellScanner/Profile/Average"})
+    try:
+        assert "node 'ShellScanner/Profile/Average': BadNodeIdUnknown" in r.hw.health()["scanner"]
+        assert r.read()[1] == BAD
+    finally:
+        r.hw.close()
+        r.emu.stop()
+
+
 def test_a_stuck_image_is_bad_until_it_changes(rig):
     rig.next_revolution()
     rig.faults.mode = "stuck"

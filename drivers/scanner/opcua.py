@@ -58,6 +58,8 @@ def _describe(exc: BaseException) -> str:
         return "no answer in time"
     if isinstance(exc, ua.UaStatusCodeError):
         return f"{type(exc).__name__}"
+    if isinstance(exc, ValueError):  # ours: a node the server does not know
+        return str(exc)
     text = str(exc).splitlines()[0] if str(exc) else ""
     return f"{type(exc).__name__}{': ' + text if text else ''}"
 
@@ -84,26 +86,29 @@ class _Nodes:
     has_end_time: bool
 
 
-async def _resolve(client: Client, n: ScannerNodes) -> _Nodes:
+# A node that exists but has no value yet is fine at connect; any other bad status is not.
+_NOT_YET = (ua.StatusCodes.BadWaitingForInitialData,)
+
+
+async def _resolve(client: Client, n: ScannerNodes, timeout_s: float) -> _Nodes:
+    """The configured nodes, each checked with one Read: a NodeId the server does not know is
+    a clear connect failure, not a scanner that never turns."""
     uri = n.namespace_uri
-
-    async def get(text: str):
-        return client.get_node(await node_id(client, text, uri))
-
-    counter = await get(n.counter)
-    read = [counter, await get(n.temperatures)]
+    texts = [n.counter, n.temperatures]
     if n.positions is not None:
-        read.append(await get(n.positions))
+        texts.append(n.positions)
         layout = "positions"
     else:
         assert n.start is not None and n.end is not None  # validated
-        read += [await get(n.start), await get(n.end)]
+        texts += [n.start, n.end]
         layout = "span"
-    if n.valid is not None:
-        read.append(await get(n.valid))
-    if n.end_time is not None:
-        read.append(await get(n.end_time))
-    return _Nodes(counter, read, layout, n.valid is not None, n.end_time is not None)
+    texts += [t for t in (n.valid, n.end_time) if t is not None]
+    nodes = [client.get_node(await node_id(client, t, uri)) for t in texts]
+    dvs = await asyncio.wait_for(client.read_attributes(nodes), timeout_s)
+    for text, dv in zip(texts, dvs):
+        if dv.StatusCode is not None and dv.StatusCode.is_bad() and dv.StatusCode.value not in _NOT_YET:
+            raise ValueError(f"node {text!r}: {dv.StatusCode.name}")
+    return _Nodes(nodes[0], nodes, layout, n.valid is not None, n.end_time is not None)
 
 
 class _Wake:
@@ -243,7 +248,7 @@ class ScannerOpcuaDriver:
         try:
             try:
                 await asyncio.wait_for(client.connect(), 2.0 * s.timeout_s)
-                nodes = await asyncio.wait_for(_resolve(client, s.nodes), 2.0 * s.timeout_s)
+                nodes = await asyncio.wait_for(_resolve(client, s.nodes, s.timeout_s), 2.0 * s.timeout_s)
                 sub = await client.create_subscription(s.publishing_interval_ms, _Wake(self._wake))
                 await asyncio.wait_for(sub.subscribe_data_change([nodes.counter], queuesize=4), s.timeout_s)
             except Exception as exc:  # refused, timed out, unknown node, ...

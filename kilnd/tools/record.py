@@ -228,6 +228,12 @@ def _main(args: argparse.Namespace, tool: Tool) -> int:
 
     check_keyexpr(args.keyexpr)
     settings = bus_settings(args)
+    try:  # first: it only checks (or, with --force, removes a stale one); made at the first profile
+        profiles = ProfileWriter(profiles_path(args.out), overwrite=args.force)
+    except FileExistsError:
+        raise ToolError(f"{profiles_path(args.out)} exists (--force overwrites it)") from None
+    except OSError as exc:
+        raise ToolError(f"{profiles_path(args.out)}: {exc.strerror}") from None
     try:
         writer = RecordingWriter(
             args.out, None, warmup_s=args.warmup, fsync_interval_s=10.0, overwrite=args.force, on_notice=tool.note
@@ -236,11 +242,6 @@ def _main(args: argparse.Namespace, tool: Tool) -> int:
         raise ToolError(f"{args.out} exists (--force overwrites it)") from None
     except OSError as exc:
         raise ToolError(f"{args.out}: {exc.strerror}") from None
-    try:
-        profiles = ProfileWriter(profiles_path(args.out), overwrite=args.force)
-    except FileExistsError:
-        writer.close()
-        raise ToolError(f"{profiles_path(args.out)} exists (--force overwrites it)") from None
     sink = SampleSink(writer, args.prefix, note=tool.note, profiles=profiles)
     try:
         session = open_session(settings)
