@@ -199,8 +199,9 @@ async function fetchHeat(key) {
   } finally { heatFetch = null; }
 }
 hooks.profile = (key, p, snap) => {
+  if (snap) { delete HEAT[key]; return; } // a (re)connect: fetch the heat map again, gaps and all
   const h = HEAT[key];
-  if (!h || snap) return;
+  if (!h) return;
   if (h.grid.join(",") !== p.grid.join(",")) { delete HEAT[key]; return; }
   for (const [t, rev, row] of p.rows || []) {
     const n = h.t.length;
