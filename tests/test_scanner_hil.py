@@ -130,8 +130,7 @@ def test_each_revolution_fills_the_profile_in_kiln_metres(rig):
 def test_span_layout_spreads_the_points_from_start_to_end(free_tcp_port):
     r = _rig(
         free_tcp_port,
-        nodes={
-            "positions": None,
+        nodes={  # as from TOML: start and end replace the default positions
             "start": "ShellScanner/Profile/ObservedStart",
             "end": "ShellScanner/Profile/ObservedEnd",
         },

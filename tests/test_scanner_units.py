@@ -17,7 +17,7 @@ from drivers.scanner.quality import RevolutionChecks, describe
 from drivers.scanner.sectors import ScannerSectorsDriver
 from kilnd.config import ConfigError, parse_config
 from kilnd.config.examples import example_path
-from kilnd.config.scanner import AxialCalibration, ScannerChecks, ScannerSectors, scanner_points
+from kilnd.config.scanner import AxialCalibration, ScannerChecks, ScannerOpcua, ScannerSectors, scanner_points
 from kilnd.io.image import IOImage
 from kilnd.signals.profiles import AxialProfile
 from kilnd.signals.quality import Quality
@@ -55,7 +55,11 @@ def test_the_scanner_bench_config_gives_both_views_of_one_scanner():
     [
         ({"model": "scanner-opcua", "transport": "opcua"}, "needs 'endpoint'"),
         (
-            {"model": "scanner-opcua", "endpoint": "opc.tcp://h:1", "nodes": {"start": "a", "end": "b"}},
+            {
+                "model": "scanner-opcua",
+                "endpoint": "opc.tcp://h:1",
+                "nodes": {"positions": "p", "start": "a", "end": "b"},
+            },
             "not both",
         ),
         ({"model": "scanner-opcua", "nodes": {"positions": None, "start": "a"}}, "both 'start' and 'end'"),
@@ -68,6 +72,14 @@ def test_the_scanner_bench_config_gives_both_views_of_one_scanner():
 def test_scanner_config_mistakes_are_clear(device, want):
     errs = _errors({"sc": device})
     assert any(want in e and e.startswith("devices.sc") for e in errs), errs
+
+
+def test_optional_nodes_can_be_left_out_from_toml():
+    dev = ScannerOpcua.model_validate(
+        tomllib.loads('model = "scanner-opcua"\n[nodes]\nstart = "S"\nend = "E"\nvalid = ""\nend_time = ""\n')
+    )
+    n = dev.nodes
+    assert (n.positions, n.start, n.end, n.valid, n.end_time) == (None, "S", "E", None, None)
 
 
 def _sector(a, b, ch, device="ni"):

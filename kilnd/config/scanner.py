@@ -97,16 +97,31 @@ class ScannerNodes(Strict):
     looked up at connect). Positions come from ``positions`` (Double[n], one per temperature) or
     are spread evenly from ``start`` to ``end`` (Double nodes, scanner units) over the
     temperatures' count. ``valid`` (Boolean[n]) and ``end_time`` (DateTime of the revolution's
-    end) are optional."""
+    end) are optional (``""``: the scanner has none)."""
 
     namespace_uri: str | None = "urn:kilnd:sim:shell-scanner"
     counter: str = "ShellScanner/Revolution/Counter"
+    # "" for an optional node means "none" (TOML has no null); giving start and end without
+    # positions leaves the default positions out
     temperatures: str = "ShellScanner/Profile/Mean"
     positions: str | None = "ShellScanner/Profile/Positions"
     start: str | None = None
     end: str | None = None
     valid: str | None = "ShellScanner/Profile/Valid"
     end_time: str | None = "ShellScanner/Revolution/EndTime"
+
+    @model_validator(mode="before")
+    @classmethod
+    def _none(cls, data: Any) -> Any:
+        if not isinstance(data, dict):
+            return data
+        data = {
+            k: (None if k in ("positions", "start", "end", "valid", "end_time") and v == "" else v)
+            for k, v in data.items()
+        }
+        if ("start" in data or "end" in data) and "positions" not in data:
+            data["positions"] = None
+        return data
 
     @model_validator(mode="after")
     def _layout(self) -> ScannerNodes:
