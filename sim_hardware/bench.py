@@ -33,7 +33,6 @@ import sys
 import threading
 import time
 from pathlib import Path
-from urllib.parse import urlsplit
 
 import numpy as np
 
@@ -41,7 +40,6 @@ from kilnd.config import ConfigError, KilndConfig, load_config
 from kilnd.config.examples import example_path
 from sim_hardware.emulators.faults import Faults
 from sim_hardware.kiln import SimDrive, SimThermal
-from sim_hardware.scanner_wiring import scanner_source, wire_sectors
 from sim_hardware.sensor_faults import SensorFaultError
 from sim_hardware.wiring import WallClockKiln
 
@@ -101,6 +99,8 @@ class Bench:
             time.monotonic(),
         )
         self.sensors = self.kiln.faults
+        from sim_hardware.scanner_wiring import scanner_source, wire_sectors
+
         self.scanner = scanner_source(cfg)  # one shell scanner's revolutions, for every view of it
         if self.scanner is not None:
             wire_sectors(self.kiln, self.scanner)
@@ -140,6 +140,8 @@ class Bench:
             # The pty's /dev/pts/N changes on every start; the daemon opens the stable link.
             return MfcSerialEmulator(self.kiln, which, unit_id=dev.unit_id, faults=faults, link=dev.serial_port)
         if dev.transport == "opcua":
+            from urllib.parse import urlsplit
+
             from sim_hardware.emulators.scanner_opcua import ScannerOpcuaEmulator
 
             assert self.scanner is not None and dev.endpoint is not None
