@@ -13,7 +13,6 @@ T2, T3 and T4 unless stated):
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -266,25 +265,19 @@ def test_off_nominal_dt_uses_a_model_for_that_dt():
     assert not np.allclose(kf.steady_t1_std, ref.steady_t1_std, rtol=0.1)
 
 
-def test_step_cost_for_ten_slices():
+def test_slices_stay_on_the_steady_state_unless_their_measurements_are_lost():
+    """The cheap path (steady-state gain, no covariance) is kept by every slice with good data;
+    a slice whose measurements are lost leaves it alone (its step costs are benchmarked in
+    benchmarks/, not timed here)."""
     rc = SliceRC.from_values([dict(LAB, r1=0.62 * (1 + 0.05 * i)) for i in range(10)])
     kf = SliceKalman(rc, 1.0, NOISE, q_heat=3.0)  # starts on the steady-state covariance
     t1, t2, t3, t4 = rc.steady_state(np.full(10, 700.0), AMB)
     for _ in range(100):
         kf.step(t2, t3, t4, 1.0)
     assert kf.at_steady_state.all()
-
-    def best(valid, n=500):
-        out = math.inf
-        for _ in range(5):
-            t0 = time.perf_counter()
-            for _ in range(n):
-                kf.step(t2, t3, t4, 1.0, valid)
-            out = min(out, (time.perf_counter() - t0) / n)
-        return out
-
-    assert best(None) < 200e-6  # measured ~20 us
-    assert best(np.arange(10) != 3) < 400e-6  # one slice off the steady state: ~75 us
+    for _ in range(5):
+        kf.step(t2, t3, t4, 1.0, np.arange(10) != 3)
+    assert list(np.flatnonzero(~kf.at_steady_state)) == [3]
 
 
 def test_steady_path_is_the_matrix_filter_of_eqs_3_to_5():
