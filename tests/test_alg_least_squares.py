@@ -117,3 +117,79 @@ def test_layer2_needs_r1_for_absolute_values():
     assert l2.r2_over_r1[0] == pytest.approx(1.0)
     with pytest.raises(ValueError):
         _ = l2.c2_hat
+
+
+# ---------------------------------------------------------------------------------------------
+# lost samples: a masked update, per-channel dt, and the pipeline's gap rule
+# ---------------------------------------------------------------------------------------------
+def test_a_masked_update_freezes_the_others_and_steps_each_over_its_own_dt():
+    """Channel 0 samples every 0.1 s; channel 1 misses every other sample, so each of its steps
+    is 0.2 s: it must match an estimator that only ever saw its samples 0.2 s apart."""
+    rc = SliceRC.from_values([THESIS] * 2)
+    plant = ThermalPlant(rc, AMB, AMB)
+    both = ThermalLeastSquares(2, **LS_ARGS)
+    both.reset(plant.t1)
+    alone = ThermalLeastSquares(1, **LS_ARGS)
+    alone.reset(plant.t1[1:])
+    for k in range(1000):
+        q = np.full(2, _excited(k * 0.1))
+        plant.step(0.1, q)
+        t1, t2 = plant.t1.copy(), plant.t2.copy()
+        if k % 2 == 0:  # channel 1's sample is lost: NaN, never read
+            t1[1] = t2[1] = np.nan
+            before = both.theta[1].copy(), both.p11[1], both.z[1]
+            both.update(t1, q, t2 - t1, np.array([0.1, 0.0]), mask=np.array([True, False]))
+            assert (both.theta[1].tolist(), both.p11[1], both.z[1]) == (before[0].tolist(), before[1], before[2])
+        else:
+            both.update(t1, q, t2 - t1, np.array([0.1, 0.2]))
+            alone.step(t1[1:], t2[1:], q[1:], 0.2)
+    # (the heat input is held over each 0.2 s step: a sampled square wave both ways)
+    np.testing.assert_allclose(both.theta[1], alone.theta[0], rtol=1e-12)
+    assert np.all(np.isfinite(both.theta))
+
+
+def _gap_run(gap: float, compress: bool):
+    """Three thesis slices at 10 Hz with 0.05 degC noise; slice 1 loses its inputs for `gap` s
+    at t = 100 s. compress: the handling before the pipeline's rule, the step after the gap
+    taking one period's dt (no restart). Returns times, the relative errors (steps, 3, 4) of
+    [C1, R1, C2, R2] and the estimator."""
+    from kilnd.algorithms.slice_estimation import SliceEstimation
+
+    rc = SliceRC.from_values([THESIS] * 3)
+    plant = ThermalPlant(rc, AMB, AMB)
+    rng = np.random.default_rng(3)
+    theta0 = [1 / 0.6, 1 / (6 * 0.6), 1 / (6 * 1.2), 1 / 1.2]  # 50 % off the truth
+    est = SliceEstimation(3, 2.0, 1.0, 1.0, 1.0, theta0, max_gap_s=np.inf if compress else None)
+    true = np.array([0.4, 4.0, 0.8, 1.5])
+    at, dt, clock = 100.0, 0.1, 0.0
+    t, err = [], []
+    for k in range(2500):
+        now = (k + 1) * dt
+        q = np.full(3, _excited(now - dt))
+        plant.step(dt, q)
+        m1, m2, m3 = (x + 0.05 * rng.standard_normal(3) for x in (plant.t1, plant.t2, plant.t3))
+        lost = at <= now < at + gap
+        ok = np.array([True, not lost, True])
+        if compress:
+            if lost:
+                continue
+            clock += dt  # the skipped samples do not advance the estimator's time
+            est.step(clock, m1, m2, m3, q, np.ones(3, bool), np.ones(3, bool))
+        else:
+            est.step(now, m1, m2, m3, q, ok, ok)
+        t.append(now)
+        err.append(est.parameters() / true - 1.0)
+    return np.array(t), np.array(err), est
+
+
+@pytest.mark.parametrize("gap", [3.0, 30.0])
+def test_across_a_gap_the_estimates_stay_as_good_as_the_undisturbed_slices(gap):
+    t, err, est = _gap_run(gap, compress=False)
+    after = t >= 100.0 + gap
+    normal = np.sqrt(np.mean(err[after][:, [0, 2]] ** 2, axis=(0, 1)))  # per parameter
+    assert np.all(np.max(np.abs(err[after, 1]), axis=0) < 3.0 * normal)
+    assert est.restarts[:, 1].tolist() == [1, 1] and est.skipped[:, 1].tolist() == [int(gap * 10)] * 2
+    assert est.restarts[:, [0, 2]].sum() == 0
+    # The old handling (a gap read as one period): errors a hundred times the normal ones.
+    t, err, _ = _gap_run(gap, compress=True)
+    assert np.max(np.abs(err[t >= 100.0, 1]) / normal) > 20.0

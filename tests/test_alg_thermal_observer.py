@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
 from kilnd.algorithms.rc_model import SliceRC
-from kilnd.algorithms.rise import critically_damped_gains, rise_stability
+from kilnd.algorithms.rise import convergence_time, critically_damped_gains, rise_stability
+from kilnd.algorithms.rise_slices import RiseSliceObservers
 from kilnd.algorithms.thermal_observer import HeatRateObserver, T1Observer
 from sim_hardware.plant.thermal import ThermalPlant
 
@@ -175,3 +178,123 @@ def test_masked_reset_restarts_only_the_selected_slices():
     np.testing.assert_array_equal(obs.t1_hat[~mask], ref.t1_hat[~mask])
     assert np.max(np.abs(obs.t1_hat - plant.t1)) < 0.1  # the restarted slice converged again
     assert np.max(np.abs(qobs.q_hat - 100.0)) < 0.5
+
+
+# ---------------------------------------------------------------------------------------------
+# convergence time and lost inputs
+# ---------------------------------------------------------------------------------------------
+def test_convergence_time_is_when_an_error_has_died_down_to_five_percent():
+    rc = SliceRC.from_values([THESIS])
+    k1, tau = critically_damped_gains(0.5)
+    t_conv = convergence_time(k1, tau)
+    assert t_conv == pytest.approx(4.744 / 0.5, rel=1e-3)  # (1 + w t) e^(-w t) = 0.05
+    # The observer from a 100 K wrong start on a slice at rest (it starts with the proportional
+    # kick, so a little faster than eps'(0) = 0): within 5 % after t_conv, not long before it.
+    plant = ThermalPlant(rc, AMB, AMB)
+    t1, t2, t3, _ = rc.steady_state(np.array([100.0]), AMB)
+    plant.reset(np.column_stack([t1, t2, t3]))
+    obs = T1Observer(rc, k1, 0.0, tau)
+    obs.reset(plant.t1 + 100.0, plant.t2, plant.t3)
+    dt = 0.005
+    err = []
+    for _ in range(int(2 * t_conv / dt)):
+        plant.step(dt, np.array([100.0]))
+        err.append(obs.step(plant.t2, plant.t3, dt)[0] - plant.t1[0])
+    t = dt * np.arange(1, len(err) + 1)
+    err = np.abs(np.array(err))
+    assert np.max(err[t >= t_conv]) < 5.0
+    assert np.max(err[t >= 0.75 * t_conv]) > 5.0
+    # an overdamped pair settles with its slow pole (~3 of its time constants), arrays per slice
+    times = convergence_time(np.array([1.0, 3.0]), np.array([2.0, 100.0]))
+    slow = (4.0 - np.sqrt(16.0 - 4.0 * 4.0 / 100.0)) / 2.0
+    assert times[1] == pytest.approx(math.log(20.0) / slow, rel=0.05)
+    assert times[0] < times[1]
+
+
+def test_a_masked_step_freezes_the_other_slices_exactly():
+    rc = SliceRC.from_values([THESIS] * 3)
+    plant = ThermalPlant(rc, AMB, AMB)
+    obs, qobs = T1Observer(rc, 1.0, 0.02, 2.0), HeatRateObserver(rc, 1.0, 0.0, 2.0)
+    one, qone = (
+        T1Observer(SliceRC.from_values([THESIS]), 1.0, 0.02, 2.0),
+        HeatRateObserver(SliceRC.from_values([THESIS]), 1.0, 0.0, 2.0),
+    )
+    obs.reset(np.full(3, 300.0), plant.t2, plant.t3)
+    qobs.reset(0.0, obs.t1_hat, plant.t2)
+    one.reset(np.full(1, 300.0), plant.t2[:1], plant.t3[:1])
+    qone.reset(0.0, one.t1_hat, plant.t2[:1])
+    moving = np.array([True, False, False])
+    frozen_t1, frozen_q = obs.t1_hat[1:].copy(), qobs.q_hat[1:].copy()
+    for _ in range(300):
+        plant.step(0.1, 100.0)
+        t2, t3 = plant.t2.copy(), plant.t3.copy()
+        t2[1:] = np.nan  # what a lost input reads: never seen by a frozen slice
+        obs.step(t2, t3, 0.1, moving)
+        qobs.step(obs.t1_hat, t2, 0.1, moving)
+        one.step(plant.t2[:1], plant.t3[:1], 0.1)
+        qone.step(one.t1_hat, plant.t2[:1], 0.1)
+    np.testing.assert_array_equal(obs.t1_hat[1:], frozen_t1)
+    np.testing.assert_array_equal(qobs.q_hat[1:], frozen_q)
+    assert obs.t1_hat[0] == one.t1_hat[0] and qobs.q_hat[0] == qone.q_hat[0]  # as if alone
+
+
+def _lost_input_run(dt=10.0, at=7200.0, gap=1800.0, hours=5.0):
+    """Four lab slices heated from ambient, noise-free: 0 keeps its inputs; 1 loses T2 and T3
+    for `gap` s and is frozen, then bridged (RiseSliceObservers); 2 is fed the held last values
+    instead (what the thermal task did before); 3 is frozen and restarted when they return.
+    Returns times and the T1 hat and q hat errors, (steps, 4)."""
+    rc = SliceRC.from_values([LAB] * 4)
+    plant = ThermalPlant(rc, AMB, AMB)
+    obs = RiseSliceObservers(rc, (-0.999, 0.0, 4000.0), (-0.9995, 0.0, 8000.0), dt)
+    obs.reset(plant.t2, plant.t3)
+    held = (plant.t2[2], plant.t3[2])  # the last good values of slice 2
+    t, e1, eq = [], [], []
+    for k in range(int(hours * 3600 / dt)):
+        now = (k + 1) * dt
+        plant.step(dt, np.full(4, 900.0))
+        t2, t3 = plant.t2.copy(), plant.t3.copy()
+        lost = at <= now < at + gap
+        if lost:
+            t2[2], t3[2] = held
+        else:
+            held = (t2[2], t3[2])
+        if now == at + gap:
+            obs.reset(t2, t3, mask=np.array([False, False, False, True]))
+        t1_hat, q_hat = obs.step(t2, t3, dt, np.array([True, not lost, True, not lost]))
+        t.append(now)
+        e1.append(t1_hat - plant.t1)
+        eq.append(q_hat - plant.q_w)
+    return np.array(t), np.array(e1), np.array(eq), obs
+
+
+def test_a_slice_blind_for_30_minutes_is_bridged_over_the_true_elapsed_time():
+    t, e1, eq, obs = _lost_input_run()
+    back = t >= 7200.0 + 1800.0
+    ref = np.max(np.abs(e1[back, 0]))  # the lab gains' own lag behind a heat-up
+    assert 3.0 < ref < 20.0
+    # Bridged with the inputs linear across the gap: as good as the slice that never lost them.
+    assert np.max(np.abs(e1[back, 1] - e1[back, 0])) < 1.0
+    assert np.max(np.abs(eq[back, 1] - eq[back, 0])) < 0.05 * np.max(np.abs(eq[back, 0])) + 5.0
+    # Neither alternative is: held inputs are integrated as a slice that stopped heating, and a
+    # restart repeats the start transient (the quasi-steady guess is far off mid heat-up).
+    assert np.max(np.abs(e1[back, 2])) > 10 * ref
+    assert np.max(np.abs(e1[back, 3])) > 10 * ref
+    assert obs.gap[1] == 10.0 and obs.substep[1] == pytest.approx(100.0)  # 0.1 / (k1 + 1)
+
+
+def test_a_slice_blind_for_longer_than_three_convergence_times_restarts():
+    rc = SliceRC.from_values([THESIS] * 2)
+    obs = RiseSliceObservers(rc, (1.0, 0.0, 2.0), (1.0, 0.0, 2.0), 0.1)
+    t2, t3 = np.array([300.0, 300.0]), np.array([200.0, 200.0])
+    obs.reset(t2, t3)
+    frozen = np.array([True, False])
+    steps = int(obs.restart_after[1] / 0.1) + 1
+    for _ in range(steps):
+        obs.step(t2, t3, 0.1, frozen)
+    assert not obs.restarted.any()
+    t2b, t3b = np.array([300.0, 500.0]), np.array([200.0, 260.0])
+    t1_hat, q_hat = obs.step(t2b, t3b, 0.1, np.array([True, True]))
+    assert obs.restarted.tolist() == [False, True]
+    assert obs.gap[1] == pytest.approx(0.1 * (steps + 1))
+    q0 = (500.0 - 260.0) / THESIS["r2"]  # the quasi-steady profile of the new sample
+    assert q_hat[1] == pytest.approx(q0) and t1_hat[1] == pytest.approx(500.0 + THESIS["r1"] * q0)

@@ -87,3 +87,31 @@ def test_rejects_bad_parameters():
         LoadTorqueObserver(0.0, 1.0, 0.0, 1.0)
     with pytest.raises(ValueError):
         LoadTorqueObserver(0.2, -1.0, 0.0, 1.0)
+
+
+def test_a_gap_longer_than_a_stable_step_restarts_from_the_last_estimate():
+    """The caller stops stepping while the armature current is lost; the first step after the
+    gap spans it. Past the sampled loop's stable step the observer restarts at the new sample,
+    keeping its estimate, and settles within its convergence time (lab gains, critically damped
+    at 20 rad/s: 0.24 s)."""
+    motor, plant, ctl = _drive()
+    obs = LoadTorqueObserver(plant.j_eq, 39.0, 0.0, 0.1, b_visc=motor.b)
+    assert obs.max_step_s == pytest.approx(0.1 * (2**0.5 - 1.0))  # a dt (2 + dt/tau) = 4
+    assert obs.convergence_s == pytest.approx(4.744 / 20.0, rel=1e-3)
+    obs.reset(plant.omega_m, plant.load_torque)
+    t, last, hist = 0.0, 0.0, []
+    while t < 1.2:
+        t += DT
+        plant.step(DT, ctl.step_speed(OMEGA, plant.omega_m, DT))
+        if 0.4 <= t < 0.6 + DT / 2:  # lost, while the burden steps (at 0.5 s)
+            continue
+        obs.step(plant.omega_m, plant.motor_torque, t - last)
+        if abs(t - 0.6 - DT) < DT / 2:
+            assert obs.restarted and obs.omega_hat == plant.omega_m
+            assert obs.torque_hat == hist[-1][1]  # the estimate from before the gap
+        last = t
+        hist.append((t, obs.torque_hat, plant.load_torque))
+    assert not obs.restarted
+    assert hist[-1][2] > 1.5 * hist[0][2]  # the load did step
+    assert not _within(hist, 0.6, 0.6 + 0.5 * obs.convergence_s, 0.03)  # it needed that time
+    assert _within(hist, 0.6 + obs.convergence_s, 1.2, 0.03)

@@ -40,12 +40,18 @@ import numpy as np
 _RIDGE = 1e-12  # relative ridge on F_log: far below any real excitation, far above round-off
 
 
-def _foh_coefficients(beta: float, dt: float) -> tuple[float, float, float]:
-    """x1 = alpha x0 + c1 u1 + c0 u0 solves x' = beta (u - x) exactly for u linear over dt."""
-    bh = beta * dt
-    alpha = math.exp(-bh)
-    c = -math.expm1(-bh) / bh if bh > 0.0 else 1.0
-    return alpha, 1.0 - c, c - alpha
+def _foh_coefficients(beta: float, dt):
+    """x1 = alpha x0 + c1 u1 + c0 u0 solves x' = beta (u - x) exactly for u linear over dt (a
+    float, or an array of dt > 0)."""
+    if np.ndim(dt) == 0:
+        h = beta * float(dt)
+        alpha = math.exp(-h)
+        c = -math.expm1(-h) / h if h > 0.0 else 1.0
+        return alpha, 1.0 - c, c - alpha
+    bh = beta * np.asarray(dt, dtype=float)
+    alpha_a = np.exp(-bh)
+    c_a = -np.expm1(-bh) / bh
+    return alpha_a, 1.0 - c_a, c_a - alpha_a
 
 
 class TwoParameterLeastSquares:
@@ -79,7 +85,7 @@ class TwoParameterLeastSquares:
         # A regressor flagged zoh is an input held over the step that ends at the sample it comes
         # with (a heat input applied by an actuator); the others are interpolated linearly.
         self._zoh = tuple(bool(v) for v in zoh)
-        self._primed = False
+        self._fresh = np.ones(self.n, dtype=bool)  # filters (re)started: no previous sample yet
         self.reset_filters(np.zeros(self.n))
         self.reset_estimate()
 
@@ -90,20 +96,38 @@ class TwoParameterLeastSquares:
         for f in (self.f11, self.f12, self.f22):
             f.fill(0.0)
 
-    def reset_filters(self, y: np.ndarray) -> None:
-        """z := y (a_f = 0), W_f := 0: consistent, so a_f = W_f theta holds from the start."""
-        self.z[:] = y
-        self.wf1.fill(0.0)
-        self.wf2.fill(0.0)
-        self._primed = False
+    def reset_filters(self, y: np.ndarray, mask: np.ndarray | None = None, w=None) -> None:
+        """z := y (a_f = 0), W_f := 0: consistent, so a_f = W_f theta holds from the start. With
+        the regressors w = (w1, w2) of the same sample the next step interpolates from it (exact);
+        without, it holds its own sample over the step. With a bool mask (N,) only those channels
+        (the estimate, P and the information are kept either way)."""
+        sel = np.ones(self.n, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+        np.copyto(self.z, y, where=sel)
+        for x in (self.wf1, self.wf2, self.a_f, self.eps):
+            x[sel] = 0.0
+        if w is None:
+            self._fresh |= sel
+        else:
+            for i, v in enumerate((y, w[0], w[1])):
+                np.copyto(self._prev[i], v, where=sel)
+            self._fresh &= ~sel
 
-    def update(self, y: np.ndarray, w1: np.ndarray, w2: np.ndarray, dt: float) -> np.ndarray:
-        """Advance by dt with the new samples; returns thetahat (N, 2), internal array."""
+    def update(self, y: np.ndarray, w1: np.ndarray, w2: np.ndarray, dt, mask: np.ndarray | None = None) -> np.ndarray:
+        """Advance by dt (a float, or one per channel: the time since its last update) with the
+        new samples; returns thetahat (N, 2), internal array. With a bool mask (N,) only those
+        channels move: the others keep every part of their state (their samples are not read)."""
+        if mask is not None or np.ndim(dt) != 0:
+            return self._update_masked(y, w1, w2, dt, mask)
         if dt <= 0.0:
             return self.theta
-        if not self._primed:
-            self._prev[0], self._prev[1], self._prev[2] = y, w1, w2
-            self._primed = True
+        return self._step(y, w1, w2, dt)
+
+    def _step(self, y: np.ndarray, w1: np.ndarray, w2: np.ndarray, dt) -> np.ndarray:
+        """The update of every channel, dt > 0 a float or one per channel."""
+        if self._fresh.any():  # channels whose filters restarted: their first samples
+            for i, v in enumerate((y, w1, w2)):
+                np.copyto(self._prev[i], v, where=self._fresh)
+            self._fresh[:] = False
         alpha, c1, c0 = _foh_coefficients(self.beta, dt)
         for x, new, old, zoh in (
             (self.z, y, self._prev[0], False),
@@ -133,13 +157,35 @@ class TwoParameterLeastSquares:
         th2 -= g * q2 * self.eps
         self._project()
         if self.info_window is not None:
-            decay = math.exp(-dt / self.info_window)
+            decay = np.exp(-dt / self.info_window)
             self.f11 *= decay
             self.f12 *= decay
             self.f22 *= decay
         self.f11 += dt * f1 * f1
         self.f12 += dt * f1 * f2
         self.f22 += dt * f2 * f2
+        return self.theta
+
+    _STATE = ("theta", "p11", "p12", "p22", "f11", "f12", "f22", "z", "wf1", "wf2", "a_f", "eps")
+
+    def _update_masked(self, y, w1, w2, dt, mask) -> np.ndarray:
+        """The update of the moving channels only: the others' state is put back as it was, and
+        their samples (possibly NaN) are replaced by their last ones so no NaN enters."""
+        dt = np.broadcast_to(np.asarray(dt, dtype=float), (self.n,))
+        move = dt > 0.0 if mask is None else np.asarray(mask, dtype=bool) & (dt > 0.0)
+        if not move.any():
+            return self.theta
+        keep = ~move
+        saved = [getattr(self, k)[keep].copy() for k in self._STATE]
+        prev = self._prev[:, keep].copy()
+        fresh = self._fresh & keep
+        y, w1, w2 = (np.where(move, v, self._prev[i]) for i, v in enumerate((y, w1, w2)))
+        self._fresh &= move
+        self._step(y, w1, w2, np.where(move, dt, 1.0))
+        for k, v in zip(self._STATE, saved):
+            getattr(self, k)[keep] = v
+        self._prev[:, keep] = prev
+        self._fresh |= fresh
         return self.theta
 
     def _project(self) -> None:
@@ -158,7 +204,7 @@ class TwoParameterLeastSquares:
 
     def _forget(self, dt: float) -> None:
         # P^-1 decays at the forgetting rate; cap the trace at trace(P0) so P cannot wind up.
-        grow = math.exp(self.forgetting * dt)
+        grow = np.exp(self.forgetting * dt)
         cap = float(self._p0.sum())
         scale = np.minimum(grow, cap / np.maximum(self.p11 + self.p22, 1e-300))
         scale = np.maximum(scale, 1.0)

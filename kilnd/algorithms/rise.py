@@ -21,9 +21,19 @@ new sample) with g = dt*a:  z^2 - (2 - g - g dt/tau) z + (1 - g) = 0, stable iff
 Erratum 10 writes g = dt(k1+1)/tau; that equals dt(k1+1) only for tau = 1 s. The scaling here was
 checked on the simulated sampled loop (tests/test_alg_thermal_observer.py).  Sensor noise on x
 reaches u_hat with high-frequency gain S*a (erratum 10's S(k1+1)/tau, again at tau = 1).
+
+Convergence.  The estimate's error eps = u - u_hat obeys the same linear part,
+eps'' + a eps' + (a/tau) eps = u'' (differentiate the error equation once; k2 = 0), so how fast an
+error left by a start or a lost input dies out is a property of a and tau alone (the plant's S
+only sets which a and tau keep its noise out).  convergence_time() is the time after which the
+response to an initial error (eps(0) = 1, eps'(0) = 0) stays within a fraction (5 %) of it: 4.74/w
+for the critically damped pair of critically_damped_gains(w), about three time constants of the
+slower pole of an overdamped pair.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -48,6 +58,32 @@ def critically_damped_gains(bandwidth_rad_s):
         x = float(w)
         return 2.0 * x - 1.0, 2.0 / x
     return 2.0 * w - 1.0, 2.0 / w
+
+
+def convergence_time(k1, tau, fraction: float = 0.05):
+    """Time (s) after which the linear RISE error dynamics  eps'' + a eps' + (a/tau) eps = 0
+    (a = k1 + 1) keep an initial error (eps(0) = 1, eps'(0) = 0) within +-fraction of it.
+    Floats for floats, arrays for arrays (one per channel)."""
+    a = np.asarray(k1, dtype=float) + 1.0
+    tau = np.asarray(tau, dtype=float)
+    if np.any(a <= 0.0) or np.any(tau <= 0.0) or not 0.0 < fraction < 1.0:
+        raise ValueError("need k1 > -1, tau > 0 and 0 < fraction < 1")
+    a_b, tau_b = np.broadcast_arrays(a, tau)
+    out = np.array([_settle(float(x), float(y), fraction) for x, y in zip(a_b.ravel(), tau_b.ravel())])
+    return float(out[0]) if a_b.ndim == 0 else out.reshape(a_b.shape)
+
+
+def _settle(a: float, tau: float, fraction: float) -> float:
+    disc = complex(a * a - 4.0 * a / tau) ** 0.5
+    r1, r2 = (-a + disc) / 2.0, (-a - disc) / 2.0
+    decay = -max(r1.real, r2.real)  # the slower pole's rate, 1/s
+    t = np.linspace(0.0, (math.log(1.0 / fraction) + 8.0) / decay, 20001)
+    if abs(r1 - r2) <= 1e-9 * abs(r1):  # a double pole: (1 - r t) e^(r t)
+        eps = (1.0 - r1.real * t) * np.exp(r1.real * t)
+    else:
+        eps = ((r2 * np.exp(r1 * t) - r1 * np.exp(r2 * t)) / (r2 - r1)).real
+    outside = np.nonzero(np.abs(eps) > fraction)[0]
+    return float(t[min(outside[-1] + 1, len(t) - 1)]) if outside.size else 0.0
 
 
 def _per_slice(value, n: int, name: str) -> np.ndarray:
@@ -99,8 +135,13 @@ class RiseCore:
         self.a = np.array(a_new, dtype=float)
         self.k2 = np.array(k2_new, dtype=float)
 
-    def update(self, e: np.ndarray, dt: float) -> np.ndarray:
-        """Take the new model error e (N,), advance the integrals, recompute and return u_hat."""
+    def update(self, e: np.ndarray, dt, mask: np.ndarray | None = None) -> np.ndarray:
+        """Take the new model error e (N,), advance the integrals by dt (a float, or one per
+        channel), recompute and return u_hat.  With a bool mask (N,) only those channels move:
+        the others keep their state and their u_hat exactly."""
+        if mask is not None:
+            e = np.where(mask, e, self.e)
+            dt = np.where(mask, dt, 0.0)
         self.e[:] = e
         self._int_e += dt * self.e
         np.sign(self.e, out=self._tmp)

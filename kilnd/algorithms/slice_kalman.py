@@ -332,12 +332,13 @@ class SliceKalman:
         self.t1_std[sel] = self.t1_std0[sel]
         self.q_std[sel] = self.q_std0[sel]
 
-    def step(self, t2, t3, t4, dt: float, valid=None) -> tuple[np.ndarray, np.ndarray]:
+    def step(self, t2, t3, t4, dt: float, valid=None, input_valid=None) -> tuple[np.ndarray, np.ndarray]:
         """Advance by dt (s) to the new samples T2, T3, T4 (N,) and return (t1_hat, q_hat).
 
         valid: bool (N,) or None (all).  A slice that is not valid, or has a non-finite sample,
-        is predicted only (its last good T4 held): its std grows.  Returned arrays are the
-        filter's attributes (do not mutate them)."""
+        is predicted only: its std grows.  Its last good T4 is held unless input_valid (bool (N,))
+        says its T4 is good: a measured input still drives the prediction while the
+        measurements are lost.  Returned arrays are the filter's attributes (do not mutate them)."""
         m = self._cur if self._cur.dt == dt else self._get_model(float(dt))
         if m is not self._cur:
             self._cur = m
@@ -353,7 +354,8 @@ class SliceKalman:
             ok &= valid
         all_ok = bool(ok.all())
         if not all_ok:
-            u = np.where(ok, u, self._u_prev)
+            u_ok = ok if input_valid is None else np.isfinite(u) & input_valid
+            u = np.where(u_ok, u, self._u_prev)
             y[~ok] = 0.0
         x, xp = self._x, self._xp
         if self.model == "random_walk":

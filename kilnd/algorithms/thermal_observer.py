@@ -38,13 +38,32 @@ class _HeldInputs:
         self.prev[i, sel] = np.broadcast_to(np.asarray(value, dtype=float), self.prev[i].shape)[sel]
         self.primed[i, sel] = True
 
-    def average(self, i: int, value: np.ndarray) -> np.ndarray:
-        if not self.primed[i].all():  # no earlier sample: hold the first one
-            np.copyto(self.prev[i], value, where=~self.primed[i])
-            self.primed[i] = True
+    def advance(self, i: int, value: np.ndarray, mask: np.ndarray | None) -> None:
+        """The new sample becomes the previous one (of the moving slices only)."""
+        if mask is None:
+            self.set(i, value)
+        else:
+            np.copyto(self.prev[i], value, where=mask & self.primed[i])
+
+    def average(self, i: int, value: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
+        if not self.primed[i].all():  # no earlier sample: hold the first one (of a moving slice)
+            fill = ~self.primed[i] if mask is None else ~self.primed[i] & mask
+            np.copyto(self.prev[i], value, where=fill)
+            self.primed[i] |= fill
         np.add(self.prev[i], value, out=self.avg[i])
         self.avg[i] *= 0.5
         return self.avg[i]
+
+
+def _frozen_where(mask: np.ndarray, x0, x1, dt, held: _HeldInputs):
+    """Inputs and step for a masked step: a frozen slice sees its last inputs again over a step
+    of zero length, which leaves every part of its state as it was (and keeps a NaN it may be
+    reading out of the arithmetic)."""
+    return (
+        np.where(mask, x0, held.prev[0]),
+        np.where(mask, x1, held.prev[1]),
+        np.where(mask, dt, 0.0),
+    )
 
 
 def _selection(mask) -> slice | np.ndarray:
@@ -84,18 +103,22 @@ class T1Observer:
         else:
             self._in.primed[1, sel] = False
 
-    def step(self, t2: np.ndarray, t3: np.ndarray, dt: float) -> np.ndarray:
-        """Advance by dt with new samples T2, T3; returns T1hat (internal array: do not mutate)."""
-        m2 = self._in.average(0, t2)
-        m3 = self._in.average(1, t3)
+    def step(self, t2: np.ndarray, t3: np.ndarray, dt, mask: np.ndarray | None = None) -> np.ndarray:
+        """Advance by dt (a float, or one per slice) with new samples T2, T3; returns T1hat
+        (internal array: do not mutate).  With a bool mask (N,) only those slices move: the
+        others are frozen (model, integrals, last inputs, estimate), whatever their inputs."""
+        if mask is not None:
+            t2, t3, dt = _frozen_where(mask, t2, t3, dt, self._in)
+        m2 = self._in.average(0, t2, mask)
+        m3 = self._in.average(1, t3, mask)
         # rate = (T1hat - T2)/(R1C2) - (T2 - T3)/(R2C2)
         np.subtract(self._core.u, m2, out=self._rate)
         self._rate *= self._inv_r1c2
         self._rate -= (m2 - m3) * self._inv_r2c2
         self.t2_hat += dt * self._rate
-        self._in.set(0, t2)
-        self._in.set(1, t3)
-        return self._core.update(np.subtract(t2, self.t2_hat, out=self._rate), dt)
+        self._in.advance(0, t2, mask)
+        self._in.advance(1, t3, mask)
+        return self._core.update(np.subtract(t2, self.t2_hat, out=self._rate), dt, mask)
 
 
 class HeatRateObserver:
@@ -130,14 +153,17 @@ class HeatRateObserver:
         else:
             self._in.primed[1, sel] = False
 
-    def step(self, t1_hat: np.ndarray, t2: np.ndarray, dt: float) -> np.ndarray:
-        """Advance by dt; returns qhat in W (internal array: do not mutate)."""
-        m1 = self._in.average(0, t1_hat)
-        m2 = self._in.average(1, t2)
+    def step(self, t1_hat: np.ndarray, t2: np.ndarray, dt, mask: np.ndarray | None = None) -> np.ndarray:
+        """Advance by dt (a float, or one per slice); returns qhat in W (internal array: do not
+        mutate).  With a bool mask (N,) only those slices move (see T1Observer.step)."""
+        if mask is not None:
+            t1_hat, t2, dt = _frozen_where(mask, t1_hat, t2, dt, self._in)
+        m1 = self._in.average(0, t1_hat, mask)
+        m2 = self._in.average(1, t2, mask)
         # rate = qhat/C1 - (T1hat - T2)/(R1C1)
         np.multiply(self._core.u, self._inv_c1, out=self._rate)
         self._rate -= (m1 - m2) * self._inv_r1c1
         self.t1_model += dt * self._rate
-        self._in.set(0, t1_hat)
-        self._in.set(1, t2)
-        return self._core.update(np.subtract(t1_hat, self.t1_model, out=self._rate), dt)
+        self._in.advance(0, t1_hat, mask)
+        self._in.advance(1, t2, mask)
+        return self._core.update(np.subtract(t1_hat, self.t1_model, out=self._rate), dt, mask)

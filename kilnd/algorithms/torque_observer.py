@@ -19,9 +19,21 @@ reaches the estimate with gain J*a: pick a from the speed-noise level, not only 
 
 J is the inertia seen at the motor shaft, J_eq = J_m + J_o/n^2 (eq 49, erratum 6); T_load is at the
 motor shaft too (multiply by n for the kiln shell).  Pure-float code: it runs at up to 1 kHz.
+
+Gaps.  While the motor torque (the armature current) is lost the caller does not step the
+observer: a held current is a wrong input that it would read as a change of load.  The first
+step after the gap is over the true elapsed time, with the inputs averaged over it as always,
+unless it is longer than the sampled loop takes stably (max_step_s, the Jury bound
+a dt (2 + dt/tau) < 4): then the observer restarts at the new sample from its last estimate (the
+load moves slowly; the observer's memory, convergence_s, is a fraction of a second).
+convergence_s (rise.convergence_time) is how long the estimate takes to settle after a restart.
 """
 
 from __future__ import annotations
+
+import math
+
+from kilnd.algorithms.rise import convergence_time
 
 
 class LoadTorqueObserver:
@@ -35,7 +47,15 @@ class LoadTorqueObserver:
         self.k2 = float(k2)
         self.inv_tau = 1.0 / float(tau)
         self.b_visc = float(b_visc)
+        self.restarted = False  # the last step restarted the observer (a gap too long to bridge)
+        self._derive()
         self.reset(0.0)
+
+    def _derive(self) -> None:
+        tau = 1.0 / self.inv_tau
+        self.convergence_s = convergence_time(self.a - 1.0, tau)
+        # the longest step with a dt (2 + dt/tau) < 4: dt = tau (sqrt(1 + 4/(a tau)) - 1)
+        self.max_step_s = tau * (math.sqrt(1.0 + 4.0 / (self.a * tau)) - 1.0)
 
     def reset(self, omega: float, torque0: float = 0.0) -> None:
         """Start with what := omega (e(t0) = 0), T_loadhat := torque0 and empty integrals."""
@@ -55,9 +75,16 @@ class LoadTorqueObserver:
         x = self.e + self._int_e * self.inv_tau
         self._t0 -= self.j_eq * ((self.a - a_new) * x + (self.k2 - k2_new) * self._int_sgn)
         self.a, self.k2 = a_new, k2_new
+        self._derive()
 
     def step(self, omega_meas: float, motor_torque: float, dt: float) -> float:
-        """Advance by dt with the new samples; returns the load-torque estimate (N m)."""
+        """Advance by dt (the time since the last step, a gap included) with the new samples;
+        returns the load-torque estimate (N m)."""
+        self.restarted = dt >= self.max_step_s
+        if self.restarted:
+            self.reset(omega_meas, self.torque_hat)
+            self._prev_omega, self._prev_torque = omega_meas, motor_torque
+            return self.torque_hat
         if self._prev_omega is None:
             self._prev_omega, self._prev_torque = omega_meas, motor_torque
         # Measured inputs averaged over the step (both ends known); the estimate is held.

@@ -37,6 +37,7 @@ from kilnd.tasks.drive_modes import AUTO, CREEP, MANUAL, DriveModes
 log = logging.getLogger(__name__)
 GOOD, UNCERTAIN, BAD = int(Quality.GOOD), int(Quality.UNCERTAIN), int(Quality.BAD)
 RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
+TORQUE_STD_GOOD = 1.5  # a Kalman torque estimate is good within this many times its steady std
 
 
 class DriveTask:
@@ -115,6 +116,10 @@ class DriveTask:
         else:
             g = d.torque_observer
             self.torque_obs = LoadTorqueObserver(d.j_eq, g.k1, g.k2, g.tau_s, b_visc=d.motor.b)
+        self._torque_std_ss = self.torque_obs.torque_std if isinstance(self.torque_obs, DriveKalman) else 0.0
+        self._t_torque: float | None = None  # when the torque observer last stepped
+        self._current_lost = False  # the armature current was bad since that step
+        self._torque_good_from = -math.inf  # RISE: uncertain until then (a restart, a lost current)
         # Written at shutdown: no armature current (the kiln coasts). In daemon current-loop mode
         # that is the back-EMF voltage, set at stop(); 0 V would brake the motor.
         self.safe_command = 0.0
@@ -221,6 +226,7 @@ class DriveTask:
         self.coasting = False
         self._t_enc = t
         if not self._locked(t, int(count), dt_enc):
+            self.q_torque = max(self.q_torque, UNCERTAIN)  # the observer has not started yet
             return
         self.omega = self.speed_est.step(int(count), dt_enc)
         # Ramp-limit the reference so a setpoint step does not ask for start-up torque.
@@ -236,7 +242,34 @@ class DriveTask:
             # Without a current measurement the current PI would wind up: command the back-EMF,
             # i.e. zero armature current, until the sensor is back.
             self.command = self.ctrl.ke * self.omega
-        self.torque_hat = self.torque_obs.step(self.omega, self.kt * self.i_meas, dt)
+        self._observe_torque(t, dt, q_cur)
+
+    def _observe_torque(self, t: float, dt: float, q_cur: int) -> None:
+        """The load-torque observer, with the armature current (the motor torque) as its input.
+        Without it (BAD) the RISE observer is frozen and the Kalman filter predicts only (its
+        std grows): a held current would be read as a change of load. When the current is back
+        the RISE observer steps over the time since its last step (or restarts, see
+        LoadTorqueObserver) and the estimate is uncertain for its convergence time; the Kalman
+        filter's is uncertain until its std is back near the steady state."""
+        obs = self.torque_obs
+        if q_cur == BAD:
+            self._current_lost = True
+            if isinstance(obs, DriveKalman):
+                self.torque_hat = obs.step(math.nan, math.nan, dt)
+                self._t_torque = t
+            return  # q_torque is BAD
+        elapsed = dt if self._t_torque is None else t - self._t_torque
+        self._t_torque = t
+        self.torque_hat = obs.step(self.omega, self.kt * self.i_meas, elapsed)
+        if isinstance(obs, DriveKalman):
+            settled = obs.torque_std <= TORQUE_STD_GOOD * self._torque_std_ss
+        else:
+            if self._current_lost or obs.restarted:
+                self._torque_good_from = t + obs.convergence_s
+            settled = t >= self._torque_good_from
+        self._current_lost = False
+        if not settled:
+            self.q_torque = max(self.q_torque, UNCERTAIN)
 
     def _update_target(self, t: float) -> None:
         mode = self.modes.mode
@@ -302,6 +335,9 @@ class DriveTask:
                 self.command = self.ctrl.ke * w
             self.ctrl.reset(i_ref=self.i_meas, v_cmd=self.command, omega=w)
             self.torque_obs.reset(w, self.kt * self.i_meas)
+            self._t_torque = None  # its first step is this cycle's
+            if isinstance(self.torque_obs, LoadTorqueObserver):
+                self._torque_good_from = t + self.torque_obs.convergence_s
             self._started = True
         return True
 

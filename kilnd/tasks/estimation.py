@@ -1,19 +1,23 @@
 """Online estimation of the slice parameters in the thermal task (thesis eqs 6-21).
 
-For each slice with a validation thermocouple T1: ThermalLeastSquares gives C1 and R1 from eq 3,
-then Layer2LeastSquares gives C2 and R2 from eq 4 (with R1 from the first once identified, the
-configured R1 before). Each parameter is published with the information the data carries about
-it (`excitation`) and only as a number once that information passes the threshold; until then
-its value is null and its quality bad, so no one reads a parameter the data does not excite.
+For each slice with a validation thermocouple T1, the least-squares pipeline of
+kilnd.algorithms.slice_estimation (shared with ``kilnd estimate``): C1 and R1 from eq 3, C2 and R2
+from eq 4 with the R1 of eq 3. Its rule for bad samples and gaps is the pipeline's: a slice steps
+only with every input of an estimator usable (not bad; T1, T2 and the heat rate for eq 3, T1, T2
+and T3 for eq 4), over the true time since its last step, and its filters restart (keeping the
+estimate) after a gap longer than half the derivative filter's time constant. Each parameter is
+published with the information the data carries about it (`excitation`) and only as a number once
+that information passes the threshold; until then its value is null and its quality bad, so no one
+reads a parameter the data does not excite.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from kilnd.algorithms.least_squares import Layer2LeastSquares, ThermalLeastSquares
 from kilnd.algorithms.profile import Profile
 from kilnd.algorithms.rc_model import SliceRC
+from kilnd.algorithms.slice_estimation import SliceEstimation
 from kilnd.config.process import Burner
 from kilnd.config.thermal import Estimator, Slice
 
@@ -32,37 +36,30 @@ class OnlineEstimation:
         self.wall = burner.wall_fraction * burner.heating_value_w_per_unit  # W per flow unit
         self.profile = Profile(e.q_profile) if e.q_source == "profile" and e.q_profile else None
         r1, c1, r2, c2 = (getattr(rc, k)[self.idx] for k in ("r1", "c1", "r2", "c2"))
-        self.r1_cfg = r1
-        self.ls1 = ThermalLeastSquares(n, e.beta, e.gamma, e.k_ls, e.p0, np.stack([1.0 / c1, 1.0 / (r1 * c1)], axis=1))
-        self.ls2 = Layer2LeastSquares(
-            n, e.beta, e.gamma, e.k_ls, e.p0, np.stack([1.0 / (r1 * c2), 1.0 / (r2 * c2)], axis=1), r1=r1
-        )
+        theta0 = np.stack([1.0 / c1, 1.0 / (r1 * c1), 1.0 / (r1 * c2), 1.0 / (r2 * c2)], axis=1)
+        self.ls = SliceEstimation(n, e.beta, e.gamma, e.k_ls, e.p0, theta0)
         # Residual noise of the filtered derivative ~ sigma * beta over a correlation time 1/beta.
         self.threshold = (e.sigma_tc_c**2) * e.beta / e.rel_err**2
-        self._started = False
-        self._t0 = 0.0
+        self._t0: float | None = None
         self.values = np.full((n, 4), np.nan)
         self.info = np.zeros((n, 4))
 
     def heat(self, t: float, fuel_flow: float) -> np.ndarray:
         """The heat rate into each estimated slice's wall, W, from the configured source."""
-        total = self.profile.value(t - self._t0) if self.profile is not None else fuel_flow * self.wall
+        t0 = t if self._t0 is None else self._t0
+        total = self.profile.value(t - t0) if self.profile is not None else fuel_flow * self.wall
         return total * self.share
 
-    def step(self, t: float, t1: np.ndarray, t2: np.ndarray, t3: np.ndarray, fuel_flow: float, dt: float) -> None:
-        t1, t2, t3 = t1[self.idx], t2[self.idx], t3[self.idx]
-        if not self._started:
-            self.ls1.reset(t1)
-            self.ls2.reset(t2)
-            self._t0, self._started = t, True
-            return
-        self.ls1.step(t1, t2, self.heat(t, fuel_flow), dt)
-        ok1 = self.ls1.identified(self.threshold)
-        self.ls2.r1 = np.where(ok1[:, 1], self.ls1.r1_hat, self.r1_cfg)
-        self.ls2.step(t1, t2, t3, dt)
-        # C2 and R2 follow from R1: published only once R1 is identified too.
-        ok2 = self.ls2.identified(self.threshold) & ok1[:, 1:2]
-        est = np.stack([self.ls1.c1_hat, self.ls1.r1_hat, self.ls2.c2_hat, self.ls2.r2_hat], axis=1)
-        ok = np.concatenate([ok1, ok2], axis=1)
-        self.values = np.where(ok, est, np.nan)
-        self.info = np.concatenate([self.ls1.excitation(), self.ls2.excitation()], axis=1)
+    @property
+    def needs_fuel(self) -> bool:
+        return self.profile is None
+
+    def step(self, t: float, t1: np.ndarray, t2: np.ndarray, t3: np.ndarray, fuel_flow: float, ok3, ok4) -> None:
+        """Samples of all slices (N_all,) at time t; ok3 / ok4 (N_all,) bool: the slice's inputs
+        of eq 3 (T1, T2 and the heat rate) / of eq 4 (T1, T2, T3) are usable."""
+        if self._t0 is None:
+            self._t0 = t
+        i = self.idx
+        self.ls.step(t, t1[i], t2[i], t3[i], self.heat(t, fuel_flow), ok3[i], ok4[i])
+        self.values = np.where(self.ls.identified(self.threshold), self.ls.parameters(), np.nan)
+        self.info = self.ls.excitation()

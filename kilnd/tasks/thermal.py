@@ -84,8 +84,13 @@ class ThermalTask:
         self.held = {node: np.full(n, np.nan) for node in self.nodes}
         self.last_good = {node: np.full(n, -np.inf) for node in self.nodes}
         self.max_hold_s = th.max_hold_s
-        self._started_at = np.full(n, np.inf)
-        self.q_virtual = np.full(n, BAD, dtype=np.int8)
+        # When each slice's T1 hat and q hat may be good again: settle_s after its start, the
+        # observer's own convergence time after a long gap (RISE; a Kalman filter's std says).
+        self._good_from_t1 = np.full(n, np.inf)
+        self._good_from_q = np.full(n, np.inf)
+        self._last_fresh = np.full(n, -np.inf)  # the last cycle with every observer input good
+        self.q_virtual = np.full(n, BAD, dtype=np.int8)  # T1 hat's quality
+        self.q_virtual_q = np.full(n, BAD, dtype=np.int8)  # q hat's
         self.t1_hat = np.full(n, np.nan)
         self.q_hat = np.full(n, np.nan)
         self._running = np.zeros(n, dtype=bool)
@@ -142,10 +147,11 @@ class ThermalTask:
         self._measured_alarms(t, value, quality)
         q_in = np.full(self.n, GOOD, dtype=np.int8)
         fresh = np.ones(self.n, dtype=bool)
+        ok_nodes = {}
         for node in self.nodes:
             idx = self._node_idx[node]
             q = quality[idx]
-            ok = q != BAD
+            ok_nodes[node] = ok = q != BAD
             fresh &= ok
             self.held[node][ok] = value[idx][ok]
             self.last_good[node][ok] = t
@@ -154,23 +160,24 @@ class ThermalTask:
             q_in = np.maximum(q_in, np.where(ok, q, np.where(stale, BAD, UNCERTAIN)).astype(np.int8))
         ready = np.logical_and.reduce([np.isfinite(self.last_good[node]) for node in self.nodes])
         new = ready & ~self._running
+        gap = t - self._last_fresh  # how long each slice fresh now was without its inputs
+        self._last_fresh[fresh] = t
         # The observers run vectorised over all slices; a slice not yet running is fed zeros and
         # its output is discarded (NaN, BAD) until its own reset.
         x = {node: np.where(ready, self.held[node], 0.0) for node in self.nodes}
         if new.any():
             self.obs.reset(x, mask=new)
-            self._started_at[new] = t
+            self._good_from_t1[new] = self._good_from_q[new] = t + self.settle_s
             self._running |= new
         if not self._running.any():
-            self.q_virtual[:] = BAD
+            self.q_virtual[:] = self.q_virtual_q[:] = BAD
             self._hottest(value, quality)
             return
-        t1_hat, q_hat = self.obs.step(x, dt, fresh & self._running)
+        moving = fresh & self._running
+        t1_hat, q_hat = self.obs.step(x, dt, {node: ok & self._running for node, ok in ok_nodes.items()})
         self.t1_hat = np.where(self._running, t1_hat, np.nan)
         self.q_hat = np.where(self._running, q_hat, np.nan)
-        settling = (t - self._started_at) < self.settle_s
-        q_v = np.maximum(q_in, np.where(settling, UNCERTAIN, GOOD)).astype(np.int8)
-        self.q_virtual = np.where(self._running, q_v, BAD).astype(np.int8)
+        self._quality(t, q_in, moving & ~new & (gap > self.max_hold_s))
         self._hottest(value, quality)
         if self._bzt is not None:
             usable = self.q_virtual != BAD
@@ -178,6 +185,25 @@ class ThermalTask:
                 self._bzt.update_value(float(np.max(self.t1_hat[usable])), t)
         if self.estimation is not None:
             self._estimate(t, dt, value, quality)
+
+    def _quality(self, t: float, q_in: np.ndarray, back: np.ndarray) -> None:
+        """Each slice's T1 hat and q hat quality: its inputs' (held: uncertain, held too long:
+        bad), uncertain until it has converged: settle_s after its start; after a slice was
+        blind for longer than max_hold_s, the RISE observers' convergence time (derived from
+        their gains) from its return; a Kalman filter's estimate while its std is above normal."""
+        obs = self.obs
+        if isinstance(obs, RiseSlices):
+            back = back | obs.restarted
+            if back.any():
+                np.maximum(self._good_from_t1, np.where(back, t + obs.convergence_t1, -np.inf), out=self._good_from_t1)
+                np.maximum(self._good_from_q, np.where(back, t + obs.convergence_q, -np.inf), out=self._good_from_q)
+        conv = obs.converged()
+        for out, good_from, i in ((self.q_virtual, self._good_from_t1, 0), (self.q_virtual_q, self._good_from_q, 1)):
+            settled = t >= good_from
+            if conv is not None:
+                settled &= conv[i]
+            q_v = np.maximum(q_in, np.where(settled, GOOD, UNCERTAIN))
+            out[:] = np.where(self._running, q_v, BAD)
 
     def _measured_alarms(self, t: float, value: np.ndarray, quality: np.ndarray) -> None:
         for alarm, i in self._sensor_alarms:
@@ -223,23 +249,26 @@ class ThermalTask:
             self._shell.limit = value
         elif name.startswith("thermal.") and name.endswith((".k1", ".k2")) and isinstance(self.obs, RiseSlices):
             obs, gain = name.split(".")[1:]
-            core = (self.obs.t1 if obs == "t1_observer" else self.obs.q)._core
-            core.set_gains(**{gain: value})
+            self.obs.set_gains("t1" if obs == "t1_observer" else "q", **{gain: value})
         else:
             return f"{name} is not a thermal tunable"
         return None
 
     def _estimate(self, t: float, dt: float, value: np.ndarray, quality: np.ndarray) -> None:
-        """Least squares needs every input good in a step: a held value would be read as data."""
+        """Every cycle, with which slices have the inputs of each estimator usable: least
+        squares never reads a held value as data (the pipeline's rule, tasks/estimation.py)."""
         idx = self._est_idx
-        if quality[self._fuel_idx] == BAD or any((quality[idx[k]] == BAD).any() for k in idx):
-            return
         estimation = self.estimation
         assert estimation is not None
         full = {k: np.zeros(self.n) for k in idx}
+        ok = {k: np.zeros(self.n, dtype=bool) for k in idx}
         for k in idx:
             full[k][estimation.idx] = value[idx[k]]
-        estimation.step(t, full["t1"], full["t2"], full["t3"], float(value[self._fuel_idx]), dt)
+            ok[k][estimation.idx] = (quality[idx[k]] != BAD) & np.isfinite(value[idx[k]])
+        fuel = float(value[self._fuel_idx])
+        fuel_ok = not estimation.needs_fuel or (quality[self._fuel_idx] != BAD and math.isfinite(fuel))
+        both = ok["t1"] & ok["t2"]
+        estimation.step(t, full["t1"], full["t2"], full["t3"], fuel, both & fuel_ok, both & ok["t3"])
 
     def write(self, t: float, dt: float) -> None:
         pass  # the thermal task has no outputs yet (burner control is the DCS's)
@@ -258,13 +287,13 @@ class ThermalTask:
         t1_std, q_std = self.obs.t1_std, self.obs.q_std
         for i in range(self.n):
             h_t1, h_q = self._virtual_handles[i]
-            label = LABELS[self.q_virtual[i]]
+            label, label_q = LABELS[self.q_virtual[i]], LABELS[self.q_virtual_q[i]]
             if t1_std is None or q_std is None:
                 put(int(h_t1), float(self.t1_hat[i]), label, wall)
-                put(int(h_q), float(self.q_hat[i]), label, wall)
+                put(int(h_q), float(self.q_hat[i]), label_q, wall)
             else:  # the Kalman filter says how sure it is
                 put(int(h_t1), float(self.t1_hat[i]), label, wall, std=float(t1_std[i]))
-                put(int(h_q), float(self.q_hat[i]), label, wall, std=float(q_std[i]))
+                put(int(h_q), float(self.q_hat[i]), label_q, wall, std=float(q_std[i]))
         if self.estimation is not None:
             est = self.estimation
             for row, handles in enumerate(self._param_handles):

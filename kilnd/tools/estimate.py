@@ -29,12 +29,16 @@ autocorrelation time, and ``rel_err`` the relative standard error asked for (``-
 do not make a direction the data leave unexcited look identified. Each parameter's relative
 standard error is printed next to it.
 
-Offline details: each step uses the recorded time between rows; the heat rate is taken as held
-over the step that ends at its sample (how the plant and the burner apply it); a bad or missing
-sample holds the last good one (counted in a notice). The estimator runs in coordinates scaled
-by the config's values (theta / theta_config, which leaves its information measure unchanged)
-with no normalisation (gamma = 0) and a weak prior at the config's values, so the result is
-the least-squares fit of the whole recording.
+Offline details: the pipeline is the thermal task's own (:class:`SliceEstimation`,
+kilnd/algorithms/slice_estimation.py), with its one rule for bad samples and gaps: a row with a
+slice's input bad or missing is not used for that slice (counted in a notice), a slice steps
+over the recorded time since its last used row, and after a gap longer than half the derivative
+filter's time constant (1/(2 beta): 2.5 sample intervals at the default beta) its filters
+restart, keeping the estimate. The heat rate is taken as held over the step that ends at its
+sample (how the plant and the burner apply it). The estimator runs in coordinates scaled by the
+config's values (theta / theta_config, which leaves its information measure unchanged) with no
+normalisation (gamma = 0) and a weak prior at the config's values, so the result is the
+least-squares fit of the whole recording.
 """
 
 from __future__ import annotations
@@ -43,11 +47,11 @@ import argparse
 import math
 import sys
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from kilnd.algorithms.least_squares import Layer2LeastSquares, ThermalLeastSquares
+from kilnd.algorithms.slice_estimation import SliceEstimation
 from kilnd.config.root import KilndConfig
 from kilnd.signals.names import BURNER_FUEL, slice_key, truth
 from kilnd.tools.common import Tool, ToolError, fraction, run
@@ -58,7 +62,7 @@ __all__ = ["Estimate", "EstimateError", "SliceEstimate", "build_parser", "estima
 PARAMS = ("r1", "c1", "r2", "c2")
 _P0 = 100.0  # prior variance in scaled coordinates: a standard deviation of 10x the config's value
 _THETA_MIN = 1e-6  # in scaled coordinates
-_SIGMA_FLOOR = 1e-4  # residual taken as at least this fraction of the regressor terms
+_MIN_STEPS = 10  # steps of eq 3 a slice needs to be estimated at all
 
 
 class EstimateError(ToolError):
@@ -71,7 +75,8 @@ class SliceEstimate:
     value: dict[str, float]  # r1, c1, r2, c2: the estimate (NaN where not identified)
     rel_se: dict[str, float]  # relative standard error of each (inf: no information)
     identified: dict[str, bool]
-    held: dict[str, int] = field(default_factory=dict)  # bad or missing samples held, per input
+    skipped: int = 0  # rows with an input of the slice bad or missing, not used (eq 3)
+    restarts: int = 0  # gaps after which the filters restarted (eq 3)
 
 
 @dataclass
@@ -85,55 +90,14 @@ class Estimate:
     beta: float
     rel_err: float
     path: str
+    max_gap_s: float = math.inf
 
 
-def _held_series(rec: Recording, name: str, rows: np.ndarray) -> tuple[np.ndarray, int, int]:
-    """(values at ``rows`` with bad/missing ones replaced by the last good one, index of the
-    first good one, number replaced after it)."""
-    v = rec.values[name][rows].copy()
+def _usable(rec: Recording, name: str, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(values, usable) at ``rows``: usable = carried, finite and not bad (the pipeline's rule)."""
+    v = rec.values[name][rows]
     q = rec.quality[name][rows]
-    good = (q >= 0) & (q != BAD) & np.isfinite(v)
-    if not good.any():
-        return v, len(v), 0
-    first = int(np.argmax(good))
-    idx = np.where(good, np.arange(len(v)), 0)
-    np.maximum.accumulate(idx, out=idx)
-    v = v[idx]
-    return v, first, int((~good[first:]).sum())
-
-
-def _corr_time(r: np.ndarray, dt: float) -> float:
-    """Integrated autocorrelation time of a residual series (>= dt), summed to the first lag
-    where the autocorrelation drops below 0.05."""
-    r = r - r.mean()
-    n = len(r)
-    var = float(r @ r) / n if n else 0.0
-    if n < 4 or var <= 0.0:
-        return dt
-    spec = np.fft.rfft(r, 2 * n)
-    acf = np.fft.irfft(spec * np.conj(spec))[: n // 4] / (var * n)
-    below = np.nonzero(acf < 0.05)[0]
-    k = int(below[0]) if below.size else len(acf)
-    return dt * max(1.0, 1.0 + 2.0 * float(acf[1:k].sum()))
-
-
-def _identify(
-    ls, wf1: np.ndarray, wf2: np.ndarray, af: np.ndarray, dt: float, rel_err: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """(identified (N, 2), relative standard error (N, 2)) of an estimator after its run, from
-    the residual of the filtered derivative at the final estimate."""
-    th = ls.theta
-    terms1, terms2 = wf1 * th[:, 0], wf2 * th[:, 1]
-    resid = terms1 + terms2 - af  # (rows, N)
-    sigma = np.sqrt(np.mean(resid**2, axis=0))
-    floor = _SIGMA_FLOOR * np.sqrt(np.mean(terms1**2 + terms2**2, axis=0))
-    sigma = np.maximum(sigma, floor)
-    t_corr = np.array([_corr_time(resid[:, i], dt) for i in range(resid.shape[1])])
-    noise = sigma**2 * t_corr  # (a_f units)^2 s
-    identified = ls.identified((noise / rel_err**2)[:, None])
-    with np.errstate(divide="ignore"):
-        rel_se = np.sqrt(noise[:, None] / ls.excitation())
-    return identified, rel_se
+    return v, (q >= 0) & (q != BAD) & np.isfinite(v)
 
 
 def estimate(
@@ -194,23 +158,39 @@ def estimate(
     for i in usable:
         if i not in with_t3:
             note(f"slice {i}: no {slice_key(i, 't3')}: R2 and C2 are not estimated")
-    inputs = {
-        i: [slice_key(i, "t1"), slice_key(i, "t2")] + ([slice_key(i, "t3")] if i in with_t3 else []) for i in usable
-    }
-    names = sorted({n for v in inputs.values() for n in v} | set(q_cols))
+    names = sorted({slice_key(i, n) for i in usable for n in ("t1", "t2")} | {slice_key(i, "t3") for i in with_t3})
+    names += q_cols
     rows = np.nonzero(rec.rows_with(names))[0]
-    series, held, start = {}, {}, 0
+    series, ok = {}, {}
     for name in names:
-        v, first, n_held = _held_series(rec, name, rows)
-        if first >= len(rows):
+        series[name], ok[name] = _usable(rec, name, rows)
+        if not ok[name].any():
             raise EstimateError(f"{name}: no good sample in the recording")
-        series[name], held[name] = v, n_held
-        start = max(start, first)
-    rows = rows[start:]
-    series = {k: v[start:] for k, v in series.items()}
+    m = len(usable)
+    none = np.zeros(len(rows), dtype=bool)
+
+    def cols(node: str, slices_: list[int]) -> tuple[np.ndarray, np.ndarray]:
+        keys = [slice_key(i, node) for i in slices_]
+        v = np.column_stack([series[k] if k in series else np.full(len(rows), np.nan) for k in keys])
+        return v, np.column_stack([ok[k] if k in ok else none for k in keys])
+
+    t1, ok1 = cols("t1", usable)
+    t2, ok2 = cols("t2", usable)
+    t3, ok3 = cols("t3", usable)
+    sel = np.array(usable) - 1
+    if q_source == "profile":
+        q = np.column_stack([series[c] for c in q_cols])
+        okq = np.column_stack([ok[c] for c in q_cols])
+    else:
+        q = np.outer(series["burner/fuel_flow"], b.heating_value_w_per_unit * b.wall_fraction * shares[sel])
+        okq = np.repeat(ok["burner/fuel_flow"][:, None], m, axis=1)
+    ok_eq3 = ok1 & ok2 & okq
+    ok_eq4 = ok1 & ok2 & ok3
+    used = ok_eq3.any(axis=1) | ok_eq4.any(axis=1)
+    rows, t1, t2, t3, q, ok_eq3, ok_eq4 = (a[used] for a in (rows, t1, t2, t3, q, ok_eq3, ok_eq4))
     t = rec.t[rows]
-    if len(t) < 10:
-        raise EstimateError(f"only {len(t)} rows with every input good: too few to estimate from")
+    if len(t) < _MIN_STEPS:
+        raise EstimateError(f"only {len(t)} rows with a slice's inputs all good: too few to estimate from")
     dts = np.diff(t)
     if np.any(dts <= 0):
         k = int(np.argmax(dts <= 0)) + 1
@@ -220,82 +200,49 @@ def estimate(
     if not (beta > 0 and math.isfinite(beta)):
         raise EstimateError("--beta must be a positive number (rad/s)")
 
-    rc = cfg.slice_rc()
-    sel = np.array(usable) - 1
-    t1 = np.column_stack([series[slice_key(i, "t1")] for i in usable])
-    t2 = np.column_stack([series[slice_key(i, "t2")] for i in usable])
-    if q_source == "profile":
-        q = np.column_stack([series[c] for c in q_cols])
-    else:
-        q = np.outer(series["burner/fuel_flow"], b.heating_value_w_per_unit * b.wall_fraction * shares[sel])
     # Scaled coordinates: theta' = theta / theta_config, regressors multiplied by theta_config.
-    s1, s2 = 1.0 / rc.c1[sel], 1.0 / (rc.r1[sel] * rc.c1[sel])
-    w1, w2 = q * s1, (t2 - t1) * s2
-    m = len(usable)
-    power = float(np.mean(w1**2 + w2**2)) or 1.0
-    k_ls = 1.0 / (dt_med * power)  # each sample adds about one unit of information
-    ls = ThermalLeastSquares(m, beta, 0.0, k_ls, _P0, [1.0, 1.0], theta_min=_THETA_MIN, q_w_held=True)
-    ls.reset(t1[0])
-    n_steps = len(t) - 1
-    rec_f = {name: np.empty((n_steps, m)) for name in ("wf1", "wf2", "af")}
-    l2 = None
-    if with_t3:
-        j3 = [usable.index(i) for i in with_t3]
-        sel3 = np.array(with_t3) - 1
-        t3 = np.column_stack([series[slice_key(i, "t3")] for i in with_t3])
-        u1, u2 = 1.0 / (rc.r1[sel3] * rc.c2[sel3]), 1.0 / (rc.r2[sel3] * rc.c2[sel3])
-        v1, v2 = (t1[:, j3] - t2[:, j3]) * u1, (t3 - t2[:, j3]) * u2
-        k2 = 1.0 / (dt_med * (float(np.mean(v1**2 + v2**2)) or 1.0))
-        l2 = Layer2LeastSquares(len(with_t3), beta, 0.0, k2, _P0, [1.0, 1.0], theta_min=_THETA_MIN)
-        y2 = t2[:, j3]
-        l2.reset(y2[0])
-        rec_2 = {name: np.empty((n_steps, len(with_t3))) for name in ("wf1", "wf2", "af")}
-    for k in range(1, len(t)):
-        dt = float(dts[k - 1])
-        ls.update(t1[k], w1[k], w2[k], dt)
-        rec_f["wf1"][k - 1], rec_f["wf2"][k - 1], rec_f["af"][k - 1] = ls.wf1, ls.wf2, ls.a_f
-        if l2 is not None:
-            l2.update(y2[k], v1[k], v2[k], dt)
-            rec_2["wf1"][k - 1], rec_2["wf2"][k - 1], rec_2["af"][k - 1] = l2.wf1, l2.wf2, l2.a_f
-
-    ident1, se1 = _identify(ls, rec_f["wf1"], rec_f["wf2"], rec_f["af"], dt_med, rel_err)
-    theta1 = ls.theta[:, 0] * s1  # 1/C1
-    theta2 = ls.theta[:, 1] * s2  # 1/(R1 C1)
-    c1, r1 = 1.0 / theta1, theta1 / theta2
+    rc = cfg.slice_rc()
+    scale = np.stack(
+        [
+            1.0 / rc.c1[sel],
+            1.0 / (rc.r1[sel] * rc.c1[sel]),
+            1.0 / (rc.r1[sel] * rc.c2[sel]),
+            1.0 / (rc.r2[sel] * rc.c2[sel]),
+        ],
+        axis=1,
+    )
+    # Each sample adds about one unit of information: k_ls from the regressors' power.
+    with np.errstate(invalid="ignore"):
+        p1 = (q * scale[:, 0]) ** 2 + ((t2 - t1) * scale[:, 1]) ** 2
+        p2 = ((t1 - t2) * scale[:, 2]) ** 2 + ((t3 - t2) * scale[:, 3]) ** 2
+    power = [float(np.mean(p[okm])) if okm.any() else 0.0 for p, okm in ((p1, ok_eq3), (p2, ok_eq4))]
+    k_ls = [1.0 / (dt_med * (pw or 1.0)) for pw in power]
+    ls = SliceEstimation(m, beta, 0.0, k_ls, _P0, 1.0, scale, theta_min=_THETA_MIN, keep_residuals=True)
+    for k in range(len(t)):
+        ls.step(float(t[k]), t1[k], t2[k], t3[k], q[k], ok_eq3[k], ok_eq4[k])
+    identified, rel_se = ls.residual_report(rel_err, dt_med)
+    params = ls.parameters()  # [C1, R1, C2, R2]
+    col = {"c1": 0, "r1": 1, "c2": 2, "r2": 3}
     out = []
-    if l2 is not None:
-        ident2, se2 = _identify(l2, rec_2["wf1"], rec_2["wf2"], rec_2["af"], dt_med, rel_err)
-        phi1 = l2.theta[:, 0] * u1  # 1/(R1 C2)
-        phi2 = l2.theta[:, 1] * u2  # 1/(R2 C2)
     for j, i in enumerate(usable):
-        r1_ok, c1_ok = bool(ident1[j, 1]), bool(ident1[j, 0])
-        value = {
-            "r1": float(r1[j]) if r1_ok else math.nan,
-            "c1": float(c1[j]) if c1_ok else math.nan,
-            "r2": math.nan,
-            "c2": math.nan,
-        }
-        se = {"r1": float(se1[j, 1]), "c1": float(se1[j, 0]), "r2": math.inf, "c2": math.inf}
-        ok = {"r1": r1_ok, "c1": c1_ok, "r2": False, "c2": False}
-        if l2 is not None and i in with_t3:
-            j2 = with_t3.index(i)
-            # C2 = 1/(R1 phi1) and R2 = R1 phi1/phi2 need R1 too.
-            se["c2"] = math.hypot(float(se2[j2, 0]), se["r1"])
-            se["r2"] = math.hypot(float(se2[j2, 1]), se["r1"])
-            ok["c2"] = bool(ident2[j2, 0]) and r1_ok and se["c2"] < rel_err
-            ok["r2"] = bool(ident2[j2, 1]) and r1_ok and se["r2"] < rel_err
-            r1_hat = float(r1[j])
-            if ok["c2"]:
-                value["c2"] = 1.0 / (r1_hat * float(phi1[j2]))
-            if ok["r2"]:
-                value["r2"] = r1_hat * float(phi1[j2]) / float(phi2[j2])
-        own_q = [truth(slice_key(i, "q"))] if q_source == "profile" else q_cols
-        h = {n: held[n] for n in inputs[i] + own_q if held.get(n)}
-        out.append(SliceEstimate(i, value, se, ok, h))
-    for s in out:
-        for name, count in s.held.items():
-            note(f"slice {s.slice}: {count} bad or missing sample(s) of {name} held at the last good value")
-    return Estimate(out, q_source, q_desc, len(t), float(t[-1] - t[0]), dt_med, beta, rel_err, rec.path)
+        if ls.steps[0, j] < _MIN_STEPS:
+            note(f"slice {i}: not estimated: only {ls.steps[0, j]} rows with its T1, T2 and heat rate all good")
+            identified[j] = False
+        ok_p = {p: bool(identified[j, col[p]]) for p in PARAMS}
+        value = {p: float(params[j, col[p]]) if ok_p[p] else math.nan for p in PARAMS}
+        se = {p: float(rel_se[j, col[p]]) for p in PARAMS}
+        out.append(SliceEstimate(i, value, se, ok_p, int(ls.skipped[0, j]), int(ls.restarts[0, j])))
+    for s_ in out:
+        if s_.skipped:
+            note(
+                f"slice {s_.slice}: {s_.skipped} row(s) with a bad or missing T1, T2 or heat rate not used"
+                + (
+                    f"; {s_.restarts} gap(s) longer than {ls.max_gap_s:.3g} s: the filters restarted there"
+                    if s_.restarts
+                    else ""
+                )
+            )
+    return Estimate(out, q_source, q_desc, len(t), float(t[-1] - t[0]), dt_med, beta, rel_err, rec.path, ls.max_gap_s)
 
 
 def _num(x: float) -> str:

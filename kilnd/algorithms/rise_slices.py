@@ -1,0 +1,135 @@
+"""The two RISE observers of N slices run as one: T1 hat (eq 4) and, fed by it, q hat (eq 3),
+with what to do while a slice's inputs are bad.
+
+A slice whose T2 or T3 is bad is frozen: neither observer moves (model copy, integrals, last
+inputs, estimate), because a held input fed to a continuous-time observer is a wrong input it
+integrates (a heat-up seen through a held T2 looks like a slice that stopped heating). The dt of
+each step is accumulated while frozen, so when the inputs return the observer knows how long it
+was blind, and integrates over that true elapsed time:
+
+- in one step when the gap is shorter than the substep h (the normal case, a gap of one period
+  included);
+- else in ceil(gap / h) substeps with the inputs linear between the last sample before the gap
+  and the first after it (the first-order hold each step already assumes between two samples),
+  h = max(dt_nominal, 0.1 / max(a, sqrt(a/tau))) over both observers: at most a tenth of the
+  fastest pole of the error dynamics, so the substeps follow the continuous-time observer
+  (g = h a <= 0.1, far inside the sampled loop's bound g (2 + h/tau) < 4);
+- a slice blind for longer than `restart_after` (three times its convergence time) restarts from
+  the quasi-steady profile of the new sample, as at the start: by then the observer would have
+  forgotten its state before the gap anyway, and a straight line across such a gap is no input.
+
+Why bridge rather than restart after an ordinary gap: the observer's memory is its convergence
+time (hours on a physical slice, see rise.convergence_time); a restart throws away that state
+and repeats the start transient, while bridging only adds the error of the straight line across
+the gap, which the error dynamics then remove in the same convergence time. One big step over
+the gap is neither: with g = gap * a beyond the sampled loop's bound it is unstable, and within
+it the estimate still jumps by the proportional gain S*a times the model error the gap built up.
+
+Convergence (s, per slice): `convergence_t1` for T1 hat; `convergence_q` for q hat, which is
+fed by T1 hat and so settles after it (the sum of the two observers' times).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from kilnd.algorithms.rc_model import SliceRC
+from kilnd.algorithms.rise import convergence_time
+from kilnd.algorithms.thermal_observer import HeatRateObserver, T1Observer
+
+RESTART_AFTER = 3.0  # convergence times of blindness after which a slice restarts
+SUBSTEP_POLE_FRACTION = 0.1  # substep h <= this / the fastest pole of the error dynamics
+
+
+class RiseSliceObservers:
+    """T1 hat and q hat of N slices; gains (k1, k2, tau) per observer, scalars or (N,)."""
+
+    def __init__(self, rc: SliceRC, t1_gains, q_gains, dt: float) -> None:
+        if not dt > 0.0:
+            raise ValueError("dt must be > 0")
+        self.rc = rc
+        self.dt = float(dt)
+        self.t1 = T1Observer(rc, *t1_gains)
+        self.q = HeatRateObserver(rc, *q_gains)
+        self._pending = np.zeros(rc.n)  # time since each slice last moved
+        self.gap = np.zeros(rc.n)  # at the last step: the time each moving slice was blind for
+        self.restarted = np.zeros(rc.n, dtype=bool)  # at the last step
+        self._derive()
+
+    def _derive(self) -> None:
+        """Convergence times and substeps from the gains (again after a change of gains)."""
+        rates = []
+        times = []
+        for core in (self.t1._core, self.q._core):
+            a, tau = core.a, 1.0 / core.inv_tau
+            times.append(convergence_time(a - 1.0, tau))
+            rates.append(np.maximum(a, np.sqrt(a / tau)))
+        self.convergence_t1 = times[0]
+        self.convergence_q = times[0] + times[1]
+        self.restart_after = RESTART_AFTER * self.convergence_q
+        self.substep = np.maximum(self.dt, SUBSTEP_POLE_FRACTION / np.maximum(rates[0], rates[1]))
+
+    @property
+    def t1_hat(self) -> np.ndarray:
+        return self.t1.t1_hat
+
+    @property
+    def q_hat(self) -> np.ndarray:
+        return self.q.q_hat
+
+    def set_gains(self, observer: str, k1=None, k2=None) -> None:
+        """New gains for "t1" or "q" from the next step, without a jump in the estimate."""
+        (self.t1 if observer == "t1" else self.q)._core.set_gains(k1=k1, k2=k2)
+        self._derive()
+
+    def reset(self, t2, t3, mask: np.ndarray | None = None) -> None:
+        """Start from the quasi-steady profile: the heat crossing R2 also crossed R1, so
+        T1 ~ T2 + R1 (T2 - T3)/R2 and q_w ~ (T2 - T3)/R2.  With a mask only those slices."""
+        t2 = np.asarray(t2, dtype=float)
+        t3 = np.asarray(t3, dtype=float)
+        q0 = (t2 - t3) / self.rc.r2
+        self.t1.reset(t2 + self.rc.r1 * q0, t2, t3, mask=mask)
+        self.q.reset(q0, self.t1.t1_hat, t2, mask=mask)
+        sel = slice(None) if mask is None else np.asarray(mask, dtype=bool)
+        self._pending[sel] = 0.0
+
+    def step(self, t2: np.ndarray, t3: np.ndarray, dt: float, moving: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Advance by dt; slices not `moving` (bool (N,): their inputs are bad) are frozen, the
+        others integrate over the time since they last moved.  Returns (t1_hat, q_hat),
+        internal arrays."""
+        self._pending += dt
+        moving = np.asarray(moving, dtype=bool)
+        elapsed = self._pending
+        np.copyto(self.gap, elapsed)
+        self.restarted[:] = moving & (elapsed > self.restart_after)
+        if self.restarted.any():
+            self.reset(t2, t3, mask=self.restarted)
+            moving = moving & ~self.restarted
+        n_sub = np.where(moving, np.ceil(elapsed / self.substep - 1e-9), 0).astype(int)
+        if n_sub.max(initial=0) <= 1:
+            if moving.all() and np.all(elapsed == dt):  # the common case: one step for all
+                t1_hat = self.t1.step(t2, t3, dt)
+                q_hat = self.q.step(t1_hat, t2, dt)
+            else:
+                t1_hat = self.t1.step(t2, t3, elapsed, moving)
+                q_hat = self.q.step(t1_hat, t2, elapsed, moving)
+        else:
+            t1_hat, q_hat = self._bridge(t2, t3, elapsed, moving, n_sub)
+        self._pending[moving | self.restarted] = 0.0
+        return t1_hat, q_hat
+
+    def _bridge(self, t2, t3, elapsed, moving, n_sub) -> tuple[np.ndarray, np.ndarray]:
+        """Substeps over each moving slice's gap, its inputs linear from the last sample before
+        it to this one (the T1 observer's last inputs are the q observer's T2 too)."""
+        p2, p3 = self.t1._in.prev[0].copy(), self.t1._in.prev[1].copy()
+        n = np.maximum(n_sub, 1)
+        h = elapsed / n
+        t1_hat, q_hat = self.t1.t1_hat, self.q.q_hat
+        for j in range(1, int(n_sub.max()) + 1):
+            active = moving & (n_sub >= j)
+            f = j / n
+            x2 = p2 + (t2 - p2) * f
+            x3 = p3 + (t3 - p3) * f
+            t1_hat = self.t1.step(x2, x3, h, active)
+            q_hat = self.q.step(t1_hat, x2, h, active)
+        return t1_hat, q_hat

@@ -1,0 +1,184 @@
+"""The least-squares pipeline of the slice parameters (thesis eqs 6-21), one for the thermal task's
+online estimation (kilnd.tasks.estimation) and for ``kilnd estimate`` (kilnd.tools.estimate).
+
+Per slice two estimators (least_squares.TwoParameterLeastSquares):
+
+    eq 3:  y = T1, W = [q_w, T2 - T1], theta = [1/C1, 1/(R1 C1)]      (C1, R1)
+    eq 4:  y = T2, W = [T1 - T2, T3 - T2], theta = [1/(R1 C2), 1/(R2 C2)]   (C2, R2 with R1 of eq 3)
+
+optionally in scaled coordinates (theta / scale, the regressors times scale: the offline tool's
+choice, theta ~ 1; the information measure is the same either way).
+
+Bad samples and gaps, one rule, per slice and per estimator:
+
+- A step needs every input of that estimator usable (finite, quality not bad): T1, T2 and q_w for
+  eq 3; T1, T2 and T3 for eq 4. A held value is never used: a flat stretch is data that says
+  the derivative was zero.
+- A slice steps over the true time since its own last step; the filters take the inputs as
+  linear across it (the first-order hold of every step), which is exact for data linear over the
+  gap.
+- After a gap longer than ``max_gap_s`` (default half the derivative filter's time constant,
+  1/(2 beta)) the slice's filters restart at the new sample, as at its first (z := y, W_f := 0),
+  keeping theta hat, P and the information. The filters remember about 1/beta of data; the
+  straight line across a longer gap would be read as data with a weight growing with its
+  length, while a restart costs only the filters' warm-up.
+- A slice starts at its first usable sample and steps from the next.
+
+Which parameters the data identify: ``identified(threshold)`` (the online rule: the information
+about each parameter's logarithm above a threshold set from the thermocouple noise), or
+``residual_report(rel_err, dt)`` (the offline rule: the noise measured as the residual of the
+filtered derivative at the final estimate and its correlation time; needs keep_residuals). Either
+way C2 and R2 count only once R1 does.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from kilnd.algorithms.least_squares import TwoParameterLeastSquares
+
+PARAMS = ("c1", "r1", "c2", "r2")  # the columns of parameters(), excitation(), the reports
+_SIGMA_FLOOR = 1e-4  # residual taken as at least this fraction of the regressor terms
+
+
+class SliceEstimation:
+    """Both estimators of N slices; `scale` (N, 4): [1/C1, 1/(R1 C1), 1/(R1 C2), 1/(R2 C2)] that
+    theta is measured in (default 1: physical units); theta0 (N, 4) in those units."""
+
+    def __init__(
+        self,
+        n: int,
+        beta: float,
+        gamma: float,
+        k_ls,
+        p0: float,
+        theta0,
+        scale=None,
+        *,
+        theta_min: float = 1e-9,
+        q_w_held: bool = True,
+        max_gap_s: float | None = None,
+        keep_residuals: bool = False,
+    ) -> None:
+        self.n = int(n)
+        theta0 = np.broadcast_to(np.asarray(theta0, dtype=float), (self.n, 4))
+        self.scale = np.ones((self.n, 4)) if scale is None else np.broadcast_to(np.asarray(scale, float), (self.n, 4))
+        k1, k2 = np.broadcast_to(np.asarray(k_ls, dtype=float), (2,))
+        self.ls1 = TwoParameterLeastSquares(
+            self.n, beta, gamma, float(k1), p0, theta0[:, :2], theta_min, zoh=(bool(q_w_held), False)
+        )
+        self.ls2 = TwoParameterLeastSquares(self.n, beta, gamma, float(k2), p0, theta0[:, 2:], theta_min)
+        self.max_gap_s = 0.5 / beta if max_gap_s is None else float(max_gap_s)
+        self._last = np.full((2, self.n), np.nan)  # time of each estimator's last step (NaN: not started)
+        self.steps = np.zeros((2, self.n), dtype=int)
+        self.skipped = np.zeros((2, self.n), dtype=int)  # samples not used once started
+        self.restarts = np.zeros((2, self.n), dtype=int)
+        self._w = np.zeros((4, self.n))
+        self._keep = keep_residuals
+        self._hist: tuple[list[np.ndarray], list[np.ndarray]] = ([], [])
+
+    def step(self, t: float, t1, t2, t3, q_w, ok3, ok4) -> None:
+        """Take the samples at time t (s): T1, T2, T3 (degC) and q_w (W) per slice (N,), and
+        which slices have the inputs of eq 3 (T1, T2, q_w) and of eq 4 (T1, T2, T3) usable."""
+        w = self._w
+        s = self.scale
+        np.multiply(q_w, s[:, 0], out=w[0])
+        np.multiply(np.subtract(t2, t1), s[:, 1], out=w[1])
+        np.multiply(np.subtract(t1, t2), s[:, 2], out=w[2])
+        np.multiply(np.subtract(t3, t2), s[:, 3], out=w[3])
+        self._step(0, self.ls1, t, t1, w[0], w[1], np.asarray(ok3, dtype=bool))
+        self._step(1, self.ls2, t, t2, w[2], w[3], np.asarray(ok4, dtype=bool))
+
+    def _step(self, k: int, ls: TwoParameterLeastSquares, t: float, y, w1, w2, ok) -> None:
+        last = self._last[k]
+        started = np.isfinite(last)
+        self.skipped[k] += started & ~ok
+        elapsed = t - last
+        start = ok & (~started | (elapsed > self.max_gap_s))
+        self.restarts[k] += start & started
+        move = ok & started & ~start
+        if start.any():
+            ls.reset_filters(y, mask=start, w=(w1, w2))
+        if move.any():
+            if move.all() and np.all(elapsed == elapsed[0]):
+                ls.update(y, w1, w2, float(elapsed[0]))
+            else:
+                ls.update(y, w1, w2, np.where(move, elapsed, 0.0), mask=move)
+            self.steps[k] += move
+            if self._keep:
+                self._hist[k].append(np.stack([ls.wf1, ls.wf2, ls.a_f, move.astype(float)]))
+        last[ok] = t
+
+    # -- results ----------------------------------------------------------------------------
+    def parameters(self) -> np.ndarray:
+        """(N, 4) [C1, R1, C2, R2] at the present estimate (C2, R2 with the R1 of eq 3)."""
+        th1 = self.ls1.theta * self.scale[:, :2]
+        th2 = self.ls2.theta * self.scale[:, 2:]
+        r1 = th1[:, 0] / th1[:, 1]
+        return np.stack([1.0 / th1[:, 0], r1, 1.0 / (r1 * th2[:, 0]), r1 * th2[:, 0] / th2[:, 1]], axis=1)
+
+    def excitation(self) -> np.ndarray:
+        """(N, 4) what the data say about the logarithm of each estimator's capacitance and
+        resistance: eq 3's [C1, R1], eq 4's [R1 C2, R2 / R1] (least_squares.excitation)."""
+        return np.concatenate([self.ls1.excitation(), self.ls2.excitation()], axis=1)
+
+    def identified(self, threshold: float) -> np.ndarray:
+        """(N, 4) bool: the information about each parameter above threshold; C2 and R2 only
+        once R1 is identified too (they follow from it)."""
+        ok1 = self.ls1.identified(threshold)
+        ok2 = self.ls2.identified(threshold) & ok1[:, 1:2]
+        return np.concatenate([ok1, ok2], axis=1)
+
+    def residual_report(self, rel_err: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """(identified (N, 4), relative standard error (N, 4)) from the residual of the filtered
+        derivative at the final estimate over the whole run (needs keep_residuals): noise
+        sigma^2 t_corr against the information. C2 and R2 need R1 (their errors add in
+        quadrature) and count as identified only below rel_err."""
+        if not self._keep:
+            raise ValueError("residual_report needs keep_residuals=True")
+        parts = [self._identify(ls, self._hist[k], rel_err, dt) for k, ls in enumerate((self.ls1, self.ls2))]
+        (id1, se1), (id2, se2) = parts
+        se_c2 = np.hypot(se2[:, 0], se1[:, 1])
+        se_r2 = np.hypot(se2[:, 1], se1[:, 1])
+        ok_c2 = id2[:, 0] & id1[:, 1] & (se_c2 < rel_err)
+        ok_r2 = id2[:, 1] & id1[:, 1] & (se_r2 < rel_err)
+        identified = np.stack([id1[:, 0], id1[:, 1], ok_c2, ok_r2], axis=1)
+        return identified, np.stack([se1[:, 0], se1[:, 1], se_c2, se_r2], axis=1)
+
+    def _identify(self, ls, hist, rel_err, dt) -> tuple[np.ndarray, np.ndarray]:
+        n = self.n
+        if not hist:
+            return np.zeros((n, 2), dtype=bool), np.full((n, 2), np.inf)
+        h = np.stack(hist)  # (steps, 4, N)
+        wf1, wf2, af, moved = h[:, 0], h[:, 1], h[:, 2], h[:, 3] > 0.5
+        th = ls.theta
+        terms1, terms2 = wf1 * th[:, 0], wf2 * th[:, 1]
+        resid = terms1 + terms2 - af
+        noise = np.full(n, np.nan)
+        for i in range(n):
+            r = resid[moved[:, i], i]
+            if r.size == 0:
+                continue
+            sigma = np.sqrt(np.mean(r**2))
+            floor = _SIGMA_FLOOR * np.sqrt(np.mean(terms1[moved[:, i], i] ** 2 + terms2[moved[:, i], i] ** 2))
+            noise[i] = max(sigma, floor) ** 2 * corr_time(r, dt)  # (a_f units)^2 s
+        info = ls.excitation()
+        with np.errstate(divide="ignore", invalid="ignore"):
+            rel_se = np.where(np.isfinite(noise)[:, None], np.sqrt(noise[:, None] / info), np.inf)
+            identified = np.isfinite(noise)[:, None] & (info > (noise / rel_err**2)[:, None])
+        return identified, rel_se
+
+
+def corr_time(r: np.ndarray, dt: float) -> float:
+    """Integrated autocorrelation time of a residual series (>= dt), summed to the first lag
+    where the autocorrelation drops below 0.05."""
+    r = r - r.mean()
+    n = len(r)
+    var = float(r @ r) / n if n else 0.0
+    if n < 4 or var <= 0.0:
+        return dt
+    spec = np.fft.rfft(r, 2 * n)
+    acf = np.fft.irfft(spec * np.conj(spec))[: n // 4] / (var * n)
+    below = np.nonzero(acf < 0.05)[0]
+    k = int(below[0]) if below.size else len(acf)
+    return dt * max(1.0, 1.0 + 2.0 * float(acf[1:k].sum()))
