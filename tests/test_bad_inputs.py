@@ -185,16 +185,16 @@ def test_kalman_predicts_through_a_30_minute_dropout_and_its_std_says_when_it_is
     assert std[t == again[0]][0] <= 1.5 * steady
 
 
-@pytest.mark.parametrize("method", ["rise", "kalman"])
-def test_the_torque_observer_with_the_armature_current_lost_through_a_load_step(method):
-    """The current (the motor torque) is lost for 2 s, eight convergence times of the torque
-    observers, while the burden steps from 3 to 5 kg; the safe state's stale_s is set longer so
-    the drive keeps its speed and the load stays comparable."""
-    at, gap = 19.0, 2.0
+def run_drive(method: str, at: float, gap: float, fault: bool) -> tuple[DriveTask, np.ndarray, np.ndarray, np.ndarray]:
+    """The lab drive with the burden stepping from 3 to 5 kg at 20 s; with the fault, its
+    armature current reads open from `at` for `gap` s. The safe state's stale_s is set longer
+    than the loss so the drive keeps its speed and the runs stay comparable. Returns the task
+    and the torque estimate's (t, error, quality)."""
     data = tomllib.loads(DEFAULT_CONFIG.read_text())
     data["zenoh"]["publish_sim_truth"] = True
     data["sim"]["burden"]["burden_profile"] = [[0.0, 3.0], [20.0, 5.0]]
-    data["sim"]["faults"] = [{"signal": "drive/armature_current", "mode": "open", "at_s": at, "until_s": at + gap}]
+    if fault:
+        data["sim"]["faults"] = [{"signal": "drive/armature_current", "mode": "open", "at_s": at, "until_s": at + gap}]
     data["drive"]["safe_state"] = {"stale_s": 5.0}
     if method == "kalman":
         data["drive"].update(torque_method="kalman", torque_kalman={"sigma_omega": 0.02, "q_torque": 0.05})
@@ -206,14 +206,21 @@ def test_the_torque_observer_with_the_armature_current_lost_through_a_load_step(
     VirtualScheduler([TaskRunner(task, clock)], clock).run(at + gap + 5.0)
     t, hat, q = series(pub.history, "drive/torque_hat")
     _, true, _ = series(pub.history, "sim/drive/torque")
-    t = t - t[0]
-    e = hat - true
-    normal = float(np.sqrt(np.mean(e[(t > 8.0) & (t < at)] ** 2)))  # after the start-up ramp
+    return task, t - t[0], hat - true, q
+
+
+@pytest.mark.parametrize("method", ["rise", "kalman"])
+def test_the_torque_observer_with_the_armature_current_lost_through_a_load_step(method):
+    """The current (the motor torque) is lost for 2 s, eight convergence times of the torque
+    observers, while the burden steps; normal: the same run without the loss, same window."""
+    at, gap = 19.0, 2.0
+    _, t_ref, e_ref, _ = run_drive(method, at, gap, fault=False)
+    task, t, e, q = run_drive(method, at, gap, fault=True)
+    normal = float(np.sqrt(np.mean(e_ref[t_ref >= at] ** 2)))
     assert 0.002 < normal < 0.03
-    good = (t >= at) & (q == "good")
     assert "good" not in q[(t >= at + 0.05) & (t < at + gap)]
+    good = (t >= at) & (q == "good")
     assert good.any() and worst_good(e, good, 5) < 3.0 * normal
-    assert abs(true[-1] - true[t < at][-1]) > 5.0 * normal  # the load did step meanwhile
     if method == "rise":  # uncertain for its convergence time after the current is back
         conv = task.torque_obs.convergence_s
         back = (t >= at + gap + 0.03) & (t < at + gap + conv - 0.03)

@@ -433,3 +433,47 @@ def test_estimate_needs_the_validation_thermocouple(tmp_path, capsys):
     assert estimate_main([str(path)]) == 2
     err = capsys.readouterr().err
     assert "error: no slice has the validation T1" in err.splitlines()[-1]
+
+
+def _plant_recording(gaps: bool) -> Recording:
+    """The thesis slice heated by steps and a sine, sampled at 10 Hz without noise; with gaps:
+    5 s of empty T1 cells from 60 s, and 2 s without any row from 90 s (a paused recorder)."""
+    from kilnd.algorithms.rc_model import SliceRC
+    from sim_hardware.plant.thermal import ThermalPlant
+
+    plant = ThermalPlant(SliceRC.from_values([THESIS]), 25.0, 25.0)
+    dt = 0.1
+    rows = []
+    for k in range(1200):
+        t = k * dt
+        q = 100.0 + 30.0 * math.sin(2 * math.pi * t / 10.0) + (20.0 if (t // 17) % 2 else 0.0)
+        plant.step(dt, np.array([q]))
+        rows.append((t + dt, float(plant.t1[0]), float(plant.t2[0]), float(plant.t3[0]), q))
+    t, t1, t2, t3, q = (np.array(c) for c in zip(*rows))
+    if gaps:
+        t1[(t >= 60.0) & (t < 65.0)] = np.nan  # empty cells
+        keep = ~((t >= 90.0) & (t < 92.0))
+        t, t1, t2, t3, q = (a[keep] for a in (t, t1, t2, t3, q))
+    values = {"thermal/slice/1/t1": t1, "thermal/slice/1/t2": t2, "thermal/slice/1/t3": t3}
+    values["sim/thermal/slice/1/q"] = q
+    return Recording.from_arrays(t, values)
+
+
+def test_estimate_skips_bad_samples_restarts_after_gaps_and_loses_no_accuracy(tmp_path):
+    """The pipeline's one rule, offline: a row with an input of the slice bad or missing is not
+    used, a slice steps over the recorded time since its last used row, and after a gap longer
+    than half the derivative filter's time constant its filters restart, keeping the estimate."""
+    from kilnd.tools.estimate import estimate
+
+    cfg = load_config(estimate_config(tmp_path))
+    clean = estimate(cfg, _plant_recording(gaps=False), slices=[1])
+    notes: list[str] = []
+    gappy = estimate(cfg, _plant_recording(gaps=True), slices=[1], note=notes.append)
+    a, b = clean.slices[0], gappy.slices[0]
+    assert all(a.identified.values()) and all(b.identified.values())
+    for p in ("r1", "c1", "r2", "c2"):
+        assert b.value[p] == pytest.approx(a.value[p], rel=0.01), p
+        assert b.rel_se[p] < 2.0 * a.rel_se[p], p
+    assert (b.skipped, b.restarts) == (50, 2) and (a.skipped, a.restarts) == (0, 0)
+    assert gappy.max_gap_s == pytest.approx(0.25)  # 1/(2 beta), beta = 0.2 / 0.1 s
+    assert any("50 row(s) with a bad or missing T1, T2 or heat rate not used; 2 gap(s)" in n for n in notes)

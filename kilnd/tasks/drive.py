@@ -37,7 +37,9 @@ from kilnd.tasks.drive_modes import AUTO, CREEP, MANUAL, DriveModes
 log = logging.getLogger(__name__)
 GOOD, UNCERTAIN, BAD = int(Quality.GOOD), int(Quality.UNCERTAIN), int(Quality.BAD)
 RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
-TORQUE_STD_GOOD = 1.5  # a Kalman torque estimate is good within this many times its steady std
+# A Kalman torque estimate is good once what is left of a gap is at most half its normal error
+# (as the thermal task's, tasks/slice_observers.py): std <= sqrt(1.25) x the steady-state std.
+TORQUE_STD_GOOD = math.sqrt(1.25)
 
 
 class DriveTask:
@@ -118,7 +120,7 @@ class DriveTask:
             self.torque_obs = LoadTorqueObserver(d.j_eq, g.k1, g.k2, g.tau_s, b_visc=d.motor.b)
         self._torque_std_ss = self.torque_obs.torque_std if isinstance(self.torque_obs, DriveKalman) else 0.0
         self._t_torque: float | None = None  # when the torque observer last stepped
-        self._current_lost = False  # the armature current was bad since that step
+        self._current_lost = False  # the armature current (or the speed) was lost since that step
         self._torque_good_from = -math.inf  # RISE: uncertain until then (a restart, a lost current)
         # Written at shutdown: no armature current (the kiln coasts). In daemon current-loop mode
         # that is the back-EMF voltage, set at stop(); 0 V would brake the motor.
@@ -207,6 +209,8 @@ class DriveTask:
             # (after safe_state.stale_s), coast.
             if self._enc_gap_since is None:
                 self._enc_gap_since = t
+            if self._started:
+                self._observe_torque(t, dt, q_cur, speed=False)
             if modes.safe_reason is not None and self._started:
                 self._blind(dt, q_cur)
             return
@@ -244,18 +248,19 @@ class DriveTask:
             self.command = self.ctrl.ke * self.omega
         self._observe_torque(t, dt, q_cur)
 
-    def _observe_torque(self, t: float, dt: float, q_cur: int) -> None:
+    def _observe_torque(self, t: float, dt: float, q_cur: int, speed: bool = True) -> None:
         """The load-torque observer, with the armature current (the motor torque) as its input.
-        Without it (BAD) the RISE observer is frozen and the Kalman filter predicts only (its
-        std grows): a held current would be read as a change of load. When the current is back
-        the RISE observer steps over the time since its last step (or restarts, see
-        LoadTorqueObserver) and the estimate is uncertain for its convergence time; the Kalman
-        filter's is uncertain until its std is back near the steady state."""
+        Without it (BAD), or without the speed, the RISE observer is frozen and the Kalman filter
+        predicts only (its std grows): a held current would be read as a change of load. When
+        both are back the RISE observer steps over the time since its last step (or restarts,
+        see LoadTorqueObserver) and the estimate is uncertain for its convergence time; the
+        Kalman filter's is uncertain until its std is back near the steady state."""
         obs = self.torque_obs
-        if q_cur == BAD:
+        if q_cur == BAD or not speed:
             self._current_lost = True
-            if isinstance(obs, DriveKalman):
-                self.torque_hat = obs.step(math.nan, math.nan, dt)
+            if isinstance(obs, DriveKalman):  # one prediction per cycle, over the cycle's dt
+                torque = self.kt * self.i_meas if q_cur != BAD else math.nan
+                self.torque_hat = obs.step(math.nan, torque, dt)
                 self._t_torque = t
             return  # q_torque is BAD
         elapsed = dt if self._t_torque is None else t - self._t_torque

@@ -11,6 +11,8 @@ it)."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from kilnd.algorithms.rc_model import SliceRC
@@ -18,7 +20,9 @@ from kilnd.algorithms.rise_slices import RiseSliceObservers
 from kilnd.algorithms.slice_kalman import SliceKalman
 from kilnd.config.thermal import Thermal
 
-STD_GOOD = 1.5  # a Kalman estimate is good within this many times its steady-state std
+# A Kalman estimate is good once what is left of a start or a gap is at most half its normal
+# error: std^2 <= std_ss^2 + (std_ss / 2)^2, i.e. std <= sqrt(1.25) std_ss.
+STD_GOOD = math.sqrt(1.25)
 
 
 class RiseSlices:
@@ -74,12 +78,10 @@ class KalmanSlices:
     def q_std(self) -> np.ndarray:
         return self.kf.q_std
 
-    restarted = None
-
     def converged(self) -> tuple[np.ndarray, np.ndarray]:
         """(T1 hat, q hat) each as sure as it normally is: its std within STD_GOOD times the
-        steady-state std, so that its +-2 std stays within +-3 steady stds, the filter's normal
-        RMS error. After a start or a gap the std says when that is."""
+        steady-state std (the filter's normal error). After a start or a gap the std says when
+        that is."""
         kf = self.kf
         return kf.t1_std <= STD_GOOD * kf.steady_t1_std, kf.q_std <= STD_GOOD * kf.steady_q_std
 

@@ -2,16 +2,25 @@
 temperature T1 hat (the burning-zone temperature) and the wall heat rate q_w hat per slice out,
 by the RISE observers or a Kalman filter (`thermal.method`), vectorised over the slices.
 
-Bad inputs: the RISE observers use T2 and T3, the Kalman filter also T4. A slice's observers keep
-running on the last good value of a BAD input (what a thermocouple that just opened would most
-likely still read) and its virtual signals drop to UNCERTAIN, and to BAD once the input has been held for longer than
-`thermal.max_hold_s`; until T2 and T3 of a slice have been good once, they are BAD. Virtual
-signals are UNCERTAIN for the first `thermal.settle_s` seconds after their slice starts, while
-the observers converge.
+Bad inputs (docs/safety.md, "Lost inputs"): the RISE observers use T2 and T3, the Kalman filter
+also T4. While an input of a slice is bad its RISE observers are frozen and, when it is back,
+integrated over the time they were blind (kilnd.algorithms.rise_slices); its Kalman filter
+predicts only (its std grows). The virtual signals of the slice are UNCERTAIN while an input is
+held and BAD once it has been held for longer than `thermal.max_hold_s`; until T2 and T3 of a
+slice have been good once, they are BAD.
+
+When they are good: UNCERTAIN for the first `thermal.settle_s` seconds after their slice starts
+(the config's: how far from its start profile a slice is depends on how the kiln was started,
+which the task cannot know). After a slice was blind for longer than `max_hold_s` it has lost
+track: its RISE T1 hat is UNCERTAIN for the T1 observer's convergence time after the return and
+q hat for both observers' (derived from the gains, rise.convergence_time: 2.6 h and 7.9 h with
+the lab kiln's). A Kalman estimate is UNCERTAIN while its std is above 1.5x the steady-state
+std, at the start and after a gap alike.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 
 import numpy as np
@@ -31,6 +40,7 @@ from kilnd.tasks.estimation import PARAMS, OnlineEstimation
 from kilnd.tasks.slice_observers import RiseSlices, slice_observers
 
 GOOD, UNCERTAIN, BAD = int(Quality.GOOD), int(Quality.UNCERTAIN), int(Quality.BAD)
+log = logging.getLogger(__name__)
 
 
 class ThermalTask:
@@ -78,6 +88,15 @@ class ThermalTask:
         self.commands = commands
         self.command_log = command_log
         self.obs = slice_observers(self.rc, th, self.period)
+        if isinstance(self.obs, RiseSlices) and self.settle_s < float(np.max(self.obs.convergence_t1)):
+            log.info(
+                "thermal: settle_s %.0f s is shorter than the RISE observers' convergence time "
+                "(T1 hat %.0f s, q hat %.0f s): after a start away from a steady state their "
+                "estimates are published good before they have converged",
+                self.settle_s,
+                float(np.max(self.obs.convergence_t1)),
+                float(np.max(self.obs.convergence_q)),
+            )
         self.nodes = self.obs.inputs  # T2, T3 (and T4 for the Kalman filter); T1 is validation only
         self._node_idx = {node: np.array([idx(slice_key(i, node)) for i in range(1, n + 1)]) for node in self.nodes}
         # Last good value of each observer input and when it was good (-inf: never).

@@ -186,11 +186,10 @@ def estimate(
         okq = np.repeat(ok["burner/fuel_flow"][:, None], m, axis=1)
     ok_eq3 = ok1 & ok2 & okq
     ok_eq4 = ok1 & ok2 & ok3
-    used = ok_eq3.any(axis=1) | ok_eq4.any(axis=1)
-    rows, t1, t2, t3, q, ok_eq3, ok_eq4 = (a[used] for a in (rows, t1, t2, t3, q, ok_eq3, ok_eq4))
+    used = int(ok_eq3.any(axis=1).sum())
+    if used < _MIN_STEPS:
+        raise EstimateError(f"only {used} rows with a slice's inputs all good: too few to estimate from")
     t = rec.t[rows]
-    if len(t) < _MIN_STEPS:
-        raise EstimateError(f"only {len(t)} rows with a slice's inputs all good: too few to estimate from")
     dts = np.diff(t)
     if np.any(dts <= 0):
         k = int(np.argmax(dts <= 0)) + 1
@@ -242,7 +241,7 @@ def estimate(
                     else ""
                 )
             )
-    return Estimate(out, q_source, q_desc, len(t), float(t[-1] - t[0]), dt_med, beta, rel_err, rec.path, ls.max_gap_s)
+    return Estimate(out, q_source, q_desc, used, float(t[-1] - t[0]), dt_med, beta, rel_err, rec.path, ls.max_gap_s)
 
 
 def _num(x: float) -> str:
