@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from kilnd.algorithms.rise import convergence_time
 from kilnd.bus.memory import MemoryPublisher
 from kilnd.config import DEFAULT_CONFIG, parse_config
 from kilnd.loop.clock import VirtualClock
@@ -99,8 +100,8 @@ def check_dropout(history: dict, end: float) -> tuple[float, float, np.ndarray, 
 @pytest.fixture(scope="module")
 def rise_dropout():
     cfg = lab_heat_up("rise")
-    task, _ = run_thermal(cfg, 1.0)
-    end = AT + GAP + float(task.obs.convergence_t1[LOST - 1]) + 1800.0  # half an hour good again
+    g = cfg.thermal.t1_observer
+    end = AT + GAP + convergence_time(g.k1, g.tau_s) + 1800.0  # half an hour good again
     task, pub = run_thermal(cfg, end)
     return cfg, task, pub.history, end
 

@@ -43,7 +43,7 @@ _RIDGE = 1e-12  # relative ridge on F_log: far below any real excitation, far ab
 def _foh_coefficients(beta: float, dt):
     """x1 = alpha x0 + c1 u1 + c0 u0 solves x' = beta (u - x) exactly for u linear over dt (a
     float, or an array of dt > 0)."""
-    if np.ndim(dt) == 0:
+    if isinstance(dt, float | int) or np.ndim(dt) == 0:
         h = beta * float(dt)
         alpha = math.exp(-h)
         c = -math.expm1(-h) / h if h > 0.0 else 1.0
@@ -116,7 +116,7 @@ class TwoParameterLeastSquares:
         """Advance by dt (a float, or one per channel: the time since its last update) with the
         new samples; returns thetahat (N, 2), internal array. With a bool mask (N,) only those
         channels move: the others keep every part of their state (their samples are not read)."""
-        if mask is not None or np.ndim(dt) != 0:
+        if mask is not None or not (isinstance(dt, float | int) or np.ndim(dt) == 0):
             return self._update_masked(y, w1, w2, dt, mask)
         if dt <= 0.0:
             return self.theta

@@ -74,8 +74,9 @@ class SliceEstimation:
         self.skipped = np.zeros((2, self.n), dtype=int)  # samples not used once started
         self.restarts = np.zeros((2, self.n), dtype=int)
         self._w = np.zeros((4, self.n))
+        self._sync = [False, False]  # every slice of the estimator last stepped at the same time
         self._keep = keep_residuals
-        self._hist: tuple[list[np.ndarray], list[np.ndarray]] = ([], [])
+        self._hist: tuple[list[tuple], list[tuple]] = ([], [])
 
     def step(self, t: float, t1, t2, t3, q_w, ok3, ok4) -> None:
         """Take the samples at time t (s): T1, T2, T3 (degC) and q_w (W) per slice (N,), and
@@ -91,6 +92,13 @@ class SliceEstimation:
 
     def _step(self, k: int, ls: TwoParameterLeastSquares, t: float, y, w1, w2, ok) -> None:
         last = self._last[k]
+        if self._sync[k] and ok.all() and t - last[0] <= self.max_gap_s:  # the common case
+            ls.update(y, w1, w2, float(t - last[0]))
+            self.steps[k] += 1
+            if self._keep:
+                self._hist[k].append((ls.wf1.copy(), ls.wf2.copy(), ls.a_f.copy(), None))
+            last.fill(t)
+            return
         started = np.isfinite(last)
         self.skipped[k] += started & ~ok
         elapsed = t - last
@@ -106,8 +114,9 @@ class SliceEstimation:
                 ls.update(y, w1, w2, np.where(move, elapsed, 0.0), mask=move)
             self.steps[k] += move
             if self._keep:
-                self._hist[k].append(np.stack([ls.wf1, ls.wf2, ls.a_f, move.astype(float)]))
+                self._hist[k].append((ls.wf1.copy(), ls.wf2.copy(), ls.a_f.copy(), move))
         last[ok] = t
+        self._sync[k] = bool(np.isfinite(last[0]) and np.all(last == last[0]))
 
     # -- results ----------------------------------------------------------------------------
     def parameters(self) -> np.ndarray:
@@ -149,8 +158,9 @@ class SliceEstimation:
         n = self.n
         if not hist:
             return np.zeros((n, 2), dtype=bool), np.full((n, 2), np.inf)
-        h = np.stack(hist)  # (steps, 4, N)
-        wf1, wf2, af, moved = h[:, 0], h[:, 1], h[:, 2], h[:, 3] > 0.5
+        wf1, wf2, af = (np.stack([h[j] for h in hist]) for j in range(3))  # (steps, N)
+        every = np.ones(n, dtype=bool)
+        moved = np.stack([every if h[3] is None else h[3] for h in hist])
         th = ls.theta
         terms1, terms2 = wf1 * th[:, 0], wf2 * th[:, 1]
         resid = terms1 + terms2 - af

@@ -14,8 +14,9 @@ When they are good: UNCERTAIN for the first `thermal.settle_s` seconds after the
 which the task cannot know). After a slice was blind for longer than `max_hold_s` it has lost
 track: its RISE T1 hat is UNCERTAIN for the T1 observer's convergence time after the return and
 q hat for both observers' (derived from the gains, rise.convergence_time: 2.6 h and 7.9 h with
-the lab kiln's). A Kalman estimate is UNCERTAIN while its std is above 1.5x the steady-state
-std, at the start and after a gap alike.
+the lab kiln's). A Kalman estimate is UNCERTAIN while its std is above sqrt(1.25) times the
+steady-state std (what is left of a start or a gap more than half its normal error), at the start
+and after a gap alike.
 """
 
 from __future__ import annotations
