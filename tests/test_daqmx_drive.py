@@ -14,10 +14,11 @@ import grpc
 import nidaqmx
 import pytest
 from conftest import wait_until
+from daemon_process import Proc, kilnd_args
 from nidaqmx.constants import AngleUnits, EncoderType
 from nidaqmx.stream_readers import CounterReader
 from nidaqmx.stream_writers import AnalogSingleChannelWriter
-from test_bench_hil import Proc, subscribe
+from test_bench_hil import subscribe
 
 from drivers.base import DeviceError
 from drivers.ni.daqmx import Ni9203Driver, NiDaqmxDriver
@@ -389,13 +390,13 @@ def test_daemon_closes_the_drive_loop_through_daqmx(tmp_path, key_prefix):
     # The NI module is reopened through a Python gRPC emulator on the same (loaded) CPU, which
     # can take longer than the default 0.5 s; the unplug below lasts seconds either way.
     cfg = isolated_bench_config(tmp_path, key_prefix, zport, "[drive.safe_state]\nstale_s = 2.0\n", base=NI_DRIVE)
-    sim = Proc(["sim-hardware", str(cfg)], stdin=True)
+    sim = Proc(kilnd_args("sim-hardware", str(cfg)), stdin=True)
     daemon = None
     session = sub = None
     try:
         assert sim.expect("ni_drive nidaqmx 127.0.0.1:", 30)
         sim.expect("ready", 30)
-        daemon = Proc(["run", str(cfg), "--duration", "60"])
+        daemon = Proc(kilnd_args("run", str(cfg), "--duration", "60"))
         session, sub, latest, history = subscribe(f"tcp/127.0.0.1:{zport}", f"{key_prefix}/**")
         speed, ref = f"{key_prefix}/drive/speed", f"{key_prefix}/drive/speed_ref"
 
@@ -415,7 +416,7 @@ def test_daemon_closes_the_drive_loop_through_daqmx(tmp_path, key_prefix):
         assert wait_until(settled, 30.0), history.get(speed, [])[-5:]
         assert latest[ref]["value"] == pytest.approx(1.9), (
             latest.get(f"{key_prefix}/status/drive"),
-            daemon.log[-15:],
+            daemon.lines[-15:],
         )  # lab-kiln's speed_ref_rpm
         assert latest[f"{key_prefix}/drive/command"]["quality"] == "good"
         assert wait_until(lambda: latest.get(f"{key_prefix}/status/devices/drive", {}).get("ok") is True, 5.0)

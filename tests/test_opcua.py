@@ -26,7 +26,7 @@ from conftest import _free_port, wait_until
 from cryptography import x509
 from cryptography.hazmat.primitives import serialization
 from cryptography.x509.oid import ExtendedKeyUsageOID
-from daemon_process import Proc, daemon_config, run_kilnd
+from daemon_process import Proc, daemon_config, kilnd_args, run_kilnd
 
 from kilnd.apps.opcua import mapping
 from kilnd.apps.opcua.bridge import CommandOutcome
@@ -99,7 +99,7 @@ def env(tmp_path_factory):
     r = _kilnd("--state-dir", str(e.state), "--make-cert")
     assert r.returncode == 0 and e.server_cert.exists(), r.stderr
     shutil.copy(e.cert, e.state / "pki" / "trusted" / "test-dcs.der")
-    e.daemon = Proc([sys.executable, "-m", "kilnd.cli", "run", str(cfg), "--duration", "600"])
+    e.daemon = Proc(kilnd_args("run", str(cfg), "--duration", "600"))
     e.gateway = Proc(
         [
             sys.executable,
