@@ -20,6 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "tail": ("kilnd.tools.tail", "live table of the signals on the bus"),
     "record": ("kilnd.tools.record", "record bus signals to a CSV file"),
     "replay": ("kilnd.tools.replay", "run the configured observers on a recording"),
+    "simulate": ("kilnd.tools.simulate", "run the simulated kiln on virtual time and record every signal"),
     "estimate": ("kilnd.tools.estimate", "identify slice R and C from a recording"),
     "plot": ("kilnd.tools.plot", "PNG figures of a recording"),
     "dashboard": ("kilnd.apps.dashboard.server", "live web dashboard of the bus"),

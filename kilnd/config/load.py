@@ -98,11 +98,18 @@ def _read_with_extends(p: Path, seen: tuple[Path, ...] = ()) -> dict:
     return _merge(_read_with_extends(base_path, seen + (p.resolve(),)), data)
 
 
-def load_config(path: str | Path | None = None) -> KilndConfig:
+def read_config_data(path: str | Path | None = None) -> tuple[str, dict]:
+    """(path as named in messages, data) of a config file with its ``extends`` merged in, not
+    yet validated (default: the shipped lab kiln)."""
     p = Path(path) if path is not None else DEFAULT_CONFIG
     data = _read_with_extends(p)
     # A zenoh config file named relative to this TOML file is found next to it, not in the cwd.
     zenoh_file = data.get("zenoh", {}).get("config_file") if isinstance(data.get("zenoh"), dict) else None
     if isinstance(zenoh_file, str) and not Path(zenoh_file).is_absolute():
         data["zenoh"]["config_file"] = str(p.resolve().parent / zenoh_file)
-    return parse_config(data, str(p))
+    return str(p), data
+
+
+def load_config(path: str | Path | None = None) -> KilndConfig:
+    where, data = read_config_data(path)
+    return parse_config(data, where)
