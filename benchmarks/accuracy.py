@@ -1,19 +1,29 @@
 """Accuracy benchmark (not a test): the virtual sensors against the simulated plant's ground truth.
 
-For each scenario it prints the convergence time (from a hot start with a 30 % wrong initial
+    python benchmarks/accuracy.py                       # every case, a few minutes
+    python benchmarks/accuracy.py --cases speed,dropout # some of them
+    python benchmarks/accuracy.py --gains tune          # the gains case with kilnd tune's choice
+
+Cases: ``algorithms`` (below: the algorithms alone, on the plant models), and through the daemon
+itself on the simulated lab kiln (``kilnd simulate``, then ``kilnd replay``; benchmarks/
+accuracy_runs.py): ``dropout`` (one slice's T2/T3 lost for 30 min during a heat-up), ``gains``
+(the config's gains against gains chosen from a training recording, on a held-out one) and
+``speed`` (a 10 % unramped speed step at the lab's and the bench's rates).
+
+For each algorithms scenario it prints the convergence time (from a hot start with a 30 % wrong initial
 guess of T1, until the error stays inside the band, within the first constant-heat segment) and
 the steady-state RMS error (over the samples at least `steady_after` past the start and past each
 heat-rate step), for the RISE observers and the Kalman alternative side by side. Gains are the
-ones the configs would use for that slice and sample time (docs/algorithms.md, "Gains and noise").
-
-    python benchmarks/accuracy.py            # all scenarios, about a minute
-"""
+ones the configs would use for that slice and sample time (docs/algorithms.md, "Gains and noise")."""
 
 from __future__ import annotations
 
+import argparse
 import math
+import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -158,8 +168,7 @@ def fmt_time(s: float) -> str:
     return f"{s:8.1f} s" if s < 120 else f"{s / 60:7.1f} min"
 
 
-def main() -> int:
-    t_start = time.perf_counter()
+def algorithms() -> None:
     thesis_q = [(0.0, 100.0), (120.0, 120.0), (180.0, 90.0), (240.0, 100.0)]
     phys_q = [(0.0, 800.0), (3 * 3600.0, 600.0), (6 * 3600.0, 900.0)]
     rise_thesis_01 = ((1.0, 0.02, 2.0), (1.0, 2.0))
@@ -211,8 +220,91 @@ def main() -> int:
         c1 = f"C1 error {100 * e_c1:.3f} %" if id_c1 else "C1 not identified"
         r1 = f"R1 error {100 * e_r1:.3f} %" if id_r1 else "R1 not identified"
         print(f"  {what:30s} {c1:24s} {r1}")
+
+
+CASES = ("algorithms", "dropout", "gains", "speed")
+
+
+def print_dropout(rows, cmd: str) -> None:
+    print("\nDropout: slice 3's T2 and T3 lost for 30 min from 1.5 h into a heat-up from ambient (6 h, 1 s)")
+    print(
+        f"{'method':8s} | {'max good err':>12s} {'(no loss)':>9s} {'max good q err':>14s} |"
+        f" {'RMS after return':>16s} {'(no loss)':>9s} {'bad for':>9s}"
+    )
+    for r in rows:
+        print(
+            f"{r.method:8s} | {r.max_good_t1:10.1f} K {r.normal_max:7.1f} K {r.max_good_q:12.0f} W |"
+            f" {r.rms_after:14.2f} K {r.normal_rms:7.2f} K {fmt_time(r.bad_for):>9s}"
+        )
+    print(f"  recording: {cmd}; the cells of thermal/slice/3/t2, t3 emptied for 30 min; kilnd replay of each")
+
+
+def print_gains(rows, cmds: list[str]) -> None:
+    print(
+        "\nGains from the data: T1 hat RMS over the 10 slices after 2 h, held-out recording (20-min +-30 % fuel steps)"
+    )
+    print(f"{'method':8s} | {'config gains':>12s} {'chosen gains':>12s} {'ratio':>6s} | chosen")
+    for r in rows:
+        what = "the lab config's" if r.method == "RISE" else "q_heat 3"
+        print(
+            f"{r.method:8s} | {r.default_rms:10.2f} C {r.chosen_rms:10.2f} C {r.default_rms / r.chosen_rms:6.2f} |"
+            f" {'; '.join(r.chosen)}  (config: {what}; chosen: {r.how})"
+        )
+    for c in cmds:
+        print(f"  {c}")
+
+
+def print_speed(rows, cmds: list[str]) -> None:
+    print("\nSpeed step: 1.9 -> 2.09 rpm (10 %) unramped, the drive task with its encoder estimator and PI")
+    print(f"{'config':8s} {'rate':>8s} | {'overshoot':>9s} {'(estimate)':>10s} {'settle 5 %':>10s} {'rise 10-90':>10s}")
+    for r in rows:
+        print(
+            f"{r.config:8s} {r.rate_hz:6.0f} Hz | {r.overshoot:7.1f} % {r.overshoot_est:8.1f} % "
+            f"{r.settle_s:8.2f} s {r.rise_s:8.3f} s"
+        )
+    for c in cmds:
+        print(f"  {c}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description="Accuracy of the virtual sensors and of the speed loop")
+    p.add_argument("--cases", default=",".join(CASES), help=f"comma-separated, of {', '.join(CASES)} (default: all)")
+    p.add_argument("--gains", choices=("grid", "tune"), default="grid", help="how the gains case chooses its gains")
+    args = p.parse_args(argv)
+    cases = [c.strip() for c in args.cases.split(",") if c.strip()]
+    unknown = [c for c in cases if c not in CASES]
+    if unknown:
+        p.error(f"unknown case(s) {', '.join(unknown)}; known: {', '.join(CASES)}")
+    t_start = time.perf_counter()
+    print(f"kilnd {_commit()}, {' '.join(['benchmarks/accuracy.py', *(argv if argv is not None else sys.argv[1:])])}")
+    if "algorithms" in cases:
+        algorithms()
+    if set(cases) - {"algorithms"}:
+        import accuracy_runs as runs
+
+        with runs.workdir() as tmp:
+            work = Path(tmp)
+            if "dropout" in cases:
+                print_dropout(*runs.dropout(work))
+            if "gains" in cases:
+                print_gains(*runs.gains(work, runs.CHOOSERS[args.gains]))
+            if "speed" in cases:
+                print_speed(*runs.speed_step(work))
     print(f"\n({time.perf_counter() - t_start:.0f} s)")
     return 0
+
+
+def _commit() -> str:
+    """The checkout's commit, + if it has uncommitted changes (figures are tied to it)."""
+    root = Path(__file__).resolve().parents[1]
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True)
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"], cwd=root, capture_output=True, text=True
+        )
+    except OSError:
+        return "(no git)"
+    return head.stdout.strip() + ("+" if dirty.stdout.strip() else "") if head.returncode == 0 else "(not a checkout)"
 
 
 if __name__ == "__main__":

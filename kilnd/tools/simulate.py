@@ -468,4 +468,4 @@ def _main(args: argparse.Namespace, tool: Tool) -> int:
 
 
 def _span(s: float) -> str:
-    return f"{s:g} s" if s < 600 else f"{s / 3600:.3g} h"
+    return f"{s:g} s" if s < 3600 else f"{s / 3600:.3g} h"
