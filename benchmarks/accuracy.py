@@ -256,12 +256,16 @@ def print_gains(rows, cmds: list[str]) -> None:
 
 def print_speed(rows, cmds: list[str]) -> None:
     print("\nSpeed step: 1.9 -> 2.09 rpm (10 %) unramped, the drive task with its encoder estimator and PI")
-    print(f"{'config':8s} {'rate':>8s} | {'overshoot':>9s} {'(estimate)':>10s} {'settle 5 %':>10s} {'rise 10-90':>10s}")
+    print(
+        f"{'config':8s} {'rate':>8s} | {'overshoot':>9s} {'(estimate)':>10s} {'settle 10 %':>11s} {'rise 10-90':>10s}"
+        f" | {'ripple before':>13s}"
+    )
     for r in rows:
         print(
             f"{r.config:8s} {r.rate_hz:6.0f} Hz | {r.overshoot:7.1f} % {r.overshoot_est:8.1f} % "
-            f"{r.settle_s:8.2f} s {r.rise_s:8.3f} s"
+            f"{r.settle_s:9.2f} s {r.rise_s:8.3f} s | {r.ripple:11.1f} %"
         )
+    print("  (overshoot, settling and ripple of the true kiln speed; ripple: its largest deviation in the 2 s before)")
     for c in cmds:
         print(f"  {c}")
 

@@ -246,13 +246,17 @@ class Step:
     rate_hz: float
     overshoot: float  # % of the step, the true kiln speed
     overshoot_est: float  # % of the step, the drive's estimate (drive/speed)
-    settle_s: float  # to within 5 % of the step, for good
+    settle_s: float  # to within SETTLE_BAND of the step, for the rest of the run
     rise_s: float  # 10 % to 90 % of the step
+    ripple: float  # % of the step: the largest |speed - reference| in the 2 s before the step
 
 
-def speed_step(workdir: Path, at_s: float = 5.0, after_s: float = 3.0) -> tuple[list[Step], list[str]]:
+SETTLE_BAND = 0.10  # of the step: wider than the load's speed ripple at the bench (up to ~9 %)
+
+
+def speed_step(workdir: Path, at_s: float = 5.0, after_s: float = 5.0) -> tuple[list[Step], list[str]]:
     """The reference steps 1.9 -> 2.09 rpm at ``at_s`` with the ramp limiter out of the way; the
-    start-up from standstill before it is as fast as the current limit allows."""
+    start-up from standstill before it is as fast as the current limit allows (over by 3 s)."""
     out, cmds = [], []
     for name, config in (("lab", None), ("bench", BENCH)):
         cfg = load_config_with(config)
@@ -266,7 +270,7 @@ def speed_step(workdir: Path, at_s: float = 5.0, after_s: float = 3.0) -> tuple[
         lo, hi = 1.9, 2.09
         step = hi - lo
         after = t >= at_s
-        outside = np.nonzero(after & (np.abs(v - hi) > 0.05 * step))[0]
+        outside = np.nonzero(after & (np.abs(v - hi) > SETTLE_BAND * step))[0]
         settle = float(t[outside[-1] + 1] - at_s) if outside.size else 0.0
         t10 = t[after & (v >= lo + 0.1 * step)][0]
         t90 = t[after & (v >= lo + 0.9 * step)][0]
@@ -278,6 +282,7 @@ def speed_step(workdir: Path, at_s: float = 5.0, after_s: float = 3.0) -> tuple[
                 100 * (float(np.max(ve[(te >= at_s) & (qe != BAD)])) - hi) / step,
                 settle,
                 float(t90 - t10),
+                100 * float(np.max(np.abs(v[(t >= at_s - 2) & (t < at_s)] - lo))) / step,
             )
         )
     return out, cmds

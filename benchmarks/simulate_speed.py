@@ -72,9 +72,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--full-s", type=float, default=300.0, help="of both tasks at the publish rate")
     p.add_argument("--full-rate-s", type=float, default=60.0, help="of both tasks, every cycle recorded")
     args = p.parse_args(argv)
-    print(
-        f"lab kiln (drive 1 kHz publishing 50 Hz, thermal 1 Hz, 10 slices); {os.cpu_count()} CPUs, Python {sys.version.split()[0]}"
-    )
+    python = sys.version.split()[0]
+    print(f"lab kiln (drive 1 kHz publishing 50 Hz, thermal 1 Hz, 10 slices); {os.cpu_count()} CPUs, Python {python}")
     print(f"{'case':34s} {'run':>9s} | {'CPU, recording':>21s} | {'no writer':>10s} | {'writer':>7s} | {'file':>10s}")
     print(f"{'':34s} {'':9s} | {'per hour':>10s} {'9 h':>10s} | {'per hour':>10s} | {'share':>7s} | {'per hour':>10s}")
     with tempfile.TemporaryDirectory(prefix="kilnd-simspeed-") as tmp:
