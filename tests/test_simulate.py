@@ -3,6 +3,7 @@ that kilnd replay reads back to the same observer outputs; --set, --full-rate, -
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +12,7 @@ import pytest
 from kilnd.config import DEFAULT_CONFIG, ConfigError, load_config, parse_config
 from kilnd.config.load import read_config_data
 from kilnd.config.overrides import OverrideError, apply_overrides, load_config_with, parse_override
+from kilnd.tools import simulate as simulate_module
 from kilnd.tools.common import ToolError
 from kilnd.tools.csv_format import BAD, GOOD, read_recording
 from kilnd.tools.replay import main as replay_main
@@ -246,9 +248,25 @@ def test_a_set_ramp_makes_the_speed_step_unramped(tmp_path):
     assert speed[t > 3.5].max() < 2.09 - 0.05  # at 0.5 rpm/s from standstill: not there yet
 
 
-def test_simulate_as_a_function_reports_its_run(tmp_path):
-    notes = []
-    result = simulate(load_config(BENCH), 2.0, tmp_path / "r.csv", only="thermal", t0=T0, on_notice=notes.append)
+def test_simulate_as_a_function_reports_its_run_and_its_progress(tmp_path, monkeypatch):
+    monkeypatch.setattr(simulate_module, "_PROGRESS_ROWS", 4)  # a look at the clock every 4 rows
+    notes, bar = [], io.StringIO()
+    cfg = load_config(BENCH)
+    result = simulate(cfg, 9.0, tmp_path / "r.csv", only="thermal", t0=T0, on_notice=notes.append, progress=bar)
     assert notes == ["backend 'hardware' replaced by the in-process simulated kiln ('sim')"]
-    assert result.cycles == {"thermal": 3} and result.rows == 3 and result.simulated_s == 2.0
+    assert result.cycles == {"thermal": 10} and result.rows == 10 and result.simulated_s == 9.0
+    assert bar.getvalue().startswith("\rsimulate [") and " of 0.00 h " in bar.getvalue() and bar.getvalue()[-1] == "\n"
     assert "thermal/slice/1/t1_hat" in result.columns and "sim/thermal/slice/1/t1" in result.columns
+
+
+@pytest.mark.slow
+def test_kilnd_plot_draws_every_figure_of_a_simulation(tmp_path, capsys):
+    pytest.importorskip("matplotlib", reason="the plot extra")
+    from kilnd.tools.plot import main as plot_main
+
+    code, out = run_cli(tmp_path, "--duration", "3")
+    assert code == 0
+    assert plot_main([out, "--out", str(tmp_path / "figures")]) == 0
+    assert "wrote 5 figure(s)" in capsys.readouterr().err
+    for name in ("temperatures", "t1", "heat_rate", "torque", "speed"):
+        assert (tmp_path / "figures" / f"{name}.png").read_bytes()[:4] == b"\x89PNG"

@@ -10,9 +10,9 @@ before it is validated, so an override is checked exactly like the line it stand
 The value is a TOML literal; a bare word that is no TOML value (``kalman``, ``ambient``) is taken
 as a string. A key the file does not have is added (a table is made for it on the way), and a
 misspelt one is then refused by validation like a misspelt key in the file: ``thermal.methd:
-unknown key``. The file is validated first, without the overrides: its own problems keep the config's report.
-A problem the overrides then cause is reported in one line that names the override
-(:class:`OverrideError`, a ConfigError).
+unknown key``. The file is validated first, without the overrides: its own problems keep the
+config's report. A problem the overrides then cause is reported in one line that names the
+override (:class:`OverrideError`, a ConfigError).
 """
 
 from __future__ import annotations
@@ -56,13 +56,14 @@ class Override:
 
 def _value(text: str) -> object:
     try:
-        return tomllib.loads(f"v = {text}")["v"]
+        doc = tomllib.loads(f"v = {text}")
+        if len(doc) == 1:  # "1\nx = 2" is more than one value
+            return doc["v"]
     except tomllib.TOMLDecodeError:
-        if _BARE_WORD.match(text):
-            return text
-        raise ValueError(
-            f"{text!r} is not a TOML value (a string with spaces or other signs needs quotes: 'key=\"a b\"')"
-        ) from None
+        pass
+    if _BARE_WORD.match(text):
+        return text
+    raise ValueError(f"{text!r} is not a TOML value (a string with spaces or other signs needs quotes: 'key=\"a b\"')")
 
 
 def parse_override(text: str) -> Override:

@@ -23,8 +23,9 @@ Not recorded: JSON objects (``status/**``, ``alarms/**``): they are states, not 
 
 ``--set TABLE.KEY=VALUE`` changes the config before it is validated
 (:mod:`kilnd.config.overrides`); ``--only`` runs one task (the thermal plant and task do not
-depend on the drive: a 9-hour heat-up takes about a minute without the 1 kHz drive, whose cycles
-are most of a run's cost). Timestamps: the first cycle is at ``--t0`` (Unix seconds, default
+depend on the drive: a 9-hour heat-up takes under a minute without the 1 kHz drive, whose cycles
+are most of a run's cost; with ``--only drive`` nothing tells the drive the kiln is cold, so its
+safe state would treat it as hot). Timestamps: the first cycle is at ``--t0`` (Unix seconds, default
 now); give it to make two runs' files byte for byte the same.
 """
 
@@ -52,7 +53,15 @@ from kilnd.signals.quality import LABELS
 from kilnd.tools.common import EXIT_FAILED, Tool, ToolError, non_negative_float, positive_float, run
 from kilnd.tools.csv_format import QUALITY_SUFFIX, STD_SUFFIX, TIME, _value_text, natural_key
 
-__all__ = ["RecordingPublisher", "SimulateResult", "build_parser", "main", "simulate", "simulation_config"]
+__all__ = [
+    "RecordingPublisher",
+    "SimulationFailed",
+    "SimulateResult",
+    "build_parser",
+    "main",
+    "simulate",
+    "simulation_config",
+]
 
 TASKS = ("drive", "thermal")
 DRIVE_SPEED = "drive/speed"  # published every drive publish: the encoder count goes in its rows
@@ -267,6 +276,10 @@ class RecordingPublisher:
 # ---------------------------------------------------------------------------------------------
 # the run
 # ---------------------------------------------------------------------------------------------
+class SimulationFailed(RuntimeError):
+    """Cycles of a task raised (a bug: the log has the tracebacks); the recording is kept."""
+
+
 @dataclass
 class SimulateResult:
     out_path: str
@@ -311,7 +324,9 @@ class _Progress:
 
     def __init__(self, stream: TextIO, t0: float, total_s: float) -> None:
         self.stream, self.t0, self.total = stream, t0, max(total_s, 1e-9)
-        self.start = self.last = time.monotonic()
+        self.start = time.monotonic()
+        self.last = -math.inf  # the first look draws
+        self.drawn = False
 
     def __call__(self, ts: float) -> None:
         now = time.monotonic()
@@ -325,10 +340,12 @@ class _Progress:
             f"{self.total / 3600:.2f} h  {done / max(now - self.start, 1e-9):.0f}x "
         )
         self.stream.flush()
+        self.drawn = True
 
     def close(self) -> None:
-        self.stream.write("\n")
-        self.stream.flush()
+        if self.drawn:
+            self.stream.write("\n")
+            self.stream.flush()
 
 
 def simulate(
@@ -345,8 +362,8 @@ def simulate(
 ) -> SimulateResult:
     """Run ``cfg``'s kiln for ``duration`` s of virtual time and write the recording to
     ``out_path`` (see the module docstring). ``only``: "drive" or "thermal" runs that task alone.
-    A progress line goes to ``progress`` when given. Raises ToolError for a user's mistake
-    (no [sim] table, an existing file without ``overwrite``), FileExistsError from ``open``."""
+    A progress line goes to ``progress`` when given. Raises ToolError for a user's mistake (no
+    [sim] table, an existing file without ``overwrite``), SimulationFailed when cycles raised."""
     notices: list[str] = []
 
     def note(msg: str) -> None:
@@ -367,12 +384,14 @@ def simulate(
     except FileExistsError:
         raise ToolError(f"{out_path} exists (--force overwrites it)") from None
     wall0 = time.monotonic()
+    clock = VirtualClock(start=0.0, wall_offset=t0)
     try:
-        clock = VirtualClock(start=0.0, wall_offset=t0)
-        try:
-            daemon = Daemon(run_cfg, pub, clock=clock)
-        except (BackendError, ValueError) as exc:
-            raise ToolError(f"the simulated kiln cannot run this config: {exc}") from None
+        daemon = Daemon(run_cfg, pub, clock=clock)
+    except (BackendError, ValueError) as exc:
+        pub.close()
+        Path(out_path).unlink()
+        raise ToolError(f"the simulated kiln cannot run this config: {exc}") from None
+    try:
         if "drive" in tasks:
             # The drive's raw input beside its published signals (the bus does not carry it).
             image = daemon.drive.image
@@ -387,9 +406,10 @@ def simulate(
     wall = time.monotonic() - wall0
     failed = {r.task.name: r.stats.errors for r in runners if r.stats.errors}
     if failed:
-        raise RuntimeError(f"cycles failed: {failed} (the log says why)")
+        raise SimulationFailed(f"cycles failed: {failed} (the log says why); {out_path} holds the run")
     if pub.rows == 0:
-        raise ToolError(f"nothing was published in {duration:g} s of simulated time; {out_path} is empty")
+        Path(out_path).unlink()
+        raise ToolError(f"nothing was published in {duration:g} s of simulated time: no recording written")
     return SimulateResult(
         str(out_path), duration, wall, pub.rows, pub.columns, {r.task.name: r.stats.cycles for r in runners}, notices
     )
@@ -455,8 +475,8 @@ def _main(args: argparse.Namespace, tool: Tool) -> int:
     except KeyboardInterrupt:
         tool.say(f"interrupted; {args.out} holds what was simulated until then")
         return EXIT_INTERRUPTED
-    except RuntimeError as exc:
-        tool.say(str(exc))
+    except SimulationFailed as exc:
+        tool.say(f"error: {exc}")
         return EXIT_FAILED
     cycles = ", ".join(f"{name} {n} cycles" for name, n in result.cycles.items())
     size = Path(result.out_path).stat().st_size
