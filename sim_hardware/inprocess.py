@@ -66,7 +66,13 @@ class SimBackend:
         raise ValueError(f"the simulated kiln has no hardware for task '{task}'")
 
 
-def create(cfg: KilndConfig) -> SimBackend:
+def create(cfg: KilndConfig):
+    """The simulated lab kiln, or for a config with [sections] the production kiln
+    (sim_hardware/production.py)."""
+    if cfg.sections is not None:
+        from sim_hardware.production import ProductionBackend
+
+        return ProductionBackend(cfg)
     return SimBackend(cfg)
 
 

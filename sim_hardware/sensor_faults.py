@@ -68,7 +68,7 @@ class Channel:
     device: str
     channel: str
     signal: str
-    kind: str  # "thermocouple" | "current" | "voltage" | "counter"
+    kind: str  # "thermocouple" | "current" | "voltage" | "counter" | "profile" (a shell scanner)
 
 
 class SensorFaults:
@@ -151,6 +151,13 @@ class SensorFaults:
         (the serial MFC emulator answers from the plant's flow itself)."""
         self._excluded[device] = why
 
+    def fault_at(self, device: str, channel: str, t: float) -> Fault | None:
+        """The fault acting on a channel at plant time t (None: none), for a source that is
+        not a single reading (a shell scanner's profile: 'freeze' makes it stuck, 'open' stops
+        it)."""
+        entries = self._faults.get((device, channel))
+        return None if not entries else _active(entries, lambda: t)
+
     def clear_all(self) -> None:
         with self._lock:
             self._faults = {}
@@ -209,6 +216,8 @@ class SensorFaults:
                 )
         elif value is not None:
             raise SensorFaultError(f"{where}: mode '{mode}' takes no value")
+        if ch.kind == "profile" and mode not in ("open", "freeze", "clear"):
+            raise SensorFaultError(f"{where}: a scanner takes 'freeze' (stuck) or 'open' (stopped), not '{mode}'")
         if mode == "current":
             if ch.kind != "current":
                 raise SensorFaultError(f"{where}: 'current' is for 4-20 mA loops; use 'value'")

@@ -142,11 +142,14 @@ def _observer_gains(cfg) -> list[str]:
     out = []
     dt_thermal = DT_MARGIN / cfg.loop.thermal.rate_hz
     dt_drive = DT_MARGIN / cfg.loop.drive.rate_hz
-    for where, gains, dt in (
-        ("thermal.t1_observer", cfg.thermal.t1_observer, dt_thermal),
-        ("thermal.q_observer", cfg.thermal.q_observer, dt_thermal),
-        ("drive.torque_observer", cfg.drive.torque_observer, dt_drive),
-    ):
+    observers = []
+    if cfg.thermal.slices:  # a production kiln's are checked with [sections] (config/sections.py)
+        observers += [
+            ("thermal.t1_observer", cfg.thermal.t1_observer, dt_thermal),
+            ("thermal.q_observer", cfg.thermal.q_observer, dt_thermal),
+        ]
+    observers.append(("drive.torque_observer", cfg.drive.torque_observer, dt_drive))
+    for where, gains, dt in observers:
         msg = gain_problem(dt, gains.k1, gains.tau_s)
         if msg:
             out.append(f"{where}: {msg}")

@@ -4,15 +4,17 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from kilnd.algorithms.kiln_sections import SectionRC
 from kilnd.algorithms.rc_model import SliceRC
 from kilnd.config.drive import Drive
 from kilnd.config.loop import TaskRate
 from kilnd.config.process import Burner
 from kilnd.config.safety import Alarms, InputChecks
+from kilnd.config.sections import Sections
 from kilnd.config.thermal import Thermal
 from kilnd.signals.points import Point
 
-__all__ = ["DrivePart", "ThermalPart"]
+__all__ = ["DrivePart", "SectionsPart", "ThermalPart"]
 
 
 @dataclass(frozen=True)
@@ -36,4 +38,19 @@ class ThermalPart:
     alarms: Alarms
     inputs: list[Point]
     digital_devices: frozenset[str] = frozenset()  # devices whose readings are rounded (no frozen check)
+    publish_truth: bool = False
+
+
+@dataclass(frozen=True)
+class SectionsPart:
+    """The production kiln's thermal task (kilnd.tasks.sections)."""
+
+    sections: Sections
+    rate: TaskRate
+    rc: SectionRC  # every section's R and C, given or derived from the geometry
+    burner: Burner
+    signals: InputChecks
+    alarms: Alarms
+    inputs: list[Point]
+    revolution_s: float  # the nominal revolution period: the Kalman filter's nominal dt
     publish_truth: bool = False

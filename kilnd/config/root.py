@@ -2,14 +2,18 @@
 
 from __future__ import annotations
 
+from pydantic import model_validator
+
+from kilnd.algorithms.kiln_sections import SectionRC
 from kilnd.algorithms.rc_model import Shell, SliceRC, convective_resistance, layer_rc
 from kilnd.config.base import Device, Strict
 from kilnd.config.drive import Drive
 from kilnd.config.loop import Loop
-from kilnd.config.parts import DrivePart, ThermalPart
+from kilnd.config.parts import DrivePart, SectionsPart, ThermalPart
 from kilnd.config.points import drive_points, thermal_points
 from kilnd.config.process import Burner, Pyrometer
 from kilnd.config.safety import Alarms, InputChecks
+from kilnd.config.sections import Sections, section_points, section_problems
 from kilnd.config.sim import Sim
 from kilnd.config.thermal import Geometry, Material, Thermal
 from kilnd.config.zenoh import ZenohSettings
@@ -35,7 +39,8 @@ class KilndConfig(Strict):
     devices: dict[str, Device]
     materials: dict[str, Material] = {}
     geometries: dict[str, Geometry] = {}
-    thermal: Thermal
+    thermal: Thermal = Thermal()  # the lab kiln's slices ...
+    sections: Sections | None = None  # ... or a production kiln's sections (a shell scanner)
     pyrometers: list[Pyrometer] = []
     burner: Burner
     drive: Drive
@@ -44,11 +49,19 @@ class KilndConfig(Strict):
     sim: Sim | None = None
     recording: Recording = Recording()
 
+    @model_validator(mode="after")
+    def _one_kiln(self) -> KilndConfig:
+        if self.sections is None and not self.thermal.slices:
+            raise ValueError("a config needs [[thermal.slices]] (the lab kiln) or [sections] (a production kiln)")
+        if self.sections is not None and self.thermal.slices:
+            raise ValueError("give [[thermal.slices]] (the lab kiln) or [sections] (a production kiln), not both")
+        return self
+
     def problems(self) -> list[str]:
         """Cross-reference and consistency problems, one 'field.path: message' each."""
         from kilnd.config.checks import problems
 
-        return problems(self)
+        return problems(self) + section_problems(self)
 
     def inputs(self):
         """(field path, channel reference) of every device channel the config uses."""
@@ -59,6 +72,8 @@ class KilndConfig(Strict):
                     yield f"thermal.slices[{i}].{node}", ref
         for k, p in enumerate(self.pyrometers):
             yield f"pyrometers[{k}].input", p.input
+        if self.sections is not None:
+            yield from self.sections.inputs()
         yield "burner.fuel", self.burner.fuel
         yield "burner.air", self.burner.air
         d = self.drive
@@ -83,8 +98,16 @@ class KilndConfig(Strict):
             rows.append(row)
         return SliceRC.from_values(rows)
 
+    def section_rc(self) -> SectionRC:
+        """R/C of every production-kiln section ([sections]: given, or from the geometry)."""
+        assert self.sections is not None
+        return self.sections.section_rc(self.materials)
+
     def thermal_points(self) -> list[Point]:
-        """The thermal task's inputs (:func:`kilnd.config.points.thermal_points`)."""
+        """The thermal task's inputs (:func:`kilnd.config.points.thermal_points`, or for a
+        production kiln :func:`kilnd.config.sections.section_points`)."""
+        if self.sections is not None:
+            return section_points(self.sections, self.burner)
         return thermal_points(self.thermal, self.pyrometers, self.burner)
 
     def drive_points(self) -> tuple[list[Point], list[Point]]:
@@ -100,6 +123,20 @@ class KilndConfig(Strict):
             self.alarms,
             inputs,
             outputs,
+            publish_truth=self.zenoh.publish_sim_truth,
+        )
+
+    def sections_part(self) -> SectionsPart:
+        assert self.sections is not None
+        return SectionsPart(
+            self.sections,
+            self.loop.thermal,
+            self.section_rc(),
+            self.burner,
+            self.signals,
+            self.alarms,
+            self.thermal_points(),
+            revolution_s=self.sections.nominal_revolution_s(self.drive.speed_ref_rpm),
             publish_truth=self.zenoh.publish_sim_truth,
         )
 

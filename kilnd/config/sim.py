@@ -7,6 +7,7 @@ from typing import Annotated, Literal
 from pydantic import Field, model_validator
 
 from kilnd.config.base import Finite, PositiveFloat, Strict
+from kilnd.config.sim_kiln import SimKiln
 
 Points = list[tuple[Annotated[float, Field(ge=0)], Finite]]
 
@@ -74,3 +75,4 @@ class Sim(Strict):
     burden: SimBurden
     drive_amplifier_v_max: PositiveFloat = 90.0
     faults: list[SimSensorFault] = []  # [[sim.faults]]: sensor faults for fault-injection runs
+    kiln: SimKiln | None = None  # [sim.kiln]: the production kiln's plant and scanner ([sections])

@@ -148,4 +148,5 @@ class Thermal(Strict):
             raise ValueError("method 'kalman' needs a [thermal.kalman] table (at least q_heat)")
         return self
 
-    slices: Annotated[list[Slice], Field(min_length=1)]
+    # The lab kiln's slices; a production kiln has none and a [sections] table instead.
+    slices: list[Slice] = []

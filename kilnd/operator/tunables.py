@@ -66,7 +66,7 @@ def tunables(cfg: KilndConfig) -> dict[str, Tunable]:
             Tunable("drive.torque_observer.k1", "drive", "", _k1(dt_drive, d.torque_observer.tau_s)),
             Tunable("drive.torque_observer.k2", "drive", "", _between(0.0, 1e6, "")),
         ]
-    if th.method == "rise":
+    if th.method == "rise" and th.slices:
         for obs in ("t1_observer", "q_observer"):
             g = getattr(th, obs)
             out += [

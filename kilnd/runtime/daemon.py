@@ -7,6 +7,7 @@ import threading
 import time
 from typing import TYPE_CHECKING
 
+from kilnd.config.parts import ThermalPart
 from kilnd.config.root import KilndConfig
 from kilnd.loop.clock import Clock, MonotonicClock, VirtualClock
 from kilnd.loop.notify import Notifier
@@ -27,6 +28,7 @@ from kilnd.operator.tunables import tunables
 from kilnd.runtime.backends import load_backend
 from kilnd.signals.publisher import Publisher
 from kilnd.tasks.drive import DriveTask
+from kilnd.tasks.sections import SectionTask
 from kilnd.tasks.thermal import ThermalTask
 
 if TYPE_CHECKING:
@@ -54,7 +56,9 @@ class Daemon:
         self.clock = clock or MonotonicClock()
         self.publisher = publisher
         backend = load_backend(cfg)
-        drive_part, thermal_part = cfg.drive_part(), cfg.thermal_part()
+        # The thermal task that fits the kiln: the lab's slices, or a production kiln's sections.
+        drive_part = cfg.drive_part()
+        thermal_part = cfg.thermal_part() if cfg.sections is None else cfg.sections_part()
         d_in, d_out, t_in = drive_part.inputs, drive_part.outputs, thermal_part.inputs
         # Commands over the bus, only with a real zenoh session: a queryable on {prefix}/cmd/**
         # feeds a bounded queue per task, drained at that task's cycle boundary.
@@ -75,13 +79,16 @@ class Daemon:
             commands=self.commands,
             command_log=self.command_log,
         )
-        self.thermal = ThermalTask(
-            thermal_part,
-            backend.hardware("thermal", t_in, []),
-            publisher,
-            commands=self.thermal_commands,
-            command_log=self.command_log,
-        )
+        thermal_hw = backend.hardware("thermal", t_in, [])
+        self.thermal: ThermalTask | SectionTask
+        if isinstance(thermal_part, ThermalPart):
+            self.thermal = ThermalTask(
+                thermal_part, thermal_hw, publisher, commands=self.thermal_commands, command_log=self.command_log
+            )
+        else:
+            self.thermal = SectionTask(
+                thermal_part, thermal_hw, publisher, commands=self.thermal_commands, command_log=self.command_log
+            )
         # The drive's safe state creeps while the kiln is hot.
         self.drive.kiln_temperature = self.thermal.hottest_temperature
         self.backend = backend
@@ -184,10 +191,11 @@ class Daemon:
         sched.start()
         if not sched.failures:
             log.info(
-                "kilnd running: drive %.0f Hz, thermal %.3g Hz, %d slices",
+                "kilnd running: drive %.0f Hz, thermal %.3g Hz, %d %s",
                 1.0 / self.drive.period,
                 1.0 / self.thermal.period,
                 self.thermal.n,
+                "slices" if isinstance(self.thermal, ThermalTask) else "sections",
             )
         deadline = None if duration is None else time.monotonic() + duration
         notify = Notifier()

@@ -20,10 +20,19 @@ __all__ = [
     "DRIVE_ENCODER",
     "DRIVE_SIGNALS",
     "DRIVE_STATUS",
+    "BZT_HAT",
+    "INLET_TEMPERATURE",
+    "OUTLET_TEMPERATURE",
+    "SCANNER_STATUS",
+    "SHELL_PROFILE",
     "SIM_PREFIX",
+    "TI_PROFILE",
     "check_key",
+    "parse_section_key",
     "parse_slice_key",
     "pyrometer_key",
+    "section_key",
+    "section_numbers",
     "slice_key",
     "slice_numbers",
     "truth",
@@ -40,6 +49,14 @@ DRIVE_STATUS = "status/drive"
 BURNER_FUEL = "burner/fuel_flow"
 BURNER_AIR = "burner/air_flow"
 BURNER_HEAT = "burner/heat_rate"
+# The production kiln (kilnd/tasks/sections.py): the shell scanner's profile and what the section
+# task makes of it. A profile is one message per revolution (kilnd/signals/profiles.py).
+SHELL_PROFILE = "shell/profile"  # the scanner's own profile (positions on the kiln, degC)
+TI_PROFILE = "thermal/profile/ti_hat"  # every section's T_I estimate, at the section centres
+BZT_HAT = "thermal/bzt_hat"  # the hottest section's T_I estimate, with its position_m
+SCANNER_STATUS = "status/scanner"  # revolutions, missed, stuck images, rejected section means
+INLET_TEMPERATURE = "inlet/temperature"  # gas at the feed end
+OUTLET_TEMPERATURE = "outlet/temperature"  # the hood (burner end) pyrometer
 
 # (name, unit) of everything the drive task publishes, in the order it puts them.
 DRIVE_SIGNALS = (
@@ -54,11 +71,34 @@ DRIVE_SIGNALS = (
 )
 
 _SLICE = re.compile(r"(?:sim/)?thermal/slice/(\d+)/([^/#]+)")
+_SECTION = re.compile(r"(?:sim/)?thermal/section/(\d+)/([^/#]+)")
 
 
 def slice_key(n: int, node: str) -> str:
     """``thermal/slice/{n}/{node}``: slice n (from 1) of the lab kiln, e.g. node t2 or t1_hat."""
     return f"thermal/slice/{n}/{node}"
+
+
+def section_key(n: int, node: str) -> str:
+    """``thermal/section/{n}/{node}``: section n (from 1, at the kiln's inlet) of a production
+    kiln, e.g. node ts (the scanner's mean over the section), ti_hat or q_hat."""
+    return f"thermal/section/{n}/{node}"
+
+
+def parse_section_key(name: str) -> tuple[int, str] | None:
+    """(section number, node) of ``[sim/]thermal/section/{n}/{node}``, else None."""
+    m = _SECTION.fullmatch(name)
+    return None if m is None else (int(m[1]), m[2])
+
+
+def section_numbers(names, nodes: tuple[str, ...] | None = None) -> list[int]:
+    """The section numbers, sorted, that occur in ``names`` (only with one of ``nodes`` if given)."""
+    out = set()
+    for name in names:
+        parsed = parse_section_key(name)
+        if parsed is not None and (nodes is None or parsed[1] in nodes):
+            out.add(parsed[0])
+    return sorted(out)
 
 
 def truth(name: str) -> str:
