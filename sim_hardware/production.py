@@ -232,7 +232,7 @@ class ProductionKiln:
         s = cfg.sections
         assert s is not None and s.geometry is not None
         sc, p = s.scanner, sk.scanner
-        blocked = tuple((b.position_m, b.width_m) for b in [*s.geometry.tyres, *s.geometry.hidden])
+        blocked = tuple(s.hidden_bands())
         return ScannerParams(
             points=p.points,
             start_m=p.start_m,
@@ -306,6 +306,17 @@ class ProductionKiln:
         """The mean shell surface per section (all of it, seen or not)."""
         return self._mean(self.plant.surface())
 
+    def section_ts_seen(self) -> np.ndarray:
+        """The mean shell surface per section over the cells the scanner sees (NaN: none)."""
+        seen = np.ones(self.cells.n, dtype=bool)
+        for centre, width in self.scanner.p.blocked:
+            seen &= np.abs(self.cells.z - centre) > width / 2
+        w = self.cells.ell * seen
+        total = np.bincount(self.section, weights=self.plant.surface() * w, minlength=self.n)
+        wsum = np.bincount(self.section, weights=w, minlength=self.n)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(wsum > 0, total / np.maximum(wsum, 1e-300), np.nan)
+
 
 class ProductionWiring(Wiring):
     """The lab wiring's drive channels, and the production kiln's thermal ones."""
@@ -376,7 +387,7 @@ class ProductionThermalHardware:
         out.append(TruthSignal("thermal/bzt", "degC", lambda: float(np.max(k.section_ti()))))
         out.append(TruthSignal("thermal/bzt_position", "m", lambda: float(centres[int(np.argmax(k.section_ti()))])))
         out.append(TruthSignal("kiln/flame_position", "m", lambda: float(k.zone.z_f)))
-        out.append(TruthSignal(BURNER_FUEL, "", lambda: k.fuel.flow))
+        out.append(TruthSignal(BURNER_FUEL, k.cfg.burner.fuel.span.unit, lambda: k.fuel.flow))
         return out
 
     def open(self) -> None:

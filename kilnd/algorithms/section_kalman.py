@@ -34,12 +34,17 @@ dt more than dt_tolerance away selects (and caches, 8 at most) the filter for th
 to 2 % steps (built once, in the step that first needs it; the constructor also builds 2x and
 3x the nominal dt, the periods after one or two missed revolutions).
 
-Bad data. A section without a valid measurement is predicted only (its innovation is zero) and
-its covariance is carried as a local 3 x 3 one, growing; once it measures again it is updated
-with the local time-varying gain, which converges to the steady state, and snaps back to the
-banded steady-state gain when its local covariance is within 1e-3 of the local steady one. A
-section the scanner never sees (under a tyre) is marked unmeasured at construction: the gains
-then treat it as a state seen only through its neighbours.
+Bad data. The state is always updated with the banded steady-state gain; a section without a
+valid measurement contributes no innovation (it is predicted only). Its std is the network's
+steady one plus an excess covariance E carried per section (3 x 3): without data it grows,
+E <- F E F^T + (P_fix^- - P_fix), and with data it decays, E <- A E A^T with A = (I - k h) F the
+section's own closed loop under its steady gain k (P_fix: that loop's fixed point). A reset
+starts with E = (start_std^2 - 1) P; a section is back on the steady state when E is below
+1e-3 of its steady variances. (A per-section time-varying gain would recover faster, but mixed
+with the steady cross-gains of strongly coupled sections - 0.35 m sections, rho_B close to
+rho_1 + rho_2 - it overcounts the neighbours' information and diverges.) A section the scanner
+never sees (under a tyre) is marked unmeasured at construction: the gains then treat it as a
+state seen only through its neighbours.
 """
 
 from __future__ import annotations
@@ -58,7 +63,7 @@ __all__ = ["LiningModel", "NetworkKalman", "dense_network_gain"]
 LiningModel = Literal["face", "tnet"]
 _CACHE = 8
 _DT_GRID = math.log(1.02)
-_SNAP = 1e-3
+_SNAP = 1e-3  # excess variance, relative to the steady one, below which a section is steady
 _UNMEASURED_R = 1e12  # variance factor of a measurement that does not exist
 
 
@@ -105,7 +110,7 @@ class _Model:
     """The banded filter for one dt: per section its rows of F, of the T_A input and of K, the
     steady covariance block, the local 3 x 3 blocks for the off-steady path."""
 
-    __slots__ = ("dt", "f_rows", "g0", "g1", "k_rows", "ti_std", "q_std", "f_loc", "qd_loc", "p_loc_ss", "k_own")
+    __slots__ = ("dt", "f_rows", "g0", "g1", "k_rows", "p_blk", "ti_std", "q_std", "f_loc", "a_loc", "grow")
 
     def __init__(self, kf: NetworkKalman, dt: float) -> None:
         self.dt = dt
@@ -130,27 +135,41 @@ class _Model:
         c = 3 * kf.centre
         rows = c[:, None] + np.arange(3)[None, :]  # (N, 3)
         take = np.arange(n)[:, None]
+        blk = (take[:, :, None], rows[:, :, None], rows[:, None, :])
         self.f_rows = f[take, rows, :]  # (N, 3, 3w)
         self.g0 = g0[take, rows, 0]  # (N, 3)
         self.g1 = g1[take, rows, 0]
         k_rows = k[take, rows, :]  # (N, 3, w)
-        k_rows[~kf.measured[kf.windows][:, None, :].repeat(3, axis=1)] = 0.0
+        k_rows[~meas[:, None, :].repeat(3, axis=1)] = 0.0
         self.k_rows = k_rows
-        p_blk = p_filt[take[:, :, None], rows[:, :, None], rows[:, None, :]]  # (N, 3, 3)
-        self.ti_std = np.sqrt(np.einsum("ni,nij,nj->n", kf.c_ti, p_blk, kf.c_ti))
-        self.q_std = np.sqrt(p_blk[:, 2, 2])
-        # Local (one-section) blocks for sections off the steady state.
-        self.f_loc = f[take[:, :, None], rows[:, :, None], rows[:, None, :]]
-        self.qd_loc = qd[take[:, :, None], rows[:, :, None], rows[:, None, :]]
-        h1 = np.zeros((n, 1, 3))
-        h1[:, 0, 1] = 1.0
-        r1 = (kf.sigma_ts**2).reshape(n, 1, 1)
-        ok = kf.measured
-        p_ss = np.zeros((n, 3, 3))
-        if ok.any():
-            _, _, p_ss[ok] = steady_state_kalman(self.f_loc[ok], h1[ok], self.qd_loc[ok], r1[ok])
-        self.p_loc_ss = p_ss
-        self.k_own = k_rows[np.arange(n), :, kf.centre]  # (N, 3): gain on the own measurement
+        self.p_blk = p_filt[blk]  # (N, 3, 3): the section's steady covariance
+        self.ti_std = np.sqrt(np.einsum("ni,nij,nj->n", kf.c_ti, self.p_blk, kf.c_ti))
+        self.q_std = np.sqrt(self.p_blk[:, 2, 2])
+        # The section's own loop, for its excess covariance off the steady state.
+        self.f_loc = f[blk]
+        qd_loc = qd[blk]
+        k_own = k_rows[np.arange(n), :, kf.centre]  # (N, 3): gain on the own measurement
+        ikh = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
+        ikh[:, :, 1] -= k_own
+        self.a_loc = ikh @ self.f_loc
+        w_loc = ikh @ qd_loc @ np.swapaxes(ikh, 1, 2)
+        w_loc += (kf.sigma_ts**2)[:, None, None] * k_own[:, :, None] * k_own[:, None, :]
+        fix = np.zeros((n, 3, 3))
+        ok = kf.measured  # an unmeasured section's own loop is not stable (q is a random walk)
+        fix[ok] = _lyapunov(self.a_loc[ok], w_loc[ok])
+        self.grow = self.f_loc @ fix @ np.swapaxes(self.f_loc, 1, 2) + qd_loc - fix  # per step without data
+
+
+def _lyapunov(a: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """P = A P A^T + W for stable A (batched), by doubling."""
+    p, ak = w.copy(), a.copy()
+    for _ in range(64):
+        step = ak @ p @ np.swapaxes(ak, 1, 2)
+        p = p + step
+        ak = ak @ ak
+        if np.all(np.abs(step) <= 1e-14 * np.abs(p)):
+            break
+    return 0.5 * (p + np.swapaxes(p, 1, 2))
 
 
 class NetworkKalman:
@@ -216,7 +235,7 @@ class NetworkKalman:
         self._xp = np.zeros((n, 3))
         self._nu = np.zeros(n)
         self._ta_prev = 0.0
-        self._p = m.p_loc_ss.copy()
+        self._excess = np.zeros((n, 3, 3))
         self.at_steady_state = np.ones(n, dtype=bool)
         self.ti_hat = np.zeros(n)
         self.q_hat = np.zeros(n)
@@ -275,13 +294,11 @@ class NetworkKalman:
         self._x[sel, 2] = q0[sel]
         m = self._cur
         sel &= self.measured  # an unmeasured section stays on the network's steady state
-        self._p[sel] = self.start_std**2 * m.p_loc_ss[sel]
+        self._excess[sel] = (self.start_std**2 - 1.0) * m.p_blk[sel]
         self.at_steady_state[sel] = self.start_std == 1.0
         self._ta_prev = float(ambient)
         self._outputs()
-        po = self._p[sel]
-        self.ti_std[sel] = np.sqrt(np.einsum("ni,nij,nj->n", self.c_ti[sel], po, self.c_ti[sel]))
-        self.q_std[sel] = np.sqrt(po[:, 2, 2])
+        self._stds(m)
 
     def step(self, ts, ambient: float, dt: float, valid=None) -> tuple[np.ndarray, np.ndarray]:
         """Advance by dt (s) to the new section means ts (N,) and ambient; valid: bool (N,) or
@@ -307,42 +324,43 @@ class NetworkKalman:
         x += xp
         ss = self.at_steady_state
         if not (ss.all() and (ok | ~self.measured).all()):
-            self._off_steady(m, ok, nu)
+            self._off_steady(m, ok)
         self._outputs()
         return self.ti_hat, self.q_hat
 
-    def _off_steady(self, m: _Model, ok: np.ndarray, nu: np.ndarray) -> None:
-        """Local covariance for sections that miss a measurement or are recovering: predict,
-        update the valid ones with the local time-varying gain instead of the steady own-gain,
-        snap back when converged. A section that is never measured stays on the network's
-        steady state (its neighbours' measurements bound it)."""
+    def _off_steady(self, m: _Model, ok: np.ndarray) -> None:
+        """The excess covariance of sections that miss a measurement or are recovering (see
+        the module docstring); back on the steady state below 1e-3 of its variances."""
         ss = self.at_steady_state
         ss &= ok | ~self.measured  # a measured section that misses its measurement leaves it
         idx = np.flatnonzero(~ss)
         if idx.size == 0:
             return
-        f = m.f_loc[idx]
-        p = f @ self._p[idx] @ np.swapaxes(f, 1, 2) + m.qd_loc[idx]
+        e = self._excess[idx]
         upd = ok[idx]
-        if upd.any():
-            u = idx[upd]
-            pu = p[upd]
-            k = pu[:, :, 1] / (pu[:, 1, 1] + self.sigma_ts[u] ** 2)[:, None]  # (n, 3)
-            self._x[u] += (k - m.k_own[u]) * nu[u][:, None]  # the local gain, not the steady one
-            pu = pu - k[:, :, None] * pu[:, 1, :][:, None, :]
-            pu = 0.5 * (pu + np.swapaxes(pu, 1, 2))
-            p[upd] = pu
-            d_ss = np.diagonal(m.p_loc_ss[u], axis1=1, axis2=2)
-            rel = np.abs(np.diagonal(pu, axis1=1, axis2=2) - d_ss) / d_ss
-            ss[u[rel.max(axis=1) <= _SNAP]] = True
-        self._p[idx] = p
-        self._p[ss] = m.p_loc_ss[ss]
-        off = ~ss
-        po = self._p[off]
-        self.ti_std[off] = np.sqrt(np.einsum("ni,nij,nj->n", self.c_ti[off], po, self.c_ti[off]))
-        self.q_std[off] = np.sqrt(po[:, 2, 2])
+        a = np.where(upd[:, None, None], m.a_loc[idx], m.f_loc[idx])
+        e = a @ e @ np.swapaxes(a, 1, 2)
+        e[~upd] += m.grow[idx[~upd]]
+        self._excess[idx] = e
+        c = self.c_ti[idx]
+        small = (np.einsum("ni,nij,nj->n", c, e, c) < _SNAP * m.ti_std[idx] ** 2) & (
+            e[:, 2, 2] < _SNAP * m.q_std[idx] ** 2
+        )
+        back = idx[upd & small]
+        ss[back] = True
+        self._excess[back] = 0.0
+        self._stds(m)
+
+    def _stds(self, m: _Model) -> None:
+        ss = self.at_steady_state
         self.ti_std[ss] = m.ti_std[ss]
         self.q_std[ss] = m.q_std[ss]
+        off = ~ss
+        if off.any():
+            p = m.p_blk[off] + self._excess[off]
+            c = self.c_ti[off]
+            self.ti_std[off] = np.sqrt(np.maximum(np.einsum("ni,nij,nj->n", c, p, c), 0.0))
+            self.q_std[off] = np.sqrt(np.maximum(p[:, 2, 2], 0.0))
 
     def _outputs(self) -> None:
         x = self._x

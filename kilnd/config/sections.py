@@ -100,7 +100,8 @@ class ScannerInput(Strict):
     capacity: Annotated[int, Field(ge=1, le=100_000)] = 1024
     offset_m: Finite = 0.0
     scale: Finite = 1.0
-    min_coverage: Annotated[float, Field(gt=0, le=1)] = 0.5  # below: the section is uncertain
+    # below: the section is uncertain (a tyre hides half of a 2.5 m section: still good)
+    min_coverage: Annotated[float, Field(gt=0, le=1)] = 0.4
     min_points: Annotated[int, Field(ge=1)] = 3  # below: no value (bad)
     max_jump_c: PositiveFloat = 3.0  # a section mean jumping more in one revolution is held
     persist: Annotated[int, Field(ge=1)] = 10  # ... until the new level has lasted this many
@@ -122,6 +123,7 @@ class SectionKalman(Strict):
     sigma_ts_c: PositiveFloat = 0.5
     q_change_w_per_m: PositiveFloat = 8000.0
     band: Annotated[int, Field(ge=0, le=20)] = 2
+    uncertain_std_c: PositiveFloat = 100.0  # a T_I hat with a larger std is published uncertain
 
 
 class Sections(Strict):
@@ -256,15 +258,19 @@ class Sections(Strict):
         return section_rc_from_geometry(self.edges(), self.axial_pieces(materials))
 
     # ------------------------------------------------------------------ what the scanner sees
+    def hidden_bands(self) -> list[tuple[float, float]]:
+        """(centre, width) of every band the scanner cannot see: the tyres and the hidden ones."""
+        if self.geometry is None:
+            return []
+        bands: list[Tyre | Hidden] = [*self.geometry.tyres, *self.geometry.hidden]
+        return [(b.position_m, b.width_m) for b in bands]
+
     def blocked_fraction(self) -> np.ndarray:
         """The fraction of each section the scanner cannot see (tyres, hidden bands)."""
         e = self.edges()
         out = np.zeros(self.n)
-        if self.geometry is None:
-            return out
-        bands: list[Tyre | Hidden] = [*self.geometry.tyres, *self.geometry.hidden]
-        for b in bands:
-            lo, hi = b.position_m - b.width_m / 2, b.position_m + b.width_m / 2
+        for centre, width in self.hidden_bands():
+            lo, hi = centre - width / 2, centre + width / 2
             out += np.clip(np.minimum(e[1:], hi) - np.maximum(e[:-1], lo), 0.0, None)
         return np.minimum(out / np.diff(e), 1.0)
 

@@ -19,12 +19,15 @@ UNCERTAIN; one the scanner has never seen is BAD (and its neighbours' observers 
 interpolated along the kiln); a stuck image (the same as the last) holds every section; no
 revolution for ``scanner.timeout_s`` marks the scanner lost and the held values age the same
 way. Estimates are UNCERTAIN for ``settle_s`` after a section's first good mean, and in tyre
-sections (``tyre_quality``): a tyre hides part of the shell the observer's model assumes seen.
+sections (``tyre_quality``: a tyre hides part of the shell the observer's model assumes seen),
+beside a section the scanner cannot see, and where the Kalman filter's std exceeds
+``sections.kalman.uncertain_std_c``.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 
@@ -98,9 +101,15 @@ class SectionTask:
         self.smap = SectionMap(s.edges(), sc.offset_m, sc.scale)
         self.gate = ScanGate(n, sc.max_jump_c, sc.persist)
         self.min_coverage, self.min_points = sc.min_coverage, sc.min_points
-        self.measured = s.blocked_fraction() < 0.999
+        # A section the scanner sees less of than min_coverage (under a tyre, the girth gear) is
+        # no measurement for the Kalman filter: it is estimated through its neighbours. Checked
+        # again with the scanner's points at the first revolution (see _measurable).
+        self.measured = (1.0 - s.blocked_fraction()) >= sc.min_coverage
         self.tyre = s.tyre_sections() if s.tyre_quality == "uncertain" else np.zeros(n, dtype=bool)
+        self._revolution_s = part.revolution_s
         self.obs = section_observers(self.rc, s, part.revolution_s, self.measured)
+        self._doubtful = self._beside_unmeasured()
+        self.uncertain_std = s.kalman.uncertain_std_c
         self.alarms = AlarmBoard(thermal_alarms(part.alarms, self.image.inputs), part.alarms.republish_s)
         self._bzt_alarm = self.alarms.alarms.get("bzt_high")
         self._shell_alarm = self.alarms.alarms.get("shell_high")
@@ -135,11 +144,16 @@ class SectionTask:
         self.lost = False
         self._new = False
         self._republish_t = -math.inf
-        self._shell_values = np.zeros(0)
-        self._shell_positions = np.zeros(0)
+        self._shell_values: np.ndarray = np.zeros(0)
+        self._shell_positions: np.ndarray = np.zeros(0)
         self._shell_quality = np.zeros(0, dtype=np.int8)
         self._shell_max = math.nan
         self._cycle = 0
+        # Called with the task after each revolution's estimates (recording runs, tests); step_dt
+        # (0 at the observers' start) and fresh (the sections with a usable mean) say what they got.
+        self.on_revolution: Callable[[SectionTask], None] | None = None
+        self.step_dt = 0.0
+        self.fresh = np.zeros(n, dtype=bool)
 
     # ------------------------------------------------------------------ lifecycle
     def start(self, t: float) -> None:
@@ -212,7 +226,8 @@ class SectionTask:
         self.lost = False
         self._new = True
         positions, values, pq = prof.view()
-        self.smap.update(positions)
+        if self.smap.update(positions) and not self._running:
+            self._measurable()
         whole = self.image.quality[self._prof_i]
         if whole == BAD:
             pq = np.full(pq.shape, BAD, dtype=np.int8)
@@ -234,12 +249,44 @@ class SectionTask:
         fill_gaps(self.held, have, self.centres, self._obs_in)
         self.ts = self._obs_in.copy()
         self.q_ts[~have] = BAD
+        self.fresh = ok
         if not self._running:
             self.obs.reset(self._obs_in, self.ambient)
             self._running = True
+            self.step_dt = 0.0
         elif dt > 0.0:
             self.obs.step(self._obs_in, self.ambient, dt, ok)
+            self.step_dt = dt
+        else:
+            return
         self._estimates(t_rev)
+        if self.on_revolution is not None:
+            self.on_revolution(self)
+
+    def _measurable(self) -> None:
+        """With the scanner's points known: a section is a measurement if at least min_points of
+        them, and min_coverage of its points, lie outside the tyres and hidden bands. If that
+        differs from the estimate from the geometry alone, the observers are built again (once,
+        before they start: sections finer than the scanner's points near a tyre)."""
+        z, sec = self.smap.z, self.smap.section
+        seen = sec >= 0
+        for centre, width in self.cfg.hidden_bands():
+            seen &= np.abs(z - centre) > width / 2
+        visible = np.bincount(sec[seen], minlength=self.n).astype(float)
+        measured = (visible >= self.min_points) & (visible >= self.min_coverage * np.maximum(self.smap.expected, 1.0))
+        if measured.any() and not np.array_equal(measured, self.measured):
+            self.measured = measured
+            self.obs = section_observers(self.rc, self.cfg, self._revolution_s, measured)
+            self._doubtful = self._beside_unmeasured()
+
+    def _beside_unmeasured(self) -> np.ndarray:
+        """Tyre sections (tyre_quality), and sections beside one the scanner cannot see: the heat
+        their shell exchanges with it is not known (RISE: an interpolated neighbour)."""
+        um = ~self.measured
+        beside = np.zeros(self.n, dtype=bool)
+        beside[1:] |= um[:-1]
+        beside[:-1] |= um[1:]
+        return self.tyre | (beside & self.measured)
 
     def _age(self, t: float) -> None:
         """No revolution for timeout_s: the held means (and the estimates on them) age."""
@@ -256,7 +303,11 @@ class SectionTask:
         self.ti_hat = self.obs.ti_hat.copy()
         self.q_hat = self.obs.q_hat.copy()
         settling = (t - self.first_good) < self.settle_s
-        q = np.maximum(self.q_ts, np.where(settling | self.tyre, UNCERTAIN, GOOD))
+        doubt = settling | self._doubtful
+        std = self.obs.ti_std
+        if std is not None:  # the Kalman filter itself says it does not know
+            doubt |= std > self.uncertain_std
+        q = np.maximum(self.q_ts, np.where(doubt, UNCERTAIN, GOOD))
         q[~np.isfinite(self.first_good)] = BAD
         self.q_est = q.astype(np.int8)
         usable = self.q_est != BAD
@@ -272,8 +323,9 @@ class SectionTask:
         its hottest valid point: a hot spot narrower than a section must not be averaged away."""
         z = self.smap.z
         order = np.argsort(z, kind="stable") if self.smap.scale < 0 else slice(None)
-        self._shell_positions = z[order]
-        self._shell_values = np.where(pq == BAD, np.nan, values)[order]
+        # mm and 0.1 K (a scanner resolves neither finer): the payload's JSON takes half the time
+        self._shell_positions = np.round(z[order], 3)
+        self._shell_values = np.round(np.where(pq == BAD, np.nan, values)[order], 1)
         self._shell_quality = np.asarray(pq)[order]
         good = np.isfinite(self._shell_values)
         self._shell_max = float(np.max(self._shell_values[good])) if good.any() else math.nan

@@ -374,7 +374,8 @@ def build_parser() -> argparse.ArgumentParser:
         nargs="?",
         default=None,
         metavar="CONFIG",
-        help="TOML config (default: the shipped lab kiln): slices, burner, starting values",
+        help="TOML config (default: the shipped lab kiln): slices, burner, starting values; with a "
+        "production kiln's [sections], each section's R1 and C_I from its shell temperature and the fuel",
     )
     p.add_argument(
         "--q-source",
@@ -405,6 +406,10 @@ def main(argv: list[str] | None = None) -> int:
 
 def _main(args: argparse.Namespace, tool: Tool) -> int:
     cfg = tool.config(args.config)
+    if cfg.sections is not None:  # a production kiln: its sections' linings (estimate_sections)
+        from kilnd.tools.estimate_sections import main_sections
+
+        return main_sections(args, cfg, tool)
     n = len(cfg.thermal.slices)
     cols = {slice_key(i, node) for i in range(1, n + 1) for node in ("t1", "t2", "t3")}
     cols |= {truth(slice_key(i, "q")) for i in range(1, n + 1)} | {BURNER_FUEL}

@@ -104,6 +104,8 @@ class ShellScanner:
             return None
         self.counter += whole - int(self._turns)
         self._turns = whole
+        if rpm > 0.0:  # the trigger passed a little before t: when exactly
+            t = t - min((kiln_turns - whole) * 60.0 / rpm, max(t - self._t_lap, 0.0))
         lap, self._t_lap = t - self._t_lap, t
         if self.fault == "stuck" and self.latest is not None:
             old = self.latest
