@@ -2,7 +2,7 @@
 simulated kiln's truth, and the cost of a revolution at scale.
 
     python benchmarks/production.py accuracy [--hours 8] [--seed 1]   # ~2-4 min
-    python benchmarks/production.py scale [--sections 200]            # ~1 min
+    python benchmarks/production.py scale [--sections 200] [--dense]  # ~1 min (--dense: +20 s)
 
 accuracy: config/production-kiln.toml's kiln, the plant four times finer than the observers'
 model, for `hours` of kiln time: steady start; 1.0 h fuel +10 % (the flow controller's lag
@@ -157,12 +157,35 @@ def accuracy(args) -> None:
             cells = " | ".join(f"{x:.1f}" for x in win)
             print(f"| {name} | {rms_open:.1f} | {rms_tyre:.1f} | {cells} | {q_rel * 100:.0f} % | {cover} |")
             per_section[name] = np.sqrt(np.mean(err[keep] ** 2, axis=0))
+        if variant != "h +10 %":
+            lag(a, th, rec, est)
         print("\nT_I RMS per section (K), sections 1..N from the inlet ([..] = tyre section):\n")
         print("```")
         for name in ("RISE w=0.0002", "Kalman face, 8 kW/m/h", "Kalman tnet, 8 kW/m/h"):
             cells = " ".join(f"[{x:.0f}]" if tyre[i] else f"{x:.0f}" for i, x in enumerate(per_section[name]))
             print(f"{name:24s} {cells}")
         print("```\n")
+
+
+def lag(a, th, rec, est) -> None:
+    """What the coating loss at 2.5 h does to the section that loses the most, and how much of
+    it each estimator shows 1 h and 3 h later."""
+    from sim_hardware.production_run import replay
+
+    before = int(np.searchsorted(th, 2.5, side="left")) - 1
+    later = {x: int(np.searchsorted(th, 2.5 + x)) for x in (1 / 6, 1.0, 3.0)}
+    i = int(np.argmax(a["ti_true"][later[1 / 6]] - a["ti_true"][before]))
+    rise = a["ti_true"][:, i] - a["ti_true"][before, i]
+    shell = a["ts_true"][:, i] - a["ts_true"][before, i]
+    print(
+        f"\nCoating loss, section {i + 1}: the true T_I rises {rise[later[1 / 6]]:.0f} K within 10 min; "
+        f"the true shell {shell[later[1.0]]:.1f} K in 1 h, {shell[later[3.0]]:.1f} K in 3 h. Of the T_I rise "
+        "the estimators show, 1 h / 3 h after:\n"
+    )
+    for name in ("RISE w=0.0002", "Kalman face, 8 kW/m/h", "Kalman tnet, 8 kW/m/h"):
+        ti, _, _ = replay(rec, est[name]())
+        shown = [(ti[later[x], i] - ti[before, i]) / rise[later[x]] * 100 for x in (1.0, 3.0)]
+        print(f"- {name}: {shown[0]:.0f} % / {shown[1]:.0f} %")
 
 
 def _stats(xs) -> str:
@@ -262,6 +285,19 @@ def scale(args) -> None:
     session.close()
     print(f"# {n} sections, {len(images)} revolutions of {kiln.scanner.p.points} scanner points (us)\n")
     print(f"Kalman filter build per sample time (banded, band {s.kalman.band}): {build:.2f} s\n")
+    if args.dense:
+        from kilnd.algorithms.section_kalman import dense_network_gain
+
+        t0 = time.perf_counter()
+        k_dense, std = dense_network_gain(rc, dt, s.kalman.sigma_ts_c, s.q_heat(), s.kalman.lining, measured)
+        took = time.perf_counter() - t0
+        kb = kal.kf.dense_gain()
+        diff = np.abs(kb - k_dense).max() / np.abs(k_dense).max()
+        sd = np.max(np.abs(kal.kf.steady_ti_std / std - 1.0))
+        print(
+            f"The dense network filter (one Riccati of {3 * n} states): {took:.1f} s; the banded gain "
+            f"differs from it by {diff:.1e} of its largest entry, the steady T_I std by {sd:.1e} (relative)\n"
+        )
     print("| step | median | p99 | max |")
     print("|---|---|---|---|")
     print(f"| reduction: 1000 points -> {n} section means + gate | {_stats(t_red)} |")
@@ -289,6 +325,7 @@ def main(argv: list[str] | None = None) -> int:
     sc = sub.add_parser("scale")
     sc.add_argument("--sections", type=int, default=200)
     sc.add_argument("--revolutions", type=int, default=300)
+    sc.add_argument("--dense", action="store_true", help="also time the exact dense network filter")
     args = p.parse_args(argv)
     (accuracy if args.what == "accuracy" else scale)(args)
     return 0

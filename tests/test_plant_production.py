@@ -13,7 +13,7 @@ import pytest
 from kilnd.config import parse_config
 from sim_hardware.plant.burning_zone import BurningZone, ZoneParams
 from sim_hardware.plant.scanner import ScannerParams, ShellScanner
-from sim_hardware.production import ProductionKiln, SpeedProfileRotation, build_cells
+from sim_hardware.production_kiln import ProductionKiln, SpeedProfileRotation, build_cells
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -113,7 +113,7 @@ def test_the_scanner_images_once_per_revolution_and_cannot_see_behind_a_tyre():
     img = sc.trigger(1.1, 33.0, 2.0, surface)
     assert img is not None and img.counter == 1 and img.time_s == pytest.approx(30.0)
     assert img.lap_time_s == pytest.approx(30.0)
-    hidden = np.abs(sc.kiln_z - 33.75) <= 0.625
+    hidden = np.abs(sc.positions_m - 33.75) <= 0.625
     assert hidden.any() and not img.valid[hidden].any() and np.isnan(img.mean[hidden]).all()
     assert np.abs(np.nanmean(img.mean) - 250.0) < 1.0 and np.all(img.minimum[~hidden] < img.maximum[~hidden])
 
@@ -144,3 +144,21 @@ def test_dust_reads_low_and_the_densest_part_is_flagged():
     assert sc.dust_clouds == 1
     low = img.valid & (img.mean < 249.0)
     assert low.any()  # the scanner cannot tell these from a cold shell
+
+
+def test_a_server_of_the_scanner_gets_revolutions_on_its_clock():
+    from sim_hardware.production_kiln import KilnScannerSource
+
+    cfg = production(scanner={"missed_per_revolution": 0.0, "scale": -1.0, "offset_m": 70.0})
+    k = ProductionKiln(cfg, SpeedProfileRotation([(0.0, 2.0)]), np.random.default_rng(1))
+    src = KilnScannerSource(k, now=100.0, wall=lambda: 1.7e9, mono=lambda: 100.0)
+    assert np.all(np.diff(src.positions_m) > 0)  # kiln metres, increasing, whatever its direction
+    assert src.revolution(110.0) is None
+    first = src.revolution(131.0)
+    assert first is not None and first.counter == 1 and first.end_time == pytest.approx(1.7e9 + 30.0, abs=0.5)
+    assert src.revolution(140.0) is first  # the latest until the next revolution
+    for now in np.arange(145.0, 200.0, 5.0):  # a server asks more often than once a revolution
+        later = src.revolution(now)
+    assert later.counter == 3 and later.lap_s == pytest.approx(30.0, abs=0.5)
+    hidden = np.abs(src.positions_m - 33.75) < 0.6
+    assert np.all(np.isnan(later.temperatures[hidden])) and np.nanmin(later.temperatures) > 100.0

@@ -371,11 +371,11 @@ class NetworkKalman:
 
 
 def dense_network_gain(
-    rc: SectionRC, dt: float, sigma_ts, q_heat, lining: LiningModel = "tnet"
+    rc: SectionRC, dt: float, sigma_ts, q_heat, lining: LiningModel = "tnet", measured=None
 ) -> tuple[np.ndarray, np.ndarray]:
     """The exact steady-state gain of the whole network as one dense state space (3N states,
-    state order per section [a, T_s, q]): (K (3N, N), T_I std (N,)). Cost grows as N^3: a
-    reference for tests and benchmarks, not for the loop."""
+    state order per section [a, T_s, q]; `measured` as for NetworkKalman): (K (3N, N), T_I std
+    (N,)). Cost grows as N^3: a reference for tests and benchmarks, not for the loop."""
     n = rc.n
     sections = np.arange(n)[None, :]
     a, b, qc = _continuous(rc, lining, sections, _per_section(q_heat, n, "q_heat"), n)
@@ -384,8 +384,10 @@ def dense_network_gain(
     qd = discretize_noise(a, qc, dt)
     h = np.zeros((1, n, 3 * n))
     h[0, np.arange(n), 3 * np.arange(n) + 1] = 1.0
-    r = np.diag(sig**2)[None]
+    meas = np.ones(n, dtype=bool) if measured is None else np.asarray(measured, dtype=bool)
+    r = np.diag(sig**2 * np.where(meas, 1.0, _UNMEASURED_R))[None]
     k, _, p = steady_state_kalman(f, h, qd, r)
+    k[0][:, ~meas] = 0.0
     c = np.zeros((n, 3 * n))
     c[np.arange(n), 3 * np.arange(n)] = 1.0
     if lining == "tnet":

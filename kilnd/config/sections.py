@@ -92,8 +92,10 @@ class SectionValues(Strict):
 
 
 class ScannerInput(Strict):
-    """The shell scanner's profile (a ``shell_profile`` input) and how it is reduced. The kiln
-    position of a scanner point is offset_m + scale x its position (its axial calibration)."""
+    """The shell scanner's profile (a ``shell_profile`` input) and how it is reduced. A profile
+    carries kiln metres from the inlet (the payload's convention: the scanner's driver applies
+    the scanner's calibration); offset_m + scale x position corrects them further (identity by
+    default; a recording or a source in the scanner's own coordinate)."""
 
     device: str
     channel: str = "profile"

@@ -32,15 +32,15 @@ class SimCoatingLoss(Strict):
 
 class SimScanner(Strict):
     """The simulated shell scanner (sim_hardware/plant/scanner.py). Its points lie between
-    start_m and end_m of its own coordinate (end_m defaults to the kiln's length); the kiln
-    position of a point is offset_m + scale x its position (by default the calibration the
-    config's [sections.scanner] assumes, i.e. a correct one)."""
+    start_m and end_m of its own coordinate (end_m defaults to the kiln's length); its
+    calibration puts a point at offset_m + scale x its position on the kiln, and its profile
+    carries those kiln positions (as a scanner driver's does)."""
 
     points: Annotated[int, Field(ge=2, le=100_000)] = 1000
     start_m: float = 0.0
     end_m: float | None = None
-    offset_m: float | None = None
-    scale: float | None = None
+    offset_m: float = 0.0
+    scale: float = 1.0
     noise_c: NonNegative = 1.5  # per point and revolution
     pattern_c: NonNegative = 2.0  # fixed per point (emissivity patches), drawn once
     spread_c: NonNegative = 15.0  # min/max around the circumference: mean -/+ this

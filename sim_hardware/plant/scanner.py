@@ -8,8 +8,8 @@ its min and max. This model produces those profiles from the plant's shell surfa
 Interface (what a server of the scanner, in-process or over OPC UA, needs):
 
     scanner = ShellScanner(ScannerParams(...), rng)
-    scanner.positions_m           # the points' positions in the scanner's own coordinate (static)
-    scanner.kiln_z                # ... and on the kiln (the true axial calibration)
+    scanner.positions_m           # the points' kiln positions (m from the inlet; static), by the
+                                  # scanner's own calibration from its coordinate (own_positions_m)
     image = scanner.trigger(kiln_turns, t, rpm, surface)   # after each plant step
         # kiln_turns: the kiln's revolutions since the start (a float, from the drive);
         # t: plant time (s); surface(z) -> the shell surface temperature at kiln positions z.
@@ -46,7 +46,7 @@ class ScannerParams:
     points: int = 1000
     start_m: float = 0.0  # first and last point, scanner coordinate
     end_m: float = 70.0
-    offset_m: float = 0.0  # kiln z = offset_m + scale * scanner position
+    offset_m: float = 0.0  # its calibration: kiln z = offset_m + scale * scanner position
     scale: float = 1.0
     blocked: tuple[tuple[float, float], ...] = ()  # (centre, width) on the kiln: tyres, gear
     noise_c: float = 1.5
@@ -76,11 +76,11 @@ class ShellScanner:
             raise ValueError("a scanner needs two points or more over a non-empty range and a non-zero scale")
         self.p = p
         self.rng = rng
-        self.positions_m = np.linspace(p.start_m, p.end_m, p.points)
-        self.kiln_z = p.offset_m + p.scale * self.positions_m
+        self.own_positions_m = np.linspace(p.start_m, p.end_m, p.points)
+        self.positions_m = p.offset_m + p.scale * self.own_positions_m
         blocked = np.zeros(p.points, dtype=bool)
         for centre, width in p.blocked:
-            blocked |= np.abs(self.kiln_z - centre) <= width / 2
+            blocked |= np.abs(self.positions_m - centre) <= width / 2
         self.blocked = blocked
         self.pattern = rng.normal(0.0, p.pattern_c, p.points) if p.pattern_c > 0 else np.zeros(p.points)
         self.counter = 0
@@ -121,15 +121,15 @@ class ShellScanner:
     def _image(self, t: float, lap: float, rpm: float, surface: Callable[[np.ndarray], np.ndarray]) -> ScanImage:
         p, rng = self.p, self.rng
         n = p.points
-        mean = np.asarray(surface(self.kiln_z), dtype=float) + self.pattern
+        mean = np.asarray(surface(self.positions_m), dtype=float) + self.pattern
         if p.noise_c > 0:
             mean = mean + rng.normal(0.0, p.noise_c, n)
         valid = ~self.blocked
         if rng.random() < p.dust_per_revolution:
             self.dust_clouds += 1
-            lo, hi = float(np.min(self.kiln_z)), float(np.max(self.kiln_z))
+            lo, hi = float(np.min(self.positions_m)), float(np.max(self.positions_m))
             centre, half, depth = rng.uniform(lo, hi), rng.uniform(1.5, 4.0), rng.uniform(20.0, 80.0)
-            dim = depth * np.exp(-(((self.kiln_z - centre) / half) ** 6))
+            dim = depth * np.exp(-(((self.positions_m - centre) / half) ** 6))
             mean = mean - dim
             valid = valid & (dim <= p.dust_flagged_c)
         mean = np.where(valid, mean, np.nan)
