@@ -16,18 +16,20 @@ the hot face and the shell better and follows a change of the heat input faster 
 docs/production-kiln.md; the default).
 
 Why banded. The exact steady-state filter of the network needs the Riccati solution of a 3N
-state system: for 200 sections, 600 states, about 5-10 s and 4 MB per sample time (a dense
-expm, Van Loan of the 1200 x 1200 noise matrix, doubling), and the sample time is the kiln's
-revolution period, which changes with its speed. Its gain is local: the sections couple only
-through the shell's axial conduction, so the gain of a section's state on the measurement of a
-section k places away falls off geometrically with k (97-99 % on its own measurement, the rest
-within one section). So each section's rows of the gain and of the transition matrix are taken
-from the filter of the window of the 2b+1 sections around it (`band` b, shifted at the kiln's
-ends; the measured shells just outside the window are its inputs, their noise added to the
-process noise): N small Riccati problems of 3(2b+1) states, batched, about 0.1 s for 200
-sections, and the step is two banded products, O(N b). With N <= 2b+1 the window is the whole
-kiln and the filter is exactly the network's. `dense_network_gain` computes the exact dense
-gain for comparison (tests, benchmarks/production.py).
+state system: for 200 sections, 600 states, 12-28 s and 4 MB per sample time measured here (a
+dense expm, Van Loan noise, doubling), and the sample time is the kiln's revolution period, which
+changes with its speed. Its gain is local: the sections couple only through the shell's axial
+conduction, so the gain of a section's state on the measurement of a section k places away falls
+off geometrically with k (over 90 % of it on the section's own measurement). So each section's
+rows of the gain and of the transition matrix are taken from the filter of the window of the
+2b+1 sections around it (`band` b, shifted at the kiln's ends; the measured shells just outside
+the window are its inputs, their noise added to the process noise): N small Riccati problems of
+3(2b+1) states, batched, 0.06 s for 28 sections and 0.3-0.5 s for 200, and the step is two
+banded products, O(N b). Against the dense gain (`dense_network_gain`, for tests and
+benchmarks/production.py): 2e-11 of its largest entry for 28 sections, 7e-7 for 200; next to
+sections the scanner cannot see at all (0.35 m sections under a tyre) the gain is less local and
+b = 2 is off by a few % there (b = 6: 1e-5). With N <= 2b+1 the window is the whole kiln and the
+filter is exactly the network's.
 
 Sample time. The gains belong to one dt: the nominal one (the nominal revolution period), and a
 dt more than dt_tolerance away selects (and caches, 8 at most) the filter for that dt quantised
