@@ -111,18 +111,21 @@ def test_unstable_observer_gains_are_refused_with_a_stable_alternative():
     # The thesis torque gains at a 100 Hz drive task: g = dt (k1 + 1) = 15 at 1.5 x the period.
     data["loop"]["drive"] = {"rate_hz": 100.0}
     data["drive"]["encoder_bandwidth_hz"] = 5.0  # at most a twentieth of the rate
+    data["drive"]["speed_crossover_hz"] = 2.0  # a speed loop with margin through that tracking loop
     data["drive"]["torque_observer"] = {"k1": 1000.0, "k2": 0.2, "tau_s": 1.0}
     data["thermal"]["t1_observer"] = {"k1": 1.0, "k2": 0.0, "tau_s": 2.0}  # 5 > 4 at dt = 1.5 s
     errs = errors_of(data)
     torque = [e for e in errs if e.startswith("drive.torque_observer: unstable at dt = 0.015 s")]
     t1 = [e for e in errs if e.startswith("thermal.t1_observer: unstable at dt = 1.5 s")]
     assert torque and t1 and len(errs) == 2
-    # The alternative it offers is stable: take it and the config loads.
+    # The alternative it offers is stable: take it and the config loads (on the lab kiln's slow
+    # slices its noise gain is refused unless the config accepts it: tests/test_gains.py).
     suggested = float(t1[0].split("e.g. k1 = ")[1].split(",")[0])
     data["thermal"]["t1_observer"]["k1"] = suggested
+    data["thermal"]["accept_high_noise_gain"] = True
     data["drive"]["torque_observer"]["k1"] = float(torque[0].split("e.g. k1 = ")[1].split(",")[0])
     cfg = parse_config(data)
-    assert cfg.thermal.t1_observer.k1 == suggested
+    assert cfg.thermal.t1_observer is not None and cfg.thermal.t1_observer.k1 == suggested
 
 
 def test_the_speed_loop_must_fit_the_drive_rate():

@@ -235,7 +235,8 @@ def test_a_sensor_never_good_counts_as_lost_after_the_start_up_grace():
 def test_retuning_the_torque_gain_does_not_jump_the_estimate():
     from kilnd.operator.commands import TuneCommand
 
-    task, plant, sched = setup(temperature=900.0)
+    # From k1 = 39 to 120: the proportional gain tripled (the test's noise bound is for that).
+    task, plant, sched = setup(temperature=900.0, torque_observer={"k1": 39.0, "k2": 0.0, "tau_s": 0.1})
     sched.run(5.0)
     before = task.torque_hat
     task._apply(TuneCommand(id="k", name="drive.torque_observer.k1", value=120.0))

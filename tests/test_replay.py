@@ -142,13 +142,15 @@ def test_record_a_daemon_kill_the_recorder_and_replay_reproduces_the_live_observ
     n_rows = int(rec.present("thermal/slice/1/t1_hat").sum())
     assert n_rows >= 4
     for n in range(1, N_SLICES + 1):
-        for node, tol in (("t1_hat", 1e-3), ("q_hat", 1e-2)):  # degC, W
+        for node, tol in (("t1_hat", 0.05), ("q_hat", 1.0)):  # degC, W
             live_t, live_v, live_q = rec.samples(f"thermal/slice/{n}/{node}")
             t, v, q = out_rec.samples(f"thermal/slice/{n}/{node}")
             assert len(t) == len(live_t) == n_rows
             # The replay's grid t_first + k * median interval vs the live timestamps: jitter only.
             assert np.max(np.abs(t - live_t)) < 0.05
-            # Same inputs; dt differs by the live period's jitter (~1 ms of 1 s): ~1e-5 degC.
+            # Same inputs; dt differs by the live period's jitter (a few ms of 1 s on a busy
+            # machine): T2 hat moves by dT2/dt x that, T1 hat by R1 C2 (k1 + 1) times it, ~3e-3
+            # degC and 0.05 W per ms of jitter with the lab kiln's derived gains.
             np.testing.assert_allclose(v, live_v, rtol=0, atol=tol)
             np.testing.assert_array_equal(q, live_q)
 
@@ -324,6 +326,7 @@ def test_recorded_hardware_reads_the_latest_row_and_says_what_is_missing():
 def test_a_config_that_cannot_run_at_the_recordings_interval_is_refused(tmp_path):
     data = lab()
     data["thermal"]["t1_observer"] = {"k1": 0.0, "k2": 0.0, "tau_s": 4.0}  # stable at 1 s, not at 10 s
+    data["thermal"]["accept_high_noise_gain"] = True  # (noisy on these slices, but that is not the point)
     t = np.arange(0.0, 200.0, 10.0)
     cols = {
         f"thermal/slice/{n}/{k}": np.full(t.size, 500.0 if k == "t2" else 100.0)

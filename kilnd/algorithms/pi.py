@@ -14,11 +14,17 @@ Gains:
     current loop: kp = La wc, ki = Ra wc: the PI zero cancels the armature pole Ra/La, so the
                   open loop is wc/s (first order, no overshoot; the feedforward removes the EMF).
     speed loop:   kp = J wc / kt puts the crossover of kp kt/(J s) at wc; the integral corner
-                  wi = ki/kp = wc/4 costs atan(1/4) = 14 deg of phase at wc (margin ~70 deg with the
-                  current loop ten times faster) while still rejecting load steps within a few 1/wc.
+                  wi = ki/kp = wc/4 costs atan(1/4) = 14 deg of phase at wc while still rejecting
+                  load steps within a few 1/wc.
 Sampled at fs, the hold and one-sample compute delay cost ~1.5 wc/fs rad of phase: keep the current
 crossover <= fs/20 and the speed crossover 5-10 times lower.  The thesis's 1 kHz / 100 Hz crossovers
-need a ~20 kHz current loop (a drive's own hardware), not a 1 kHz soft-PLC.
+need a ~20 kHz current loop (a drive's own hardware), not a 1 kHz soft-PLC.  The speed the PI is fed
+comes from the encoder's tracking loop, whose lag is inside the speed loop: speed_loop.py computes
+the margin of the whole sampled loop, which the config check holds to >= 45 deg.
+
+Setpoint weight b (2-DOF PI): the proportional term acts on b*ref - speed, the integral on the whole
+error: u = kp (b r - y) + I.  b < 1 removes the overshoot of a reference step that comes from the
+PI's zero, and leaves the loop itself (margins, load rejection) unchanged.
 """
 
 from __future__ import annotations
@@ -63,11 +69,12 @@ class CascadeSpeedController:
     soft-PLC rate); send i_ref (or kt*i_ref) to it and do not call step_current.
     """
 
-    def __init__(self, speed_pi: PI, current_pi: PI | None, kt: float, ke: float) -> None:
-        if not (kt > 0.0 and ke >= 0.0):
-            raise ValueError("need kt > 0, ke >= 0")
+    def __init__(self, speed_pi: PI, current_pi: PI | None, kt: float, ke: float, setpoint_weight: float = 1.0) -> None:
+        if not (kt > 0.0 and ke >= 0.0 and 0.0 <= setpoint_weight <= 1.0):
+            raise ValueError("need kt > 0, ke >= 0, 0 <= setpoint_weight <= 1")
         self.speed_pi, self.current_pi = speed_pi, current_pi
         self.kt, self.ke = float(kt), float(ke)
+        self._ref_ff = -speed_pi.kp * (1.0 - float(setpoint_weight))  # u = kp (b r - y) + I
         self.i_ref = 0.0
         self.v_cmd = 0.0
 
@@ -75,9 +82,18 @@ class CascadeSpeedController:
     def torque_ref(self) -> float:
         return self.kt * self.i_ref
 
-    def reset(self, i_ref: float = 0.0, v_cmd: float = 0.0, omega: float = 0.0, load_torque_ff: float = 0.0) -> None:
-        """Bumpless start from the present current reference, voltage and speed."""
-        self.speed_pi.reset(i_ref, load_torque_ff / self.kt)
+    def reset(
+        self,
+        i_ref: float = 0.0,
+        v_cmd: float = 0.0,
+        omega: float = 0.0,
+        load_torque_ff: float = 0.0,
+        omega_ref: float | None = None,
+    ) -> None:
+        """Bumpless start from the present current reference, voltage and speed (and speed
+        reference, default the speed)."""
+        ref = omega if omega_ref is None else omega_ref
+        self.speed_pi.reset(i_ref, load_torque_ff / self.kt + self._ref_ff * ref)
         self.i_ref = self.speed_pi.output
         if self.current_pi is not None:
             self.current_pi.reset(v_cmd, self.ke * omega)
@@ -86,7 +102,7 @@ class CascadeSpeedController:
     def step_speed(self, omega_ref: float, omega_meas: float, dt: float, load_torque_ff: float = 0.0) -> float:
         """Current reference (A), clamped by the speed PI's limits.  load_torque_ff (N m at the
         motor shaft, e.g. the load-torque observer's estimate) is fed forward as T/kt."""
-        ff = load_torque_ff / self.kt
+        ff = load_torque_ff / self.kt + self._ref_ff * omega_ref
         self.i_ref = self.speed_pi.step(omega_ref - omega_meas, dt, ff)
         return self.i_ref
 

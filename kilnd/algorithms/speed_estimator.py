@@ -11,6 +11,12 @@ seconds earlier (64 ms at 5 Hz); the count quantisation is filtered at ~bandwidt
 Sampled with h = dt the characteristic polynomial is z^2 - (2 - kp h - ki h^2) z + (1 - kp h):
 with zeta = 1 it is stable for wn h < 2(sqrt 2 - 1) = 0.83; keep bandwidth_hz <= fs/50 for margin.
 
+The speed state w is smooth (it is what is published and what the torque observer takes), but as
+the feedback of a speed loop it costs 2 atan(wc/wn) of phase at the loop's crossover wc.
+`rate` is the rate of the angle estimate, (theta[k] - theta[k-1])/dt = w[k-1] + kp h e/dt, which
+includes the proportional path: (2 zeta wn s + wn^2)/(s + wn)^2, nearly no lag well below wn, but
+more quantisation noise (speed_loop.py has the loop and the filter the drive task puts on it).
+
 Counter wrap: the T7's DIO0_EF_READ_A is a signed 32-bit count.  Each sample's increment is taken
 modulo 2^32 into [-2^31, 2^31), so the wrap (and a signed/unsigned reading of the same register)
 is invisible as long as the shaft moves less than 2^31 counts per sample.  The angle estimate is
@@ -50,6 +56,7 @@ class EncoderSpeedEstimator:
         self._offset = 0.0  # angle estimate minus the last count, counts
         self._w = float(omega) / self._rad_per_count  # counts/s
         self.error = 0.0
+        self.rate = float(omega)  # rate of the angle estimate over the last step, rad/s
 
     def counts_since_last(self, count: int) -> int:
         """The wrapped difference of a raw count from the last one taken (nothing is changed)."""
@@ -66,6 +73,8 @@ class EncoderSpeedEstimator:
             err = -off
             h = dt if dt < self._h_max else self._h_max
             self._offset = off + self._kp * h * err
+            # The angle estimate moved by w dt + kp h err counts over this step.
+            self.rate = (self._w + self._kp * h * err / dt) * self._rad_per_count
             self._w += self._ki * h * err
             self.error = err
         else:

@@ -8,13 +8,16 @@ slice, slice 3 on the bus).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
-from kilnd.algorithms.rise import rise_stability
+import numpy as np
 
-# Gains are checked at 1.5x the nominal period: the loop hands the algorithms the measured dt,
-# which jitters above the period.
-DT_MARGIN = 1.5
+from kilnd.algorithms.gains import DT_MARGIN, NOISE_GAIN_MAX, RiseDesign, default_t1_gains, t1_noise_gain
+from kilnd.algorithms.rise import rise_stability
+from kilnd.algorithms.speed_loop import MIN_PHASE_MARGIN_DEG
+
+__all__ = ["DT_MARGIN", "NoiseGains", "gain_problem", "noise_gains", "problems", "speed_loop_problem"]
 
 
 def problems(cfg) -> list[str]:
@@ -131,26 +134,109 @@ def _rates(cfg) -> list[str]:
             )
     # A twentieth of the sample rate: the sampled loops then keep their shape (and the encoder
     # tracking loop its stability) through a period that jitters to twice its nominal length.
+    fast = False
     for name in ("speed_crossover_hz", "encoder_bandwidth_hz"):
         value = getattr(d, name)
         if value > rate / 20:
+            fast = True
             out.append(f"drive.{name}: {value:g} Hz needs loop.drive.rate_hz >= {20 * value:g} Hz (got {rate:g} Hz)")
+    if not fast:  # the loop through the tracking loop, once each fits the rate
+        msg = speed_loop_problem(cfg)
+        if msg:
+            out.append(msg)
     return out
+
+
+def speed_loop_problem(cfg) -> str | None:
+    """Why the speed loop (PI, plant, encoder tracking loop, feedback filter, one sample of I/O
+    delay) keeps less than MIN_PHASE_MARGIN_DEG of phase margin, with what would fix it; None if
+    it keeps enough."""
+    d, rate = cfg.drive, cfg.loop.drive.rate_hz
+    m = d.speed_loop(rate).margins()
+    if m.phase_margin_deg >= MIN_PHASE_MARGIN_DEG:
+        return None
+    # The highest crossover that keeps the margin, by bisection on this config's loop.
+    lo, hi = 0.0, d.speed_crossover_hz
+    for _ in range(12):
+        mid = 0.5 * (lo + hi)
+        pm = d.model_copy(update={"speed_crossover_hz": mid}).speed_loop(rate).margins().phase_margin_deg
+        lo, hi = (mid, hi) if pm >= MIN_PHASE_MARGIN_DEG else (lo, mid)
+    fixes = [f"speed_crossover_hz <= {math.floor(lo * 100) / 100:g} Hz"]
+    if d.speed_feedback == "omega":
+        fixes.insert(0, 'speed_feedback = "rate" (the tracking loop\'s angle rate, low-passed)')
+    else:
+        fixes.append(f"a faster tracking loop (encoder_bandwidth_hz above {d.encoder_bandwidth_hz:g} Hz)")
+    pm_text = "no crossover" if math.isnan(m.phase_margin_deg) else f"{m.phase_margin_deg:.0f} deg of phase margin"
+    return (
+        f"drive.speed_crossover_hz: the speed loop through the encoder's tracking loop "
+        f"({d.encoder_bandwidth_hz:g} Hz, feedback '{d.speed_feedback}') keeps {pm_text} at "
+        f"{m.crossover_hz:.3g} Hz with one sample of I/O delay at {rate:g} Hz; it needs "
+        f">= {MIN_PHASE_MARGIN_DEG:g} deg (a step would overshoot by far more than 25 %): " + ", or ".join(fixes)
+    )
 
 
 def _observer_gains(cfg) -> list[str]:
     out = []
-    dt_thermal = DT_MARGIN / cfg.loop.thermal.rate_hz
-    dt_drive = DT_MARGIN / cfg.loop.drive.rate_hz
-    for where, gains, dt in (
-        ("thermal.t1_observer", cfg.thermal.t1_observer, dt_thermal),
-        ("thermal.q_observer", cfg.thermal.q_observer, dt_thermal),
-        ("drive.torque_observer", cfg.drive.torque_observer, dt_drive),
-    ):
-        msg = gain_problem(dt, gains.k1, gains.tau_s)
-        if msg:
-            out.append(f"{where}: {msg}")
+    period = 1.0 / cfg.loop.thermal.rate_hz
+    try:
+        rc = cfg.slice_rc()
+    except (KeyError, ValueError):  # an unknown geometry or material: reported by _references
+        rc = None
+    if rc is not None:
+        out += _thermal_gains(cfg, rc, period)
+    gains = cfg.drive.torque_gains(cfg.loop.drive.rate_hz)
+    msg = gain_problem(DT_MARGIN / cfg.loop.drive.rate_hz, gains.k1, gains.tau_s)
+    if msg:
+        out.append(f"drive.torque_observer: {msg}")
     return out
+
+
+def _thermal_gains(cfg, rc, period: float) -> list[str]:
+    out = []
+    th = cfg.thermal
+    t1, q = th.observer_gains(rc, period)
+    for where, given, design in (("thermal.t1_observer", th.t1_observer, t1), ("thermal.q_observer", th.q_observer, q)):
+        seen: set[str] = set()
+        for i in range(rc.n):
+            msg = gain_problem(DT_MARGIN * period, float(design.k1[i]), float(design.tau[i]))
+            if msg and msg not in seen:  # one line for gains shared by every slice
+                seen.add(msg)
+                whose = (
+                    "" if given is not None and _shared(design) else f" (slice {i + 1}{'' if given else ', derived'})"
+                )
+                out.append(f"{where}{whose}: {msg}")
+    if th.method == "rise" and not th.accept_high_noise_gain and not out:
+        out += _noise_gain_problems(rc, period, t1, th.t1_observer is None)
+    return out
+
+
+def _shared(design: RiseDesign) -> bool:
+    return bool(np.all(design.k1 == design.k1[0]) and np.all(design.tau == design.tau[0]))
+
+
+def _noise_gain_problems(rc, period: float, t1: RiseDesign, derived: bool) -> list[str]:
+    """A T1 hat that carries more than NOISE_GAIN_MAX x the thermocouple noise: refused, with the
+    derived default as the suggestion (or the opt-out)."""
+    gain = t1_noise_gain(rc, period, t1.k1, t1.tau, t1.filter_rad_s)
+    bad = np.nonzero(gain > NOISE_GAIN_MAX)[0]
+    if bad.size == 0:
+        return []
+    i = int(bad[np.argmax(gain[bad])])
+    ref = default_t1_gains(rc.r1 * rc.c2, period)
+    ng = t1_noise_gain(rc, period, ref.k1, ref.tau, ref.filter_rad_s)
+    which = f"slice {i + 1}" if bad.size == 1 else f"{bad.size} slices, at most slice {i + 1}"
+    hint = (
+        "the derived default itself exceeds it at this sample time: sample faster"
+        if derived
+        else f"leave t1_observer out for the per-slice default (slice {i + 1}: k1 = {ref.k1[i]:.6g}, "
+        f"tau_s = {ref.tau[i]:.5g}, filter_rad_s = {ref.filter_rad_s[i]:.4g}: noise gain {ng[i]:.3g}), run "
+        "'kilnd tune' on a recording"
+    )
+    return [
+        f"thermal.t1_observer: T1 hat would carry {gain[i]:.4g} x the thermocouple noise ({which}, "
+        f"R1*C2 = {rc.r1[i] * rc.c2[i]:.4g} s; at most {NOISE_GAIN_MAX:g} is accepted): {hint}, or set "
+        "thermal.accept_high_noise_gain = true to keep these gains"
+    ]
 
 
 def gain_problem(dt: float, k1: float, tau: float) -> str | None:
@@ -170,19 +256,21 @@ def gain_problem(dt: float, k1: float, tau: float) -> str | None:
 
 @dataclass(frozen=True)
 class NoiseGains:
-    t1_hat: list[float]  # degC per degC of thermocouple noise, per slice
-    q_hat: list[float]  # W per degC of T1 hat noise, per slice
-    torque_hat: float  # N m per rad/s of speed noise
+    t1_hat: list[float]  # RMS degC of T1 hat per RMS degC of white thermocouple noise, per slice
+    q_hat: list[float]  # W per degC of T1 hat noise (high-frequency gain), per slice
+    torque_hat: float  # N m per rad/s of speed noise (high-frequency gain)
 
 
 def noise_gains(cfg) -> NoiseGains:
-    """How much measurement noise reaches each observer's estimate: S (k1 + 1) with S = R1 C2
-    (T1 hat, per degC of thermocouple noise), C1 (q hat, W per degC of T1 hat noise), J_eq
-    (torque hat, N m per rad/s of speed noise)."""
+    """How much measurement noise reaches each observer's estimate. T1 hat: the RMS gain of the
+    sampled observer and its output filter from white noise on T2 and T3
+    (kilnd.algorithms.gains.t1_noise_gain); q hat: C1 (k1 + 1); torque hat: J_eq (k1 + 1)."""
     rc = cfg.slice_rc()
-    t1, q, tq = cfg.thermal.t1_observer, cfg.thermal.q_observer, cfg.drive.torque_observer
+    period = 1.0 / cfg.loop.thermal.rate_hz
+    t1, q = cfg.thermal.observer_gains(rc, period)
+    tq = cfg.drive.torque_gains(cfg.loop.drive.rate_hz)
     return NoiseGains(
-        t1_hat=[float(x) for x in rc.r1 * rc.c2 * (t1.k1 + 1.0)],
+        t1_hat=[float(x) for x in t1_noise_gain(rc, period, t1.k1, t1.tau, t1.filter_rad_s)],
         q_hat=[float(x) for x in rc.c1 * (q.k1 + 1.0)],
         torque_hat=cfg.drive.j_eq * (tq.k1 + 1.0),
     )

@@ -6,6 +6,9 @@ from typing import Annotated, Literal
 
 from pydantic import Field, model_validator
 
+from kilnd.algorithms.gains import default_torque_gains
+from kilnd.algorithms.pi import speed_pi_gains
+from kilnd.algorithms.speed_loop import SpeedLoop, default_speed_filter_hz
 from kilnd.config.base import AnalogInput, AnalogOutput, EncoderInput, PositiveFloat, Strict
 from kilnd.config.safety import SafeState
 from kilnd.config.thermal import RiseGains
@@ -52,7 +55,18 @@ class Drive(Strict):
     # Upper bound of a speed command over the bus ({prefix}/cmd/drive/speed), kiln rpm.
     speed_max_rpm: Annotated[float, Field(gt=0, le=10)] = 5.0
     encoder_bandwidth_hz: PositiveFloat = 10.0  # speed estimate from encoder counts (PLL)
-    torque_observer: RiseGains = RiseGains(k1=39.0, k2=0.0, tau_s=0.1)
+    # What the speed PI is fed (kilnd.algorithms.speed_loop): "rate" = the rate of the tracking
+    # loop's angle estimate through a low-pass at speed_filter_hz (default 5 x
+    # encoder_bandwidth_hz); "omega" = its smooth speed state, whose lag costs the loop ~50 deg of
+    # phase at a crossover of half the tracking loop's bandwidth.
+    speed_feedback: Literal["rate", "omega"] = "rate"
+    speed_filter_hz: PositiveFloat | None = None
+    # The speed PI acts on b*ref - speed proportionally (2-DOF): b < 1 takes the overshoot of a
+    # reference step out and leaves the loop's margins and load rejection as they are.
+    speed_setpoint_weight: Annotated[float, Field(ge=0, le=1)] = 1.0
+    # Left out: critically damped at a bandwidth of 2 pi encoder_bandwidth_hz / 8 (within the
+    # drive rate's sampling cap): faster, it reads the tracking loop's lag as torque.
+    torque_observer: RiseGains | None = None
     # "rise": the RISE observer (torque_observer); "kalman": speed and load torque by a
     # steady-state Kalman filter (torque_kalman), which also publishes the torque's std.
     torque_method: Literal["rise", "kalman"] = "rise"
@@ -63,6 +77,36 @@ class Drive(Strict):
     def j_eq(self) -> float:
         """Inertia at the motor shaft, J_m + J_o/n^2 (eq 49, erratum 6)."""
         return self.motor.j_m + self.j_kiln / self.gear_ratio**2
+
+    @property
+    def feedback_filter_hz(self) -> float | None:
+        """The low-pass on the speed feedback ("rate"), or None ("omega" is fed as it is)."""
+        if self.speed_feedback == "omega":
+            return None
+        return self.speed_filter_hz or default_speed_filter_hz(self.encoder_bandwidth_hz)
+
+    def speed_loop(self, rate_hz: float, delay_samples: int = 1) -> SpeedLoop:
+        """The speed loop as the drive task runs it at rate_hz, with delay_samples of I/O delay."""
+        kp, ki = speed_pi_gains(self.j_eq, self.motor.k_t, self.speed_crossover_hz)
+        return SpeedLoop(
+            self.j_eq,
+            self.motor.k_t,
+            kp,
+            ki,
+            1.0 / rate_hz,
+            self.encoder_bandwidth_hz,
+            feedback=self.speed_feedback,
+            filter_hz=self.feedback_filter_hz,
+            current_crossover_hz=self.current_crossover_hz,
+            delay_samples=delay_samples,
+        )
+
+    def torque_gains(self, rate_hz: float) -> RiseGains:
+        """The RISE torque observer's gains: as configured, or the default for this drive."""
+        if self.torque_observer is not None:
+            return self.torque_observer
+        k1, tau = default_torque_gains(1.0 / rate_hz, self.encoder_bandwidth_hz)
+        return RiseGains(k1=k1, k2=0.0, tau_s=tau)
 
     @property
     def current_limit_a(self) -> float:

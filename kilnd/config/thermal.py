@@ -4,8 +4,11 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
+import numpy as np
 from pydantic import Field, model_validator
 
+from kilnd.algorithms.gains import RiseDesign, default_q_gains, default_t1_gains
+from kilnd.algorithms.rc_model import SliceRC
 from kilnd.config.base import Finite, PositiveFloat, Strict, ThermocoupleInput
 
 
@@ -73,12 +76,31 @@ class Slice(Strict):
         return self
 
 
+K1 = Annotated[float, Field(gt=-1, allow_inf_nan=False)]
+NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+
+
 class RiseGains(Strict):
     # (k1 + 1) is the observer's proportional gain; -1 < k1 < 0 is allowed because a physical
     # slice (R1*C2 of hours) needs (k1 + 1) << 1 to keep thermocouple noise out of T1 hat.
-    k1: Annotated[float, Field(gt=-1, allow_inf_nan=False)]
-    k2: Annotated[float, Field(ge=0, allow_inf_nan=False)]
+    k1: K1
+    k2: NonNegative
     tau_s: PositiveFloat = 1.0
+
+
+class SliceGains(Strict):
+    """A thermal RISE observer's gains: one value for every slice, or a list of one per slice."""
+
+    k1: K1 | list[K1]
+    k2: NonNegative | list[NonNegative] = 0.0
+    tau_s: PositiveFloat | list[PositiveFloat] = 1.0
+
+
+class T1Gains(SliceGains):
+    """The T1 observer's gains and our output filter's corner (rad/s; 0 = none, the thesis's
+    observer as it is)."""
+
+    filter_rad_s: NonNegative | list[NonNegative] = 0.0
 
 
 class SliceKalmanSettings(Strict):
@@ -90,10 +112,11 @@ class SliceKalmanSettings(Strict):
     per second, e.g. 3 for ~100 W per hour), q_t1 K^2/s, q_rate K^2/s^3."""
 
     model: Literal["heat_random_walk", "random_walk", "integrated_random_walk"] = "heat_random_walk"
-    sigma_tc_c: PositiveFloat = 0.5  # thermocouple noise std
-    q_heat: PositiveFloat | None = None
-    q_t1: PositiveFloat | None = None
-    q_rate: PositiveFloat | None = None
+    # Each one value for every slice, or a list of one per slice (what `kilnd tune` writes).
+    sigma_tc_c: PositiveFloat | list[PositiveFloat] = 0.5  # thermocouple noise std
+    q_heat: PositiveFloat | list[PositiveFloat] | None = None
+    q_t1: PositiveFloat | list[PositiveFloat] | None = None
+    q_rate: PositiveFloat | list[PositiveFloat] | None = None
 
     @model_validator(mode="after")
     def _density_given(self) -> SliceKalmanSettings:
@@ -131,11 +154,13 @@ class Thermal(Strict):
     ambient_c: Finite = 25.0
     settle_s: Annotated[float, Field(ge=0)] = 300.0  # virtual signals 'uncertain' until then
     max_hold_s: Annotated[float, Field(gt=0)] = 60.0  # a bad input held longer: virtual signals bad
-    # Defaults: critically damped at 0.5 rad/s, stable up to a 1.5 s sample time; they suit a
-    # fast slice like the thesis's (R1*C2 ~ 3 s). A physical slice (R1*C2 of hours) needs
-    # (k1 + 1) << 1 to keep noise out (see config/lab-kiln.toml).
-    t1_observer: RiseGains = RiseGains(k1=0.0, k2=0.0, tau_s=4.0)
-    q_observer: RiseGains = RiseGains(k1=0.0, k2=0.0, tau_s=4.0)
+    # Left out: derived per slice from its R1*C2 and the thermal task's period
+    # (kilnd.algorithms.gains: T1 hat noise ~4x the thermocouple noise, with our output filter
+    # where the slice is slow). Given: as given, for every slice or per slice (lists).
+    t1_observer: T1Gains | None = None
+    q_observer: SliceGains | None = None
+    # check-config refuses a T1 hat noise gain above gains.NOISE_GAIN_MAX unless this is true.
+    accept_high_noise_gain: bool = False
     # "rise": the thesis's RISE observers (t1_observer, q_observer); "kalman": one Kalman filter
     # per slice gives T1 hat and q hat with their standard deviations (and also uses T4).
     method: Literal["rise", "kalman"] = "rise"
@@ -149,3 +174,32 @@ class Thermal(Strict):
         return self
 
     slices: Annotated[list[Slice], Field(min_length=1)]
+
+    @model_validator(mode="after")
+    def _per_slice_lengths(self) -> Thermal:
+        n = len(self.slices)
+        tables = (("t1_observer", self.t1_observer), ("q_observer", self.q_observer), ("kalman", self.kalman))
+        for name, table in tables:
+            if table is None:
+                continue
+            for key, value in table.model_dump().items():
+                if isinstance(value, list) and len(value) != n:
+                    raise ValueError(f"{name}.{key}: {len(value)} values for {n} slices (give one, or one per slice)")
+        return self
+
+    def observer_gains(self, rc: SliceRC, dt: float) -> tuple[RiseDesign, RiseDesign]:
+        """The T1 and heat-rate observers' gains per slice at the period dt: as configured, or
+        derived (kilnd.algorithms.gains) where a table is left out."""
+        t1 = default_t1_gains(rc.r1 * rc.c2, dt) if self.t1_observer is None else _design(self.t1_observer, rc.n)
+        q = default_q_gains(t1, dt) if self.q_observer is None else _design(self.q_observer, rc.n)
+        return t1, q
+
+
+def per_slice(value: float | list[float], n: int) -> np.ndarray:
+    """A config value given once or per slice, as an array of one per slice."""
+    return np.broadcast_to(np.asarray(value, dtype=float), (n,)).copy()
+
+
+def _design(g: SliceGains, n: int) -> RiseDesign:
+    wf = g.filter_rad_s if isinstance(g, T1Gains) else 0.0
+    return RiseDesign(per_slice(g.k1, n), per_slice(g.k2, n), per_slice(g.tau_s, n), per_slice(wf, n))

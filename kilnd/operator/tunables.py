@@ -35,12 +35,17 @@ def _between(lo: float, hi: float, unit: str) -> Callable[[float], str | None]:
     return check
 
 
-def _k1(dt: float, tau: float) -> Callable[[float], str | None]:
+def _k1(dt: float, taus: list[float]) -> Callable[[float], str | None]:
+    """k1 for an observer whose slices have the time constants taus (one k1 for them all)."""
+
     def check(v: float) -> str | None:
         if not v > -1.0:
             return f"value: k1 = {v} must be > -1"
-        msg = gain_problem(dt, v, tau)
-        return None if msg is None else f"value: {msg}"
+        for tau in dict.fromkeys(taus):
+            msg = gain_problem(dt, v, tau)
+            if msg is not None:
+                return f"value: {msg}"
+        return None
 
     return check
 
@@ -62,15 +67,19 @@ def tunables(cfg: KilndConfig) -> dict[str, Tunable]:
     if a.drive_overload.enabled:
         out.append(Tunable("alarms.drive_overload.limit", "drive", "", _between(0.1, 5.0, "x rated torque")))
     if d.torque_method == "rise":
+        tau = d.torque_gains(cfg.loop.drive.rate_hz).tau_s
         out += [
-            Tunable("drive.torque_observer.k1", "drive", "", _k1(dt_drive, d.torque_observer.tau_s)),
+            Tunable("drive.torque_observer.k1", "drive", "", _k1(dt_drive, [tau])),
             Tunable("drive.torque_observer.k2", "drive", "", _between(0.0, 1e6, "")),
         ]
     if th.method == "rise":
-        for obs in ("t1_observer", "q_observer"):
-            g = getattr(th, obs)
+        # The gains in use: as configured, or derived per slice (a k1 sent is one for all).
+        designs = dict(
+            zip(("t1_observer", "q_observer"), th.observer_gains(cfg.slice_rc(), 1.0 / cfg.loop.thermal.rate_hz))
+        )
+        for obs, g in designs.items():
             out += [
-                Tunable(f"thermal.{obs}.k1", "thermal", "", _k1(dt_thermal, g.tau_s)),
+                Tunable(f"thermal.{obs}.k1", "thermal", "", _k1(dt_thermal, [float(t) for t in g.tau])),
                 Tunable(f"thermal.{obs}.k2", "thermal", "", _between(0.0, 1e6, "")),
             ]
     return {t.name: t for t in out}

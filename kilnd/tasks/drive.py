@@ -19,6 +19,7 @@ from kilnd.algorithms.drive_kalman import DriveKalman
 from kilnd.algorithms.pi import PI, CascadeSpeedController, current_pi_gains, speed_pi_gains
 from kilnd.algorithms.profile import Profile
 from kilnd.algorithms.speed_estimator import EncoderSpeedEstimator
+from kilnd.algorithms.speed_loop import SpeedFilter
 from kilnd.algorithms.torque_observer import LoadTorqueObserver
 from kilnd.config.parts import DrivePart
 from kilnd.io import scaling
@@ -105,15 +106,21 @@ class DriveTask:
         if d.current_loop == "daemon":
             kp_i, ki_i = current_pi_gains(d.motor.l_a, d.motor.r_a, d.current_crossover_hz)
             current_pi = PI(kp_i, ki_i, -d.voltage_limit_v, d.voltage_limit_v)
-        self.ctrl = CascadeSpeedController(speed_pi, current_pi, d.motor.k_t, d.motor.k_e)
+        self.ctrl = CascadeSpeedController(
+            speed_pi, current_pi, d.motor.k_t, d.motor.k_e, setpoint_weight=d.speed_setpoint_weight
+        )
         self.daemon_current_loop = current_pi is not None
         self.speed_est = EncoderSpeedEstimator(d.encoder.counts_per_rev, d.encoder_bandwidth_hz)
+        # The speed PI is fed the tracking loop's angle rate through a low-pass ("rate"), or its
+        # speed state ("omega"); see kilnd.algorithms.speed_loop for the margins of each.
+        f_hz = d.feedback_filter_hz
+        self.speed_filter = None if f_hz is None else SpeedFilter(f_hz)
         self.torque_obs: DriveKalman | LoadTorqueObserver
         if d.torque_method == "kalman":
             k = d.torque_kalman
             self.torque_obs = DriveKalman(d.j_eq, d.motor.b, self.period, k.sigma_omega, k.q_torque)
         else:
-            g = d.torque_observer
+            g = d.torque_gains(rate.rate_hz)
             self.torque_obs = LoadTorqueObserver(d.j_eq, g.k1, g.k2, g.tau_s, b_visc=d.motor.b)
         # Written at shutdown: no armature current (the kiln coasts). In daemon current-loop mode
         # that is the back-EMF voltage, set at stop(); 0 V would brake the motor.
@@ -222,12 +229,15 @@ class DriveTask:
         self._t_enc = t
         if not self._locked(t, int(count), dt_enc):
             return
-        self.omega = self.speed_est.step(int(count), dt_enc)
+        est = self.speed_est
+        self.omega = est.step(int(count), dt_enc)
+        filt = self.speed_filter
+        feedback = self.omega if filt is None else filt.step(est.rate, dt_enc)
         # Ramp-limit the reference so a setpoint step does not ask for start-up torque.
         step = self.ramp * dt
         err = self.speed_target - self.speed_ref
         self.speed_ref += step if err > step else (-step if err < -step else err)
-        self.i_ref = self.ctrl.step_speed(self.speed_ref, self.omega, dt)
+        self.i_ref = self.ctrl.step_speed(self.speed_ref, feedback, dt)
         if not self.daemon_current_loop:
             self.command = self.i_ref
         elif q_cur != BAD:
@@ -297,6 +307,8 @@ class DriveTask:
             t0, p0 = self._lock_from
             w = (est.position_counts - p0) * 2.0 * math.pi / est.counts_per_rev / (t - t0)
             est.reset(count, omega=w)
+            if self.speed_filter is not None:
+                self.speed_filter.reset(w)
             self.speed_ref = self.omega = w
             if self.daemon_current_loop:
                 self.command = self.ctrl.ke * w

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from kilnd.algorithms.gains import OutputFilter
 from kilnd.algorithms.rc_model import SliceRC
 from kilnd.algorithms.slice_kalman import SliceKalman
 from kilnd.algorithms.thermal_observer import HeatRateObserver, T1Observer
@@ -16,11 +17,14 @@ class RiseSlices:
     inputs = ("t2", "t3")  # T4 does not enter the RISE observers
     t1_std = q_std = None
 
-    def __init__(self, rc: SliceRC, cfg: Thermal) -> None:
-        g1, gq = cfg.t1_observer, cfg.q_observer
+    def __init__(self, rc: SliceRC, cfg: Thermal, dt: float) -> None:
+        g1, gq = cfg.observer_gains(rc, dt)  # as configured, or derived per slice
         self.rc = rc
-        self.t1 = T1Observer(rc, g1.k1, g1.k2, g1.tau_s)
-        self.q = HeatRateObserver(rc, gq.k1, gq.k2, gq.tau_s)
+        self.t1 = T1Observer(rc, g1.k1, g1.k2, g1.tau)
+        # Our addition to the thesis's observer (outside its loop): a low-pass on T1 hat where
+        # the gains set one (filter_rad_s > 0; the derived defaults of a slow slice do).
+        self.t1_filter = OutputFilter(g1.filter_rad_s)
+        self.q = HeatRateObserver(rc, gq.k1, gq.k2, gq.tau)
 
     def reset(self, x: dict[str, np.ndarray], mask: np.ndarray) -> None:
         # Start from the quasi-steady profile: the heat crossing R2 also crossed R1, so
@@ -28,10 +32,11 @@ class RiseSlices:
         t2, t3 = x["t2"], x["t3"]
         q0 = (t2 - t3) / self.rc.r2
         self.t1.reset(t2 + self.rc.r1 * q0, t2, mask=mask)
-        self.q.reset(q0, self.t1.t1_hat, mask=mask)
+        self.t1_filter.reset(self.t1.t1_hat, mask=mask)
+        self.q.reset(q0, self.t1_filter.y, mask=mask)
 
     def step(self, x: dict[str, np.ndarray], dt: float, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        t1_hat = self.t1.step(x["t2"], x["t3"], dt)
+        t1_hat = self.t1_filter.step(self.t1.step(x["t2"], x["t3"], dt), dt)
         return t1_hat, self.q.step(t1_hat, x["t2"], dt)
 
 
@@ -60,4 +65,4 @@ class KalmanSlices:
 
 
 def slice_observers(rc: SliceRC, cfg: Thermal, dt: float) -> RiseSlices | KalmanSlices:
-    return KalmanSlices(rc, cfg, dt) if cfg.method == "kalman" else RiseSlices(rc, cfg)
+    return KalmanSlices(rc, cfg, dt) if cfg.method == "kalman" else RiseSlices(rc, cfg, dt)

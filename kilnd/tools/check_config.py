@@ -1,10 +1,13 @@
 """``kilnd check-config [CONFIG]``: validate a config, print every error with its field path
-(exit 2), or the slices' derived R and C and each observer's noise gain."""
+(exit 2), or what it derives: the slices' R and C, each observer's gains (as configured or
+derived) and noise gain, the Kalman filter's steady T1 std, the speed loop's margins."""
 
 from __future__ import annotations
 
 import argparse
 import sys
+
+import numpy as np
 
 from kilnd.config import DEFAULT_CONFIG
 from kilnd.config.checks import noise_gains
@@ -42,16 +45,54 @@ def _main(args: argparse.Namespace, tool: Tool) -> int:
         f"drive {cfg.loop.drive.rate_hz:g} Hz, thermal {cfg.loop.thermal.rate_hz:g} Hz, "
         f"prefix '{cfg.zenoh.prefix}'\n"
     )
+    th = cfg.thermal
     noise = noise_gains(cfg)
+    t1, q = th.observer_gains(rc, 1.0 / cfg.loop.thermal.rate_hz)
+    kalman = _kalman_std(cfg, rc) if th.method == "kalman" else None
     for i in range(rc.n):
         out.write(
             f"  slice {i + 1}: R1={rc.r1[i]:.4g} R2={rc.r2[i]:.4g} R3={rc.r3[i]:.4g} K/W  "
             f"C1={rc.c1[i]:.4g} C2={rc.c2[i]:.4g} C3={rc.c3[i]:.4g} J/K  r_air={rc.r_air[i]:.4g} K/W  "
-            f"R1*C2={rc.r1[i] * rc.c2[i]:.4g} s  noise gain T1 hat {noise.t1_hat[i]:.3g} degC/degC, "
-            f"q hat {noise.q_hat[i]:.3g} W/degC\n"
+            f"R1*C2={rc.r1[i] * rc.c2[i]:.4g} s\n"
         )
+        filt = f", filter {t1.filter_rad_s[i]:.4g} rad/s" if t1.filter_rad_s[i] > 0 else ""
+        use = "" if th.method == "rise" else " (not in use: method kalman)"
+        out.write(
+            f"    RISE{use}: T1 observer k1={t1.k1[i]:.6g} k2={t1.k2[i]:.3g} tau={t1.tau[i]:.5g} s{filt}"
+            f"{' (derived)' if th.t1_observer is None else ''}: noise gain {noise.t1_hat[i]:.3g} degC/degC; "
+            f"q observer k1={q.k1[i]:.6g} tau={q.tau[i]:.5g} s{' (derived)' if th.q_observer is None else ''}: "
+            f"noise gain {noise.q_hat[i]:.3g} W/degC\n"
+        )
+        if kalman is not None:
+            sigma, q_heat, std = kalman
+            out.write(
+                f"    Kalman: sigma_tc {sigma[i]:.3g} degC, q_heat {q_heat[i]:.3g} W^2/s: T1 std {std[i]:.3g} degC "
+                "at the steady state\n"
+            )
+    d, rate = cfg.drive, cfg.loop.drive.rate_hz
+    m = d.speed_loop(rate).margins()
+    f_hz = d.feedback_filter_hz
+    fb = f"feedback {d.speed_feedback}" + ("" if f_hz is None else f" through a {f_hz:g} Hz low-pass")
+    tq = d.torque_gains(rate)
     out.write(
-        f"  drive: J_eq={cfg.drive.j_eq:.4g} kg m2, current limit {cfg.drive.current_limit_a:.3g} A, "
-        f"noise gain torque hat {noise.torque_hat:.3g} N m per rad/s\n"
+        f"  drive: J_eq={d.j_eq:.4g} kg m2, current limit {d.current_limit_a:.3g} A; speed loop: phase margin "
+        f"{m.phase_margin_deg:.0f} deg, crossover {m.crossover_hz:.2g} Hz, gain margin {m.gain_margin_db:.3g} dB "
+        f"({fb}, tracking loop {d.encoder_bandwidth_hz:g} Hz, one sample of I/O delay); torque observer "
+        f"({d.torque_method}) k1={tq.k1:.4g} tau={tq.tau_s:.4g} s{' (derived)' if d.torque_observer is None else ''}: "
+        f"noise gain {noise.torque_hat:.3g} N m per rad/s\n"
     )
     return 0
+
+
+def _kalman_std(cfg, rc) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each slice's Kalman settings and the T1 std it settles at (the Riccati solution)."""
+    from kilnd.algorithms.slice_kalman import SliceKalman
+    from kilnd.config.thermal import per_slice
+
+    k = cfg.thermal.kalman
+    sigma = per_slice(k.sigma_tc_c, rc.n)
+    q_heat = per_slice(k.q_heat if k.q_heat is not None else np.nan, rc.n)
+    kf = SliceKalman(
+        rc, 1.0 / cfg.loop.thermal.rate_hz, sigma, model=k.model, q_t1=k.q_t1, q_rate=k.q_rate, q_heat=k.q_heat
+    )
+    return sigma, q_heat, kf.steady_t1_std
