@@ -1,6 +1,17 @@
 """DriveKalman - load torque at the motor shaft from the measured speed and the motor torque k_t i_a
 (two states, pure-float step for 1 kHz).
 
+Nothing heavy in the loop: the model (matrix exponential) and its steady-state gain (Riccati) are
+computed at construction on a grid of sample times: 0.5x to 3x the nominal on a fine log grid (the
+gain within ~1e-4 of the exact one), coarser down to 0.002x (a short cycle after a late one) and
+up to 64x (an overrun), ~80 models, ~0.1 s; below 0.002x linear towards dt = 0.  A step whose dt
+differs from the last one interpolates the 6 numbers the steady-state step uses - pure float
+work.  The model's structure keeps the other entries fixed for every dt (F[1] = [0, 1], G[1] = 0:
+the load is a random walk).  The noise and steady-state covariance are interpolated too, but only
+when the covariance path runs (and the published std on a dt change).  Only a dt beyond the grid
+(a stall of more than 64 periods) computes its model in the step (then cached).
+Step cost with 15 % dt jitter: docs/benchmarks.md, benchmarks/drive_kalman.py.
+
 Measured figures of both (step cost, accuracy in the scenarios of tests/test_alg_kalman.py, the
 comparison with RISE) are in docs/benchmarks.md, "Kalman filter scenarios".
 """
@@ -18,7 +29,12 @@ from kilnd.algorithms.linalg import discretize_foh, discretize_noise, steady_sta
 __all__ = ["DriveKalman"]
 
 _CACHE = 8
-_DT_GRID = math.log(1.02)  # off-nominal dt quantised to 2 % steps (model dt within 1 %)
+# The grid of sample times, in units of the nominal dt: dt r^i with r = 1.05 over 0.5 .. 3 (the
+# nominal one of them), extended by r = 1.25 down to 0.002 (a short cycle after a late one) and
+# by r = 1.2 up to 64 (an overrun). Below it: linear towards dt = 0 (F = I, G = K = Qd = 0).
+_FINE = (0.5, 3.0, 1.05)
+_BELOW = (0.002, 1.25)
+_ABOVE = (64.0, 1.2)
 
 
 class DriveKalman:
@@ -38,13 +54,13 @@ class DriveKalman:
     100 Hz with a 2 Hz speed loop after a load step, "linear" leaves a lag of dT_m/dt * dt/2
     (~5 % of full load for 160 ms), "next" none.
 
-    Steady state: the gain is the steady-state gain at the nominal dt (precomputed floats; a dt
-    more than dt_tolerance off selects a cached model for it).  The 2x2 covariance is carried
-    only off the steady state: after reset(..., torque_std0=...) (time-varying gain: a fast
-    start from an unknown load) and after a skipped (non-finite) speed sample, until it is back
-    within 1e-6 of the steady state.  Attributes: torque_hat, omega_hat, torque_std, omega_std;
-    gain (k_omega, k_torque) at the nominal dt; bandwidth_rad_s (natural frequency of the
-    steady-state error dynamics).
+    Steady state: the gain is the steady-state gain at the step's dt, interpolated in a table
+    made at construction (module docstring).  The 2x2 covariance is carried only off the steady
+    state: after reset(..., torque_std0=...) (time-varying gain: a fast start from an unknown
+    load) and after a skipped (non-finite) speed sample, until it is back within 1e-6 of the
+    steady state.  Attributes: torque_hat, omega_hat, torque_std, omega_std; gain (k_omega,
+    k_torque) at the nominal dt; bandwidth_rad_s (natural frequency of the steady-state error
+    dynamics).  dt_tolerance is kept for compatibility and not used (every dt has its gain).
     """
 
     def __init__(
@@ -83,8 +99,54 @@ class DriveKalman:
         self._r = self.sigma_omega**2
         self._cache: OrderedDict[float, tuple[float, ...]] = OrderedDict()
         self._nominal = self._coefficients(self.dt)
-        self._use(self._nominal, self.dt * (1.0 - dt_tolerance), self.dt * (1.0 + dt_tolerance))
+        self._build_table()
+        self._use(self._nominal)
+        self._dt_last = self.dt
+        self._iv: tuple[tuple[float, ...], tuple[float, ...], float] | None = None
         self.reset(0.0)
+
+    def _build_table(self) -> None:
+        """Grid points (see _FINE, _BELOW, _ABOVE) and, per interval, the coefficients at its left
+        end and their slopes per second of dt."""
+        lo, hi, r = _FINE
+        i0, i1 = math.floor(math.log(lo) / math.log(r)), math.ceil(math.log(hi) / math.log(r))
+        fine = [self.dt * r**i for i in range(i0, i1 + 1)]
+        n_below = math.ceil(math.log(fine[0] / (self.dt * _BELOW[0])) / math.log(_BELOW[1]))
+        n_above = math.ceil(math.log(self.dt * _ABOVE[0] / fine[-1]) / math.log(_ABOVE[1]))
+        start = fine[0] / _BELOW[1] ** n_below
+        # (last dt, first dt, 1/log(ratio), index of its first interval, intervals)
+        self._segments: list[tuple[float, float, float, int, int]] = [
+            (fine[0], start, 1.0 / math.log(_BELOW[1]), 0, n_below),
+            (fine[-1], fine[0], 1.0 / math.log(r), n_below, len(fine) - 1),
+            (fine[-1] * _ABOVE[1] ** n_above, fine[-1], 1.0 / math.log(_ABOVE[1]), n_below + len(fine) - 1, n_above),
+        ]
+        points = (
+            [start * _BELOW[1] ** j for j in range(n_below)]
+            + fine
+            + [fine[-1] * _ABOVE[1] ** j for j in range(1, n_above + 1)]
+        )
+        rows = [self._nominal if abs(p / self.dt - 1.0) < 1e-12 else self._exact(p) for p in points]
+        for c in rows:  # the structure the lean step relies on (a random-walk load)
+            if not (c[2] == 0.0 and abs(c[3] - 1.0) < 1e-12 and c[6] == 0.0 and c[7] == 0.0):
+                raise AssertionError("DriveKalman: F[1] = [0, 1] and G[1] = 0 expected")
+        self._grid_lo, self._grid_hi = points[0], points[-1]
+        first = rows[0]
+        zero = (1.0, 0.0, 0.0, 1.0) + (0.0,) * 9 + first[13:]  # dt -> 0; P as at the first point
+        self._table0 = (0.0, zero, tuple((v1 - v0) / points[0] for v0, v1 in zip(zero, first)))
+        self._table = []
+        for i in range(len(points) - 1):
+            x, y = rows[i], rows[i + 1]
+            inv = 1.0 / (points[i + 1] - points[i])
+            self._table.append((points[i], x, tuple((v1 - v0) * inv for v0, v1 in zip(x, y))))
+
+    def _exact(self, dt: float) -> tuple[float, ...]:
+        """The exact coefficients for dt, not kept in the cache (it is for dt beyond the grid)."""
+        had = self._cache.pop(dt, None)
+        c = self._coefficients(dt)
+        self._cache.pop(dt, None)
+        if had is not None:
+            self._cache[dt] = had
+        return c
 
     def _coefficients(self, dt: float) -> tuple[float, ...]:
         c = self._cache.get(dt)
@@ -127,7 +189,7 @@ class DriveKalman:
             self._cache.popitem(last=False)
         return c
 
-    def _use(self, c: tuple[float, ...], lo: float, hi: float) -> None:
+    def _use(self, c: tuple[float, ...]) -> None:
         (
             self._f00,
             self._f01,
@@ -146,9 +208,6 @@ class DriveKalman:
             self._s01,
             self._s11,
         ) = c
-        self._dt_lo, self._dt_hi = lo, hi
-        self._ss_torque_std = math.sqrt(self._s11)
-        self._ss_omega_std = math.sqrt(self._s00)
 
     @property
     def gain(self) -> tuple[float, float]:
@@ -185,40 +244,65 @@ class DriveKalman:
     def at_steady_state(self) -> bool:
         return self._at_ss
 
-    def _retune(self, dt: float) -> None:
-        if abs(dt - self.dt) <= self.dt_tolerance * self.dt:
-            c = self._nominal
-            lo, hi = self.dt * (1.0 - self.dt_tolerance), self.dt * (1.0 + self.dt_tolerance)
+    def _select(self, dt: float) -> None:
+        """The steady-state step's coefficients for dt: interpolated in the table, or (beyond
+        it, or a dt <= 0 that no real step has) the exact ones."""
+        self._dt_last = dt
+        if 0.0 < dt <= self._grid_hi:
+            row = self._table0
+            if dt >= self._grid_lo:
+                for top, lo, inv_log, first, n in self._segments:
+                    if dt <= top:
+                        row = self._table[first + min(max(int(math.log(dt / lo) * inv_log), 0), n - 1)]
+                        break
+            t0, b, sl = row
+            u = dt - t0
+            self._f00 = b[0] + sl[0] * u
+            self._f01 = b[1] + sl[1] * u
+            self._g00 = b[4] + sl[4] * u
+            self._g01 = b[5] + sl[5] * u
+            self._k0 = b[8] + sl[8] * u
+            self._k1 = b[9] + sl[9] * u
+            self._iv = (b, sl, u)
+            if self._at_ss:  # the std this dt's steady state has
+                self.omega_std = math.sqrt(b[13] + sl[13] * u)
+                self.torque_std = math.sqrt(b[15] + sl[15] * u)
         else:
-            n = round(math.log(dt / self.dt) / _DT_GRID)
-            c = self._coefficients(self.dt * math.exp(_DT_GRID * n))
-            lo = self.dt * math.exp(_DT_GRID * (n - 0.5))
-            hi = self.dt * math.exp(_DT_GRID * (n + 0.5))
-        if c is not self._nominal or lo != self._dt_lo:
-            self._at_ss = False  # converge to this dt's steady state
-        self._use(c, lo, hi)
+            self._use(self._nominal if dt <= 0.0 else self._coefficients(dt))
+            self._iv = None
+            if self._at_ss:
+                self.omega_std, self.torque_std = math.sqrt(self._s00), math.sqrt(self._s11)
 
     def step(self, omega_meas: float, motor_torque: float, dt: float) -> float:
         """Advance by dt with the new speed sample (rad/s) and motor torque (N m); returns the
         load-torque estimate (N m at the motor shaft).  A non-finite speed sample is skipped
         (prediction only, the std grows)."""
-        if not self._dt_lo <= dt <= self._dt_hi:
-            self._retune(dt)
+        if dt != self._dt_last:
+            self._select(dt)
         up = self._u_prev
         if up is None:
             up = motor_torque
         if motor_torque - motor_torque != 0.0:  # non-finite: hold the last good one
             motor_torque = up
         self._u_prev = motor_torque
-        w, t = self.omega_hat, self.torque_hat
-        wp = self._f00 * w + self._f01 * t + self._g00 * up + self._g01 * motor_torque
-        tp = self._f10 * w + self._f11 * t + self._g10 * up + self._g11 * motor_torque
+        t = self.torque_hat
+        # F[1] = [0, 1], G[1] = 0 (a random-walk load): the torque's prediction is itself.
+        wp = self._f00 * self.omega_hat + self._f01 * t + self._g00 * up + self._g01 * motor_torque
         e = omega_meas - wp
         if self._at_ss and e - e == 0.0:  # steady state and a finite sample: the 1 kHz path
             self.omega_hat = wp + self._k0 * e
-            self.torque_hat = tp + self._k1 * e
+            self.torque_hat = t + self._k1 * e
             return self.torque_hat
-        self._step_covariance(wp, tp, e)
+        iv = self._iv
+        if iv is not None:  # the rest of the table's row, for the covariance path
+            b, sl, u = iv
+            self._q00 = b[10] + sl[10] * u
+            self._q01 = b[11] + sl[11] * u
+            self._q11 = b[12] + sl[12] * u
+            self._s00 = b[13] + sl[13] * u
+            self._s01 = b[14] + sl[14] * u
+            self._s11 = b[15] + sl[15] * u
+        self._step_covariance(wp, t, e)
         return self.torque_hat
 
     def _step_covariance(self, wp: float, tp: float, e: float) -> None:
