@@ -21,6 +21,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "record": ("kilnd.tools.record", "record bus signals to a CSV file"),
     "replay": ("kilnd.tools.replay", "run the configured observers on a recording"),
     "estimate": ("kilnd.tools.estimate", "identify slice R and C from a recording"),
+    "tune": ("kilnd.tools.tune", "choose the observers' gains from a recording"),
     "plot": ("kilnd.tools.plot", "PNG figures of a recording"),
     "dashboard": ("kilnd.apps.dashboard.server", "live web dashboard of the bus"),
     "opcua": ("kilnd.apps.opcua.gateway", "OPC UA gateway of the bus for a DCS or historian"),

@@ -61,6 +61,7 @@ class DriveKalman:
     steady state.  Attributes: torque_hat, omega_hat, torque_std, omega_std; gain (k_omega,
     k_torque) at the nominal dt; bandwidth_rad_s (natural frequency of the steady-state error
     dynamics).  dt_tolerance is kept for compatibility and not used (every dt has its gain).
+    precompute False leaves the table out (for analyses such as `response`, not for a loop).
     """
 
     def __init__(
@@ -74,6 +75,7 @@ class DriveKalman:
         sigma_motor_torque: float = 0.0,
         input_hold: Literal["next", "linear", "previous"] = "next",
         dt_tolerance: float = 0.1,
+        precompute: bool = True,
     ) -> None:
         if not (
             j_eq > 0.0
@@ -99,7 +101,11 @@ class DriveKalman:
         self._r = self.sigma_omega**2
         self._cache: OrderedDict[float, tuple[float, ...]] = OrderedDict()
         self._nominal = self._coefficients(self.dt)
-        self._build_table()
+        # precompute False (an analysis of the filter, not a loop): no table, every other dt
+        # computes its model when it comes.
+        self._grid_lo = self._grid_hi = math.nan
+        if precompute:
+            self._build_table()
         self._use(self._nominal)
         self._dt_last = self.dt
         self._iv: tuple[tuple[float, ...], tuple[float, ...], float] | None = None
@@ -221,6 +227,23 @@ class DriveKalman:
         k = np.array([[self._nominal[8]], [self._nominal[9]]])
         z = np.linalg.eigvals((np.eye(2) - k @ np.array([[1.0, 0.0]])) @ f)
         return float(np.max(np.abs(np.log(z.astype(complex))))) / self.dt
+
+    def response(self, w) -> tuple[np.ndarray, np.ndarray]:
+        """(from the speed, from the motor torque): the steady-state filter's torque_hat per unit
+        of each input at the angular frequencies w (rad/s), at the nominal dt:
+        x[k] = (I - K H)(F x[k-1] + G0 u[k-1] + G1 u[k]) + K y[k]."""
+        c = self._nominal
+        f = np.array([[c[0], c[1]], [c[2], c[3]]])
+        g0, g1 = np.array([c[4], c[6]]), np.array([c[5], c[7]])
+        k = np.array([c[8], c[9]])
+        ikh = np.eye(2) - np.outer(k, [1.0, 0.0])
+        a = ikh @ f
+        zi = np.exp(-1j * np.asarray(w, dtype=float) * self.dt)  # z^-1
+        m = np.eye(2)[None, :, :] - a[None, :, :] * zi[:, None, None]
+        from_u = (ikh @ g1)[None, :] + (ikh @ g0)[None, :] * zi[:, None]
+        rhs = np.stack([np.broadcast_to(k, (len(zi), 2)), from_u], axis=2)
+        x = np.linalg.solve(m, rhs.astype(complex))
+        return x[:, 1, 0], x[:, 1, 1]
 
     def reset(self, omega: float, torque0: float = 0.0, torque_std0: float | None = None) -> None:
         """Start at omega_hat = omega, torque_hat = torque0.  torque_std0 None: on the

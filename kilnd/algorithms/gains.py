@@ -60,10 +60,15 @@ __all__ = [
     "gains_at",
     "sampling_cap",
     "t1_expected_error",
+    "heat_responses",
     "t1_noise_gain",
+    "t1_response",
     "t1_stable",
     "t1_state_space",
+    "choose_t1_gains",
+    "rise_torque_response",
     "torque_expected_error",
+    "torque_frequency_grid",
 ]
 
 DT_MARGIN = 1.5  # gains are checked at 1.5x the nominal period: the measured dt jitters above it
@@ -212,6 +217,30 @@ def t1_state_space(rc: SliceRC, dt: float, k1, tau, filter_rad_s=0.0) -> tuple[n
     return am, bm, am[:, 5:6, :].copy(), bm[:, 5:6, :].copy()
 
 
+def t1_response(rc: SliceRC, dt: float, k1, tau, filter_rad_s, w) -> tuple[np.ndarray, np.ndarray]:
+    """(H2, H3), each (N, nw): T1 hat (filtered) per unit of measured T2 and T3 at z = exp(j w dt),
+    the transfer functions of t1_state_space in closed form.  With Z = 1/z, B = dt/(1 - Z),
+    C = S a ((1 - Z) + dt/tau)/(1 - Z), M = (1 + Z)/2 (the trapezoid):
+    E (1 + B Z C/S) = (1 + B M (1/S + gamma)) T2 - B M gamma T3,  T1 hat = C E,  then the filter
+    alpha/(1 - (1 - alpha) Z)."""
+    n = rc.n
+    s = (rc.r1 * rc.c2)[:, None]
+    gam = 1.0 / (rc.r2 * rc.c2)[:, None]
+    a = _per(k1, n)[:, None] + 1.0
+    tau = _per(tau, n)[:, None]
+    wf = _per(filter_rad_s, n)[:, None]
+    alpha = np.where(wf > 0.0, -np.expm1(-wf * dt), 1.0)
+    zi = np.exp(-1j * np.asarray(w, dtype=float) * dt)[None, :]
+    b = dt / (1.0 - zi)
+    c = s * a * ((1.0 - zi) + dt / tau) / (1.0 - zi)
+    m = 0.5 * (1.0 + zi)
+    den = 1.0 + b * zi * c / s
+    f = alpha / (1.0 - (1.0 - alpha) * zi)
+    h2 = c * (1.0 + b * m * (1.0 / s + gam)) / den * f
+    h3 = -c * b * m * gam / den * f
+    return h2, h3
+
+
 def _lyapunov(a: np.ndarray, q: np.ndarray) -> np.ndarray:
     """P = A P A^T + Q, batched, by the vectorised (Kronecker) linear system."""
     n, k = a.shape[0], a.shape[1]
@@ -256,7 +285,7 @@ def _noise_variances(rc, dt, k1, tau, filter_rad_s, sigma2, sigma3) -> np.ndarra
     return out
 
 
-def _heat_responses(rc: SliceRC, w: np.ndarray) -> np.ndarray:
+def heat_responses(rc: SliceRC, w: np.ndarray) -> np.ndarray:
     """(N, nw, 3): T1, T2, T3 per W of wall heat at w (rad/s), the RC slice with T4 eliminated."""
     n = rc.n
     g1, g2, gs = 1.0 / rc.r1, 1.0 / rc.r2, 1.0 / (rc.r3 + rc.r_air)
@@ -285,58 +314,131 @@ def t1_expected_error(
     n = rc.n
     noise = _noise_variances(rc, dt, k1, tau, filter_rad_s, sigma2, sigma3)
     w = _frequency_grid(rc, dt, points)
-    a, b, c, d = t1_state_space(rc, dt, k1, tau, filter_rad_s)
-    z = np.exp(1j * w * dt)
-    zi = z[None, :, None, None] * np.eye(6)[None, None] - a[:, None]
-    x = np.linalg.solve(zi, np.broadcast_to(b[:, None], (n, len(w), 6, 2)).astype(complex))
-    h = (c[:, None] @ x)[:, :, 0, :] + d[:, None, 0, :]  # (N, nw, 2): T2, T3 -> T1 hat
-    p = _heat_responses(rc, w)
-    err = h[..., 0] * p[..., 1] + h[..., 1] * p[..., 2] - p[..., 0]
+    h2, h3 = t1_response(rc, dt, k1, tau, filter_rad_s, w)
+    fields = ("r1", "r2", "r3", "c1", "c2", "c3", "r_air")
+    if all(np.all(getattr(rc, f) == getattr(rc, f)[0]) for f in fields):  # candidates of one slice
+        p = heat_responses(SliceRC(*(getattr(rc, f)[:1] for f in fields)), w)
+    else:
+        p = heat_responses(rc, w)
+    err = h2 * p[..., 1] + h3 * p[..., 2] - p[..., 0]
     integrand = np.abs(err) ** 2 / (w * w)
     track = _per(q_heat, n) * np.trapezoid(integrand, w, axis=1) / math.pi
     track = np.where(np.isfinite(noise), track, np.inf)
     return np.sqrt(noise + track), np.sqrt(noise), np.sqrt(track)
 
 
+ZETAS = (0.5, 0.7, 1.0)  # the damping ratios the tuner tries
+FILTER_RATIOS = (0.0, 2.0, 4.0, 8.0)  # output filter corner / bandwidth (0: none)
+
+
+@dataclass(frozen=True)
+class T1Choice:
+    """The tuner's T1 observer for one slice and what the criterion expects of it (degC)."""
+
+    design: RiseDesign  # one slice
+    zeta: float
+    expected: float
+    noise: float
+    tracking: float
+
+
+def _candidates(s: float, dt: float, w_lo: float, w_hi: float, points: int):
+    out = []
+    for zeta in ZETAS:
+        cap = float(sampling_cap(dt, zeta))
+        for m in FILTER_RATIOS:
+            for w in np.geomspace(w_lo, min(w_hi, cap), points):
+                if m * w * dt <= 0.5:  # a filter near the Nyquist frequency filters nothing
+                    out.append((zeta, m, float(w)))
+    return out
+
+
+def choose_t1_gains(
+    rc: SliceRC, dt: float, sigma2: float, sigma3: float, q_heat: float, max_noise_gain: float = NOISE_GAIN_MAX
+) -> T1Choice:
+    """The T1 observer (zeta, bandwidth, output filter; k2 = 0) of one slice that minimises the
+    expected error (t1_expected_error) for its measured thermocouple noise and heat-rate density,
+    among those stable at 1.5 dt and with a noise gain of at most max_noise_gain (what
+    check-config accepts): a grid of 3 dampings x 4 filter ratios x 24 bandwidths from
+    0.3/(R1 C2) to the sampling cap, then 9 bandwidths around the best."""
+    if rc.n != 1:
+        raise ValueError("one slice at a time")
+    s = float(rc.r1[0] * rc.c2[0])
+
+    def evaluate(cands):
+        z = np.array([c[0] for c in cands])
+        m = np.array([c[1] for c in cands])
+        w = np.array([c[2] for c in cands])
+        k1, tau = gains_at(w, z)
+        many = SliceRC(*(np.repeat(getattr(rc, f), len(cands)) for f in ("r1", "r2", "r3", "c1", "c2", "c3", "r_air")))
+        tot, noise, track = t1_expected_error(many, dt, k1, tau, m * w, sigma2, sigma3, q_heat, points=240)
+        ok = t1_stable(many, dt, k1, tau) & (t1_noise_gain(many, dt, k1, tau, m * w) <= max_noise_gain)
+        tot = np.where(ok, tot, np.inf)
+        i = int(np.argmin(tot))
+        return cands[i], (float(tot[i]), float(noise[i]), float(track[i]))
+
+    coarse = _candidates(s, dt, 0.3 / s, 1e4 / s, 24)
+    (zeta, m, w), _ = evaluate(coarse)
+    step = (1e4 / 0.3) ** (1.0 / 23.0)
+    fine = [(zeta, m, float(x)) for x in np.geomspace(w / step, w * step, 9)]
+    fine = [c for c in fine if c[1] * c[2] * dt <= 0.5 and c[2] <= float(sampling_cap(dt, zeta))]
+    (zeta, m, w), (tot, noise, track) = evaluate(fine or [(zeta, m, w)])
+    k1, tau = gains_at(w, zeta)
+    design = RiseDesign(np.array([float(k1)]), np.zeros(1), np.array([float(tau)]), np.array([m * w]))
+    return T1Choice(design, zeta, tot, noise, track)
+
+
 # ---------------------------------------------------------------------------------------------
 # the torque observer on the closed speed loop
 # ---------------------------------------------------------------------------------------------
+def rise_torque_response(w: np.ndarray, j_eq: float, k1, tau) -> tuple[np.ndarray, np.ndarray]:
+    """(h_m, h_w), each (candidates, nw): the RISE torque observer's responses from the motor
+    torque, H_T = a (tau s + 1)/(tau s^2 + a tau s + a), and from the speed, -J s H_T."""
+    a = np.atleast_1d(np.asarray(k1, dtype=float))[:, None] + 1.0
+    t = np.broadcast_to(np.asarray(tau, dtype=float), a.shape[:1])[:, None]
+    s = 1j * np.asarray(w, dtype=float)[None, :]
+    h = a * (t * s + 1.0) / (t * s * s + a * t * s + a)
+    return h, -j_eq * s * h
+
+
 def torque_expected_error(
     loop,
-    k1,
-    tau,
+    w: np.ndarray,
+    h_m: np.ndarray,
+    h_w: np.ndarray,
     q_torque: float,
     sigma_count: float,
     sigma_torque: float,
-    points: int = 600,
+    rad_per_count: float,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(RMS, noise RMS, tracking RMS) in N m of the RISE load-torque observer per candidate
-    (k1, tau arrays), on the drive of `loop` (a speed_loop.SpeedLoop: plant, tracking loop, PI):
+    """(RMS, noise RMS, tracking RMS) in N m of a load-torque observer per candidate, given its
+    responses on the grid w from the motor torque (h_m) and from the speed it is fed (h_w), each
+    (candidates, nw), on the drive of `loop` (speed_loop.SpeedLoop):
 
-    T_hat = H_T (T_m - J s w_est), H_T = a (tau s + 1)/D, D = tau s^2 + a tau s + a; w_est = Y w +
-    Y_n n_count: the load error is (H_T - 1) T_L - H_T (1 - Y) S T_L (S: the speed loop's
-    sensitivity), for a random-walk load of density q_torque ((N m)^2/s); the noise is the count
-    quantisation (sigma_count counts, white) through the tracking loop and J s H_T, and the motor
-    torque's (sigma_torque N m, white: the current sensor times k_t) through H_T."""
-    k1 = np.atleast_1d(np.asarray(k1, dtype=float))
-    tau = np.broadcast_to(np.asarray(tau, dtype=float), k1.shape)
+    T_hat = h_m T_m + h_w w_est with T_m = T_L + J s w (the plant) and w_est = Y w + Y_n n (the
+    tracking loop: speed state per unit speed, per count of quantisation n).  A load T_L moves the
+    speed by -S T_L/(J s) (S: the speed loop's sensitivity), so the error is
+    (h_m - 1) T_L - (h_m + h_w Y/(J s)) S T_L, for a random-walk load of density q_torque
+    ((N m)^2/s).  The count quantisation (sigma_count counts, white) reaches T_hat through Y_n and
+    through the loop's own current (k_t I u_n); the motor torque's noise (sigma_torque N m,
+    white: the current sensor x k_t) through h_m."""
+    w = np.asarray(w, dtype=float)
     dt, j = loop.dt, loop.j_eq
-    w = np.logspace(math.log10(1e-3), math.log10(0.999 * math.pi / dt), points)
-    s = 1j * w
-    a = k1[:, None] + 1.0
-    t = tau[:, None]
-    ht = a * (t * s + 1.0) / (t * s * s + a * t * s + a)
+    js = 1j * w[None, :] * j
+    z = np.exp(1j * w * dt)[None, :]
     y = loop.speed_estimate_response(w)[None, :]
     sens = loop.sensitivity(w)[None, :]
-    err = (ht - 1.0) - ht * (1.0 - y) * sens
+    through_speed = h_m + h_w * y / js
+    err = (h_m - 1.0) - through_speed * sens
     track = q_torque * np.trapezoid(np.abs(err) ** 2 / (w * w), w, axis=1) / math.pi
-    # count noise: counts -> speed estimate is Y/(dt-domain integration): Y (z - 1)/(dt z) per rad
-    z = np.exp(1j * w * dt)
-    rad_per_count = 2.0 * math.pi / loop.counts_per_rev if hasattr(loop, "counts_per_rev") else 1.0
-    y_noise = y * (z - 1.0) / (dt * z) * rad_per_count
-    hn = j * s * ht * y_noise
+    y_n = y * (z - 1.0) / (dt * z) * rad_per_count  # counts -> the speed state
+    u_n = -loop.controller_response(w)[None, :] * loop.feedback_response(w)[None, :] * rad_per_count * sens
+    tm_n = loop.k_t * loop.current_loop_response(w)[None, :] * u_n  # counts -> motor torque
+    hn = through_speed * tm_n + h_w * y_n
     noise = (sigma_count**2) * np.trapezoid(np.abs(hn) ** 2, w, axis=1) * dt / math.pi
-    noise += (sigma_torque**2) * np.trapezoid(np.abs(ht) ** 2, w, axis=1) * dt / math.pi
-    stable = np.array([rise_stability(DT_MARGIN * dt, float(x), float(tt))[0] for x, tt in zip(k1, tau)])
-    total = np.where(stable, np.sqrt(noise + track), np.inf)
-    return total, np.sqrt(noise), np.sqrt(track)
+    noise += (sigma_torque**2) * np.trapezoid(np.abs(h_m) ** 2, w, axis=1) * dt / math.pi
+    return np.sqrt(noise + track), np.sqrt(noise), np.sqrt(track)
+
+
+def torque_frequency_grid(dt: float, points: int = 600) -> np.ndarray:
+    return np.geomspace(1e-3, 0.999 * math.pi / dt, points)
