@@ -5,8 +5,11 @@ guess of T1, until the error stays inside the band, within the first constant-he
 the steady-state RMS error (over the samples at least `steady_after` past the start and past each
 heat-rate step), for the RISE observers and the Kalman alternative side by side. Gains are the
 ones the configs would use for that slice and sample time (docs/algorithms.md, "Gains and noise").
+Then the shipped lab config's T1 hat on held-out recordings (derived, tuned and old gains, the
+Kalman filter), which decides the method config/lab-kiln.toml uses, and a 10 % unramped speed
+step through the encoder's tracking loop at the lab and bench rates.
 
-    python benchmarks/accuracy.py            # all scenarios, about a minute
+    python benchmarks/accuracy.py            # all scenarios, about a minute of CPU
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ import time
 import numpy as np
 
 from kilnd.algorithms.drive_kalman import DriveKalman
+from kilnd.algorithms.gains import OutputFilter, default_q_gains, default_t1_gains
 from kilnd.algorithms.pi import PI, speed_pi_gains
 from kilnd.algorithms.profile import Profile
 from kilnd.algorithms.rc_model import SliceRC
@@ -60,10 +64,12 @@ def thermal(slice_values, dt, noise, method, gains, hours, q_points, band, stead
     y2, y3, y4 = meas(plant.t2), meas(plant.t3), meas(plant.t4)
     guess = plant.t1 + 0.3 * (plant.t1 - 25.0)  # 30 % too hot
     if method == "rise":
-        (k1, k2, tau), (k11, tau_q) = gains
+        (k1, k2, tau, *wf), (k11, tau_q) = gains  # wf: our output filter on T1 hat (rad/s), if any
         o1, oq = T1Observer(model, k1, k2, tau), HeatRateObserver(model, k11, 0.0, tau_q)
+        out = OutputFilter(wf[0] if wf else 0.0)
         o1.reset(guess, y2)
-        oq.reset((y2 - y3) / model.r2, o1.t1_hat)
+        out.reset(o1.t1_hat)
+        oq.reset((y2 - y3) / model.r2, out.y)
     else:
         kf = SliceKalman(model, dt, max(noise, 0.01), q_heat=gains)
         kf.reset(y2, y3, y4, t1_0=guess)
@@ -73,7 +79,7 @@ def thermal(slice_values, dt, noise, method, gains, hours, q_points, band, stead
         plant.step(dt, np.array([q.value(t - dt)]))
         y2, y3, y4 = meas(plant.t2), meas(plant.t3), meas(plant.t4)
         if method == "rise":
-            t1_hat = o1.step(y2, y3, dt)
+            t1_hat = out.step(o1.step(y2, y3, dt), dt)
             q_hat = oq.step(t1_hat, y2, dt)
         else:
             t1_hat, q_hat = kf.step(y2, y3, y4, dt)
@@ -152,6 +158,16 @@ def least_squares(excited: bool, seconds: float = 300.0, dt: float = 0.1):
     return abs(ls.c1_hat[0] / 0.4 - 1), abs(ls.r1_hat[0] / 4.0 - 1), bool(ident[0]), bool(ident[1])
 
 
+def derived_gains(values: dict, dt: float):
+    """((k1, k2, tau, filter), (k11, tau_q)) of the derived defaults for a slice at dt."""
+    t1 = default_t1_gains(values["r1"] * values["c2"], dt)
+    q = default_q_gains(t1, dt)
+    return (
+        (float(t1.k1[0]), 0.0, float(t1.tau[0]), float(t1.filter_rad_s[0])),
+        (float(q.k1[0]), float(q.tau[0])),
+    )
+
+
 def fmt_time(s: float) -> str:
     if math.isinf(s):
         return "never"
@@ -164,7 +180,7 @@ def main() -> int:
     phys_q = [(0.0, 800.0), (3 * 3600.0, 600.0), (6 * 3600.0, 900.0)]
     rise_thesis_01 = ((1.0, 0.02, 2.0), (1.0, 2.0))
     rise_thesis_1 = ((0.0, 0.0, 4.0), (0.0, 4.0))
-    rise_phys = ((-0.999, 0.0, 4000.0), (-0.9995, 8000.0))
+    rise_phys = derived_gains(PHYSICAL, 10.0)  # what a config without gain tables uses
     rows = []
     for label, sv, dt, hours, q, band, steady_after, rg, qh in (
         ("thesis slice, 0.1 s", THESIS, 0.1, 300 / 3600, thesis_q, 5.0, 20.0, rise_thesis_01, 0.5),
@@ -211,8 +227,152 @@ def main() -> int:
         c1 = f"C1 error {100 * e_c1:.3f} %" if id_c1 else "C1 not identified"
         r1 = f"R1 error {100 * e_r1:.3f} %" if id_r1 else "R1 not identified"
         print(f"  {what:30s} {c1:24s} {r1}")
+    lab_config_t1()
+    speed_step()
     print(f"\n({time.perf_counter() - t_start:.0f} s)")
     return 0
+
+
+# ---------------------------------------------------------------------------------------------
+# the lab config's T1 hat: derived RISE gains, tuned ones, the Kalman filter
+# ---------------------------------------------------------------------------------------------
+def lab_config_t1(hours: float = 24.0) -> None:
+    """The shipped lab config's slice at its 1 s period, 0.5 degC thermocouple noise, on two
+    held-out recordings (fast heat: 20-min dwell, +-30 % steps, 8 % sine of 1 h; slow: 3-h dwell,
+    +-15 %), T1 hat RMS after 2 h, the observers as the thermal task builds them
+    (kilnd.tasks.slice_observers): the RISE observers with the derived gains and with the old
+    hand-set ones, the Kalman filter with the config's settings, and both as `kilnd tune` chooses
+    them from a third (training) recording: 30-min dwell, +-25 %, 10 % sine of 1.5 h."""
+    from kilnd.config import load_config
+    from kilnd.config.thermal import SliceKalmanSettings
+    from kilnd.tasks.slice_observers import slice_observers
+    from kilnd.tools.tune_thermal import rise_tables, tune_thermal
+    from sim_hardware.thermal_recording import slice_recording, staircase_heat
+
+    cfg = load_config()
+    rc_all = cfg.slice_rc()
+    rc = SliceRC(*(getattr(rc_all, f)[:1] for f in ("r1", "r2", "r3", "c1", "c2", "c3", "r_air")))
+    dt = 1.0 / cfg.loop.thermal.rate_hz
+    heats = {
+        "training": staircase_heat(hours, dt, 11, rel_step=0.25, dwell_s=1800.0, sine=0.1, period_s=5400.0),
+        "fast": staircase_heat(hours, dt, 23, rel_step=0.3, dwell_s=1200.0, sine=0.08, period_s=3600.0),
+        "slow": staircase_heat(hours, dt, 37, rel_step=0.15, dwell_s=3 * 3600.0),
+    }
+    recs = {k: slice_recording(rc, q[:, None], dt, 0.5, seed=i + 1) for i, (k, q) in enumerate(heats.items())}
+    one = cfg.thermal.model_copy(update={"slices": cfg.thermal.slices[:1]})
+    one_cfg = cfg.model_copy(update={"thermal": one})
+    tuned = tune_thermal(one_cfg, recs["training"], lambda m: None)
+    assert tuned is not None
+    st = tuned.slices[0]
+    rise_t, _ = one.observer_gains(rc, dt)
+    kalman = one.kalman or SliceKalmanSettings(q_heat=3.0)
+    t1d, qd = rise_t, default_q_gains(rise_t, dt)
+    from kilnd.algorithms.gains import RiseDesign
+
+    old = RiseDesign(*(np.array([v]) for v in (-0.999, 0.0, 4000.0, 0.0)))
+    old_q = RiseDesign(*(np.array([v]) for v in (-0.9995, 0.0, 8000.0, 0.0)))
+    stack = lambda *ds: RiseDesign(
+        *(np.concatenate([getattr(d, f) for d in ds]) for f in ("k1", "k2", "tau", "filter_rad_s"))
+    )
+    rise3 = stack(t1d, old, st.rise)
+    q3 = stack(qd, old_q, default_q_gains(st.rise, dt))
+    rc3 = SliceRC(*(np.repeat(getattr(rc, f), 3) for f in ("r1", "r2", "r3", "c1", "c2", "c3", "r_air")))
+    rc2 = SliceRC(*(np.repeat(getattr(rc, f), 2) for f in ("r1", "r2", "r3", "c1", "c2", "c3", "r_air")))
+    three = one.model_copy(update={"slices": one.slices * 3, "method": "rise", **rise_tables(rise3, q3)})
+    sig = float(np.atleast_1d(kalman.sigma_tc_c)[0])
+    q_cfg = float(np.atleast_1d(kalman.q_heat)[0])
+    two = one.model_copy(
+        update={
+            "slices": one.slices * 2,
+            "method": "kalman",
+            "kalman": SliceKalmanSettings(sigma_tc_c=[sig, st.kalman_sigma], q_heat=[q_cfg, st.measured.q_heat]),
+        }
+    )
+    print(
+        f"\nLab config slice, {dt:g} s, 0.5 degC noise: T1 hat RMS after 2 h on held-out recordings "
+        f"({hours:g} h); kilnd tune on the training recording measured sigma {st.measured.sigma2:.3f} degC, "
+        f"q_heat {st.measured.q_heat:.3g} W^2/s"
+    )
+    rows = [
+        ("RISE, derived gains (the config's)", rc3, three, 0),
+        ("RISE, the old hand-set gains (k1 -0.999, tau 4000 s)", rc3, three, 1),
+        ("RISE, tuned (kilnd tune)", rc3, three, 2),
+        (f"Kalman, the config's (sigma {sig:g}, q_heat {q_cfg:g})", rc2, two, 0),
+        ("Kalman, tuned (kilnd tune)", rc2, two, 1),
+    ]
+    results: dict[str, np.ndarray] = {}
+    for name in ("fast", "slow"):
+        r = recs[name]
+        x = {n: np.asarray(r.values[f"thermal/slice/1/{n}"]) for n in ("t2", "t3", "t4")}
+        truth = np.asarray(r.values["sim/thermal/slice/1/t1"])
+        late = (r.t - r.t[0]) >= 7200.0
+        for tag, rcx, th in (("rise", rc3, three), ("kalman", rc2, two)):
+            obs = slice_observers(rcx, th, dt)
+            m = rcx.n
+            every = np.ones(m, dtype=bool)
+            obs.reset({n: np.full(m, x[n][0]) for n in obs.inputs}, every)
+            sq = np.zeros(m)
+            for k in range(1, len(truth)):
+                t1_hat, _ = obs.step({n: np.full(m, x[n][k]) for n in obs.inputs}, dt, every)
+                if late[k]:
+                    sq += (t1_hat - truth[k]) ** 2
+            results[f"{name}/{tag}"] = np.sqrt(sq / late.sum())
+    print(f"  {'observer':56s} {'fast heat':>10s} {'slow heat':>10s}")
+    for label, _, th, j in rows:
+        tag = "rise" if th is three else "kalman"
+        print(f"  {label:56s} {results['fast/' + tag][j]:8.2f} C {results['slow/' + tag][j]:8.2f} C")
+
+
+# ---------------------------------------------------------------------------------------------
+# the speed loop: a 10 % unramped step through the encoder's tracking loop
+# ---------------------------------------------------------------------------------------------
+def speed_step() -> None:
+    """DriveTask on the in-process simulated drive (lab [sim.burden]: eccentric, burden noise) at
+    the lab (1 kHz) and bench (100 Hz) configs' rates: overshoot of a 10 % unramped speed step,
+    when it peaks, the speed error under the eccentric load before it, and the margins, with the
+    PI fed the filtered angle rate (the default) and the tracking loop's speed (the old design)."""
+    import threading
+
+    from kilnd.bus.memory import MemoryPublisher
+    from kilnd.config import parse_config
+    from kilnd.config.examples import example_path
+    from kilnd.config.load import _read_with_extends
+    from kilnd.loop.clock import VirtualClock
+    from kilnd.loop.runner import TaskRunner
+    from kilnd.runtime.backends import load_backend
+    from kilnd.tasks.drive import DriveTask
+
+    print("\nSpeed loop: 10 % unramped step (1.9 -> 2.09 kiln rpm) through the encoder's tracking loop")
+    print(f"  {'config, feedback':32s} {'PM (d=1)':>9s} {'overshoot':>10s} {'peak at':>8s} {'eccentric err RMS':>18s}")
+    for name in ("lab-kiln", "bench"):
+        for feedback in ("rate", "omega"):
+            data = _read_with_extends(example_path(name))
+            data["backend"] = {"kind": "sim"}
+            data["drive"].update(speed_ref_profile=[[0.0, 1.9], [5.0, 2.09]], speed_ramp_rpm_per_s=1000.0)
+            cfg = parse_config(data)
+            cfg = cfg.model_copy(update={"drive": cfg.drive.model_copy(update={"speed_feedback": feedback})})
+            d_in, d_out = cfg.drive_points()
+            backend = load_backend(cfg)
+            task = DriveTask(cfg.drive_part(), backend.hardware("drive", d_in, d_out), MemoryPublisher())
+            plant = backend.drive.plant
+            clock, never = VirtualClock(), threading.Event()
+            runner = TaskRunner(task, clock)
+            task.start(clock.now())
+            runner.begin(clock.now())
+            rows = []
+            while runner.deadline <= 12.0:
+                clock.sleep_until(runner.deadline, never)
+                runner.cycle()
+                rows.append((clock.now(), plant.kiln_rpm))
+            t, rpm = np.array(rows).T
+            before = rpm[(t > 2.0) & (t < 5.0)]
+            after = t >= 5.0
+            over = (rpm[after].max() - 2.09) / (2.09 - before.mean())
+            peak = t[after][int(np.argmax(rpm[after]))] - 5.0
+            ecc = np.sqrt(np.mean((before / 1.9 - 1.0) ** 2))
+            pm = cfg.drive.speed_loop(cfg.loop.drive.rate_hz).margins().phase_margin_deg
+            label = f"{name} {cfg.loop.drive.rate_hz:g} Hz, {feedback}"
+            print(f"  {label:32s} {pm:7.1f} deg {100 * over:8.1f} % {peak:7.2f} s {100 * ecc:15.3f} %")
 
 
 if __name__ == "__main__":

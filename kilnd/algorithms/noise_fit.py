@@ -7,7 +7,7 @@ is the fit's residual (times a constant) and has variance 6 sigma^2 (the signal'
 negligible at a thermocouple's or a current sensor's sample rate); its median absolute deviation
 / 0.6745 / sqrt(6) is a robust sigma (a spike, a step or a held value moves it little).
 
-How fast the process moves (`random_walk_density`): the unknown input (a slice's wall heat q_w,
+How fast the process moves (`fit_random_walk_density`): the unknown input (a slice's wall heat q_w,
 the drive's load torque) modelled as a random walk of density q (units^2/s), the model the
 Kalman filters use and the criterion of gains.py assumes.  q is fitted by the Whittle likelihood
 of the differenced measurements (stationary, whatever the walk does):
@@ -26,7 +26,7 @@ import math
 
 import numpy as np
 
-__all__ = ["random_walk_density", "white_noise_std"]
+__all__ = ["fit_random_walk_density", "white_noise_std"]
 
 _MAD = 0.6744897501960817  # median |x| of a standard normal
 
@@ -42,7 +42,7 @@ def white_noise_std(y) -> float:
     return float(np.median(np.abs(d2 - np.median(d2))) / _MAD / math.sqrt(6.0))
 
 
-def random_walk_density(
+def fit_random_walk_density(
     y: np.ndarray,
     dt: float,
     response,

@@ -23,7 +23,7 @@ from kilnd.algorithms.gains import (
     torque_expected_error,
     torque_frequency_grid,
 )
-from kilnd.algorithms.noise_fit import random_walk_density, white_noise_std
+from kilnd.algorithms.noise_fit import fit_random_walk_density, white_noise_std
 from kilnd.algorithms.rise import rise_stability
 from kilnd.algorithms.speed_estimator import EncoderSpeedEstimator
 from kilnd.algorithms.torque_observer import LoadTorqueObserver
@@ -144,7 +144,7 @@ def _measure(cfg: KilndConfig, data: _Data, loop, span: slice) -> tuple[float, f
         l_n = tm_n * (1.0 - y) - d.j_eq * (1.0 - 1.0 / z) / dt * y_n
         return (sigma_count**2 * np.abs(l_n) ** 2 + (d.motor.k_t * sigma_current) ** 2)[:, None]
 
-    q = random_walk_density(load, dt, response, noise_psd, q_range=(1e-8, 1e4))
+    q = fit_random_walk_density(load, dt, response, noise_psd, q_range=(1e-8, 1e4))
     return sigma_count, sigma_current, q
 
 

@@ -20,7 +20,7 @@ from kilnd.algorithms.gains import (
     choose_t1_gains,
     heat_responses,
 )
-from kilnd.algorithms.noise_fit import random_walk_density, white_noise_std
+from kilnd.algorithms.noise_fit import fit_random_walk_density, white_noise_std
 from kilnd.algorithms.rc_model import SliceRC
 from kilnd.algorithms.slice_kalman import SliceKalman
 from kilnd.algorithms.thermal_observer import T1Observer
@@ -109,7 +109,7 @@ def measure(rc1: SliceRC, dt: float, y2: np.ndarray, y3: np.ndarray, t1: np.ndar
         ys.insert(0, _held(t1))
         sig.insert(0, white_noise_std(t1))
     cols = slice(0, 3) if use_t1 else slice(1, 3)
-    q = random_walk_density(np.column_stack(ys), dt, lambda w: heat_responses(rc1, w)[0][:, cols], sig)
+    q = fit_random_walk_density(np.column_stack(ys), dt, lambda w: heat_responses(rc1, w)[0][:, cols], sig)
     return Measured(s2, s3, q, bool(use_t1))
 
 
