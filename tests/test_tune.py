@@ -43,15 +43,19 @@ def two_slice_config(tmp_path: Path) -> Path:
     return path
 
 
-def two_slice_recording(cfg, hours: float, seed: int = 5) -> Recording:
-    """Slice 1 heated in fast steps (mean dwell 20 min, +-30 %), slice 2 in slow ones (2 h, +-15 %)."""
+def two_slice_recording(cfg, hours: float, seed: int = 5, validation_t1: bool = False) -> Recording:
+    """Slice 1 heated in fast steps (mean dwell 20 min, +-30 %), slice 2 in slow ones (2 h, +-15 %);
+    with validation_t1 the validation thermocouple and no ground truth (as from a real kiln)."""
     heat = np.column_stack(
         [
             staircase_heat(hours, 1.0, seed, q0=600.0, rel_step=0.3, dwell_s=1200.0),
             staircase_heat(hours, 1.0, seed + 1, q0=800.0, rel_step=0.15, dwell_s=7200.0),
         ]
     )
-    return slice_recording(cfg.slice_rc(), heat, 1.0, SIGMA, seed=seed, t0=T0)
+    rec = slice_recording(cfg.slice_rc(), heat, 1.0, SIGMA, seed=seed, t0=T0, validation_t1=validation_t1)
+    if validation_t1:
+        rec = Recording.from_arrays(rec.t, {k: v for k, v in rec.values.items() if not k.startswith("sim/")})
+    return rec
 
 
 def tune(argv, capsys) -> tuple[int, str, str]:
@@ -137,9 +141,12 @@ def replayed_rms(tmp_path: Path, rec: Recording, cand) -> list[float]:
 def test_the_same_inputs_give_the_same_file_and_tuning_again_the_same_gains(tmp_path, capsys):
     cfg_path = two_slice_config(tmp_path)
     rec_path = tmp_path / "rec.csv"
-    write_recording(rec_path, two_slice_recording(load_config(cfg_path), 3.0, seed=9))
+    write_recording(rec_path, two_slice_recording(load_config(cfg_path), 3.0, seed=9, validation_t1=True))
     out1, out2 = tmp_path / "a.toml", tmp_path / "b.toml"
-    assert tune([rec_path, cfg_path, "--out", out1], capsys)[0] == 0
+    code, out, _ = tune([rec_path, cfg_path, "--out", out1], capsys)
+    assert code == 0
+    # A validation thermocouple: in the density fit, and what the cross-validation scores against.
+    assert "fitted with the validation T1" in out and "cross-validated vs validation thermocouple" in out
     first = out1.read_text()
     assert tune([rec_path, cfg_path, "--out", out1], capsys)[0] == 0  # it replaces its own file
     assert out1.read_text() == first

@@ -268,18 +268,18 @@ class DriveKalman:
         return self._at_ss
 
     def _select(self, dt: float) -> None:
-        """The steady-state step's coefficients for dt: interpolated in the table, or (beyond
-        it, or a dt <= 0 that no real step has) the exact ones."""
+        """The steady-state step's coefficients for dt: interpolated in the table, or beyond it
+        (or without one) the exact ones."""
         self._dt_last = dt
-        if 0.0 < dt <= self._grid_hi:
-            row = self._table0
+        if dt <= self._grid_hi:  # NaN without a table: never
+            row = self._table0  # below the grid: towards dt = 0 (a dt <= 0 no runner hands: F = I)
             if dt >= self._grid_lo:
                 for top, lo, inv_log, first, n in self._segments:
                     if dt <= top:
                         row = self._table[first + min(max(int(math.log(dt / lo) * inv_log), 0), n - 1)]
                         break
             t0, b, sl = row
-            u = dt - t0
+            u = max(dt, 0.0) - t0
             self._f00 = b[0] + sl[0] * u
             self._f01 = b[1] + sl[1] * u
             self._g00 = b[4] + sl[4] * u
@@ -291,7 +291,7 @@ class DriveKalman:
                 self.omega_std = math.sqrt(b[13] + sl[13] * u)
                 self.torque_std = math.sqrt(b[15] + sl[15] * u)
         else:
-            self._use(self._nominal if dt <= 0.0 else self._coefficients(dt))
+            self._use(self._nominal if not dt > 0.0 else self._coefficients(dt))
             self._iv = None
             if self._at_ss:
                 self.omega_std, self.torque_std = math.sqrt(self._s00), math.sqrt(self._s11)

@@ -26,8 +26,9 @@ with variance (S a sigma)^2 m w dt/2, so a slow slice (R1 C2 >> dt) gets
 a fast one (the filter would sit near the Nyquist frequency, m w dt > 0.5) or one the sampling
 limits gets no filter and S a = beta, capped so that the sampled loop keeps g (2 + h/tau) <= 3 at
 h = 1.5 dt (3/4 of the Jury bound).  The heat-rate observer runs at w/4, critically damped, fed the
-filtered T1 hat (fed the unfiltered one, its noise gain C1 a makes q hat ~15x noisier on the lab
-slice; at w/2 it is 40 % noisier at constant heat and no better on fast heat: docs/benchmarks.md).
+filtered T1 hat (fed the unfiltered one, its noise gain C1 a makes q hat ~14x noisier on the lab
+slice at constant heat: tests/test_gains.py; at w/2 it was noisier on slow heat and no better on
+fast heat).
 
 Torque observer (torque_observer.py): the same error dynamics with S = J_eq; its speed input is the
 encoder tracking loop's speed w, which lags the true speed by the loop's wn^2/(s + wn)^2: an
@@ -54,19 +55,19 @@ __all__ = [
     "NOISE_GAIN_MAX",
     "OutputFilter",
     "RiseDesign",
+    "choose_t1_gains",
     "default_q_gains",
     "default_t1_gains",
     "default_torque_gains",
     "gains_at",
+    "heat_responses",
+    "rise_torque_response",
     "sampling_cap",
     "t1_expected_error",
-    "heat_responses",
     "t1_noise_gain",
     "t1_response",
     "t1_stable",
     "t1_state_space",
-    "choose_t1_gains",
-    "rise_torque_response",
     "torque_expected_error",
     "torque_frequency_grid",
 ]
@@ -342,7 +343,7 @@ class T1Choice:
     tracking: float
 
 
-def _candidates(s: float, dt: float, w_lo: float, w_hi: float, points: int):
+def _candidates(dt: float, w_lo: float, w_hi: float, points: int):
     out = []
     for zeta in ZETAS:
         cap = float(sampling_cap(dt, zeta))
@@ -375,9 +376,11 @@ def choose_t1_gains(
         ok = t1_stable(many, dt, k1, tau) & (t1_noise_gain(many, dt, k1, tau, m * w) <= max_noise_gain)
         tot = np.where(ok, tot, np.inf)
         i = int(np.argmin(tot))
+        if not np.isfinite(tot[i]):
+            raise ValueError(f"no gains stable at 1.5 x {dt:g} s with a noise gain of at most {max_noise_gain:g}")
         return cands[i], (float(tot[i]), float(noise[i]), float(track[i]))
 
-    coarse = _candidates(s, dt, 0.3 / s, 1e4 / s, 24)
+    coarse = _candidates(dt, 0.3 / s, 1e4 / s, 24)
     (zeta, m, w), _ = evaluate(coarse)
     step = (1e4 / 0.3) ** (1.0 / 23.0)
     fine = [(zeta, m, float(x)) for x in np.geomspace(w / step, w * step, 9)]

@@ -1,6 +1,8 @@
 """Checks across a config's tables, after each table is valid on its own: references between
-tables, channels used twice, loop rates that cannot carry a loop, and observer gains that the
-sampled loop cannot run stably. Each problem is one 'field.path: message' line.
+tables, channels used twice, loop rates that cannot carry a loop, a speed loop without phase
+margin through the encoder's tracking loop, observer gains that the sampled loop cannot run
+stably, and a T1 observer that would pass too much thermocouple noise (the gain maths:
+kilnd.algorithms.gains, speed_loop). Each problem is one 'field.path: message' line.
 
 Field paths index lists from 0, like pydantic's own messages (thermal.slices[2] is the third
 slice, slice 3 on the bus).
@@ -171,7 +173,8 @@ def speed_loop_problem(cfg) -> str | None:
         f"drive.speed_crossover_hz: the speed loop through the encoder's tracking loop "
         f"({d.encoder_bandwidth_hz:g} Hz, feedback '{d.speed_feedback}') keeps {pm_text} at "
         f"{m.crossover_hz:.3g} Hz with one sample of I/O delay at {rate:g} Hz; it needs "
-        f">= {MIN_PHASE_MARGIN_DEG:g} deg (a step would overshoot by far more than 25 %): " + ", or ".join(fixes)
+        f">= {MIN_PHASE_MARGIN_DEG:g} deg (with less, an unramped speed step overshoots strongly): "
+        + ", or ".join(fixes)
     )
 
 

@@ -84,9 +84,11 @@ def _track(cfg: KilndConfig, rec: Recording, rows: np.ndarray) -> _Data:
     w0 = 0.0
     if span > 0.0:
         est.reset(int(counts[first]))
+        last = first
         for k in range(first + 1, k_lock + 1):
             if ok[k]:
-                est.step(int(counts[k]), t[k] - t[k - 1])
+                est.step(int(counts[k]), t[k] - t[last])
+                last = k
         w0 = (est.position_counts - int(counts[first])) * 2.0 * math.pi / cpr / span
     est.reset(int(counts[first]), omega=w0)
     n = t.size
@@ -98,15 +100,14 @@ def _track(cfg: KilndConfig, rec: Recording, rows: np.ndarray) -> _Data:
             omega[k] = est.step(int(counts[k]), t[k] - t[last])
             err[k] = est.error
             last = k
-    held = np.where(np.isfinite(current), current, np.nan)
-    fill = np.where(np.isfinite(held), np.arange(n), 0)
+    fill = np.where(np.isfinite(current), np.arange(n), 0)  # a bad current sample holds the last
     np.maximum.accumulate(fill, out=fill)
     truth_name = truth("drive/torque")
     return _Data(
         t,
         dts,
         omega,
-        d.motor.k_t * held[fill],
+        d.motor.k_t * current[fill],
         err,
         current,
         rec.values[truth_name][rows] if truth_name in rec else None,
@@ -187,6 +188,7 @@ def tune_drive(cfg: KilndConfig, rec: Recording, note: Callable[[str], None]) ->
     if DRIVE_ENCODER not in rec or DRIVE_CURRENT not in rec:
         return None
     rows = np.flatnonzero(rec.rows_with([DRIVE_ENCODER, DRIVE_CURRENT]))
+    rows = rows[np.isfinite(rec.values[DRIVE_ENCODER][rows])]
     if rows.size < 3 or rec.t[rows[-1]] - rec.t[rows[0]] < MIN_SECONDS + LOCK_S:
         note(f"drive: less than {MIN_SECONDS + LOCK_S:g} s of encoder count and armature current: not tuned")
         return None

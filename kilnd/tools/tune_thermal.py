@@ -139,8 +139,10 @@ def _with_k2s(d: RiseDesign, sigma: float) -> list[RiseDesign]:
 
 
 def _rms_halves(err2_first, n_first, err2_second, n_second) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    whole = np.sqrt((err2_first + err2_second) / np.maximum(n_first + n_second, 1))
-    return np.sqrt(err2_first / np.maximum(n_first, 1)), np.sqrt(err2_second / np.maximum(n_second, 1)), whole
+    """RMS over the first half, the second, the whole (NaN where there was nothing to score)."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        whole = np.sqrt((err2_first + err2_second) / (n_first + n_second))
+        return np.sqrt(err2_first / n_first), np.sqrt(err2_second / n_second), whole
 
 
 def _run_rise(rc: SliceRC, dt: float, designs: list[RiseDesign], owner: list[int], y2, y3, ref, half: int):
@@ -221,12 +223,12 @@ def tune_thermal(cfg: KilndConfig, rec: Recording, note: Callable[[str], None]) 
     assert y2 is not None and y3 is not None
     t1_meas, t1_true = cols("t1"), cols("t1", truth_of=True)
     filled = int((~np.isfinite(y2) | ~np.isfinite(y3)).sum())
-    meas, keep = [], []
+    meas, choices, keep = [], [], []
     for j, i in enumerate(idx):
         try:
-            meas.append(
-                measure(_subset(rc, [j]), rec_dt, y2[:, j], y3[:, j], None if t1_meas is None else t1_meas[:, j])
-            )
+            m = measure(_subset(rc, [j]), rec_dt, y2[:, j], y3[:, j], None if t1_meas is None else t1_meas[:, j])
+            choices.append(choose_t1_gains(_subset(rc, [j]), dt, m.sigma2, m.sigma3, m.q_heat))
+            meas.append(m)
             keep.append(j)
         except ValueError as exc:
             note(f"slice {i + 1}: not tuned: {exc}")
@@ -238,15 +240,17 @@ def tune_thermal(cfg: KilndConfig, rec: Recording, note: Callable[[str], None]) 
         y4 = None if y4 is None else y4[:, keep]
         t1_meas = None if t1_meas is None else t1_meas[:, keep]
         t1_true = None if t1_true is None else t1_true[:, keep]
-    choices = _choose(rc, dt, meas)
     designs = [c.design for c in choices]
     ref = t1_true if t1_true is not None else t1_meas
     cv: list[dict[str, float]] = [{} for _ in idx]
     cv_against = None
     sigma = [math.sqrt(0.5 * (m.sigma2**2 + m.sigma3**2)) for m in meas]
     if ref is not None and same_dt:
-        designs, cv = _on_the_data(cfg, rc_all, rc, idx, dt, designs, sigma, y2, y3, y4, t1_meas, ref)
-        cv_against = "ground truth" if t1_true is not None else "validation thermocouple"
+        try:
+            designs, cv = _on_the_data(cfg, rc_all, rc, idx, dt, designs, sigma, y2, y3, y4, t1_meas, ref)
+            cv_against = "ground truth" if t1_true is not None else "validation thermocouple"
+        except ValueError as exc:  # the first half alone says too little
+            note(f"thermal: not cross-validated: {exc}")
     out = []
     for j, i in enumerate(idx):
         m, c = meas[j], choices[j]
@@ -309,7 +313,7 @@ def _on_the_data(cfg, rc_all, rc, idx, dt, designs, sigma, y2, y3, y4, t1_meas, 
         scores = {"rise": float(r_second[hb + hk])}
         if th.method == "rise":
             scores["config"] = float(r_second[b + 2 * k])
-        cv.append(scores)
+        cv.append({key: v for key, v in scores.items() if math.isfinite(v)})
     if y4 is not None and np.isfinite(y4).all(axis=0).any():
         x["t4"] = np.apply_along_axis(_held, 0, y4)
         settings = [(sigma_h[j], meas_h[j].q_heat) for j in range(n)]
@@ -321,11 +325,13 @@ def _on_the_data(cfg, rc_all, rc, idx, dt, designs, sigma, y2, y3, y4, t1_meas, 
             owner += list(range(n))
         _, k_second, _ = _run_kalman(rc, dt, settings, owner, x, ref, half)
         for j in range(n):
-            cv[j]["kalman"] = float(k_second[j])
-            if len(settings) > n:
+            if math.isfinite(k_second[j]):
+                cv[j]["kalman"] = float(k_second[j])
+            if len(settings) > n and math.isfinite(k_second[n + j]):
                 cv[j]["config"] = float(k_second[n + j])
     if ref is t1_meas:  # the validation thermocouple's own noise is not the observer's error
         for j in range(n):
             s1 = white_noise_std(t1_meas[:, j])
-            cv[j] = {key: math.sqrt(max(v * v - s1 * s1, 0.0)) for key, v in cv[j].items()}
+            if math.isfinite(s1):
+                cv[j] = {key: math.sqrt(max(v * v - s1 * s1, 0.0)) for key, v in cv[j].items()}
     return chosen, cv
