@@ -25,31 +25,41 @@ the gap, which the error dynamics then remove in the same convergence time. One 
 the gap is neither: with g = gap * a beyond the sampled loop's bound it is unstable, and within
 it the estimate still jumps by the proportional gain S*a times the model error the gap built up.
 
-Convergence (s, per slice): `convergence_t1` for T1 hat; `convergence_q` for q hat, which is
-fed by T1 hat and so settles after it (the sum of the two observers' times).
+Output filter: where the gains set one (`filter_rad_s` > 0; the derived defaults of a slow slice
+do, kilnd.algorithms.gains) T1 hat is low-passed outside the observer's loop before it is
+published and fed to the q observer — our addition to the thesis's observer. It is frozen and
+bridged with the observers.
+
+Convergence (s, per slice): `convergence_t1` for T1 hat (the observer's, plus the output filter's
+settling); `convergence_q` for q hat, which is fed by T1 hat and so settles after it (the sum of
+the two observers' times).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from kilnd.algorithms.gains import OutputFilter
 from kilnd.algorithms.rc_model import SliceRC
 from kilnd.algorithms.rise import convergence_time
 from kilnd.algorithms.thermal_observer import HeatRateObserver, T1Observer
 
 RESTART_AFTER = 3.0  # convergence times of blindness after which a slice restarts
+FILTER_SETTLE = float(np.log(20.0))  # a first-order lag is within 5 % after ln(20) time constants
 SUBSTEP_POLE_FRACTION = 0.1  # substep h <= this / the fastest pole of the error dynamics
 
 
 class RiseSliceObservers:
-    """T1 hat and q hat of N slices; gains (k1, k2, tau) per observer, scalars or (N,)."""
+    """T1 hat and q hat of N slices; gains (k1, k2, tau) per observer, scalars or (N,); the
+    output filter's corner `filter_rad_s` (0: none), scalar or (N,)."""
 
-    def __init__(self, rc: SliceRC, t1_gains, q_gains, dt: float) -> None:
+    def __init__(self, rc: SliceRC, t1_gains, q_gains, dt: float, filter_rad_s=0.0) -> None:
         if not dt > 0.0:
             raise ValueError("dt must be > 0")
         self.rc = rc
         self.dt = float(dt)
         self.t1 = T1Observer(rc, *t1_gains)
+        self.t1_filter = OutputFilter(np.broadcast_to(np.asarray(filter_rad_s, dtype=float), (rc.n,)))
         self.q = HeatRateObserver(rc, *q_gains)
         self._pending = np.zeros(rc.n)  # time since each slice last moved
         self.gap = np.zeros(rc.n)  # at the last step: the time each moving slice was blind for
@@ -64,14 +74,17 @@ class RiseSliceObservers:
             a, tau = core.a, 1.0 / core.inv_tau
             times.append(convergence_time(a - 1.0, tau))
             rates.append(np.maximum(a, np.sqrt(a / tau)))
-        self.convergence_t1 = times[0]
-        self.convergence_q = times[0] + times[1]
+        wf = self.t1_filter.rad_s
+        with np.errstate(divide="ignore"):
+            lag = np.where(wf > 0.0, FILTER_SETTLE / np.where(wf > 0.0, wf, 1.0), 0.0)
+        self.convergence_t1 = times[0] + lag
+        self.convergence_q = self.convergence_t1 + times[1]
         self.restart_after = RESTART_AFTER * self.convergence_q
         self.substep = np.maximum(self.dt, SUBSTEP_POLE_FRACTION / np.maximum(rates[0], rates[1]))
 
     @property
     def t1_hat(self) -> np.ndarray:
-        return self.t1.t1_hat
+        return self.t1_filter.y
 
     @property
     def q_hat(self) -> np.ndarray:
@@ -89,7 +102,8 @@ class RiseSliceObservers:
         t3 = np.asarray(t3, dtype=float)
         q0 = (t2 - t3) / self.rc.r2
         self.t1.reset(t2 + self.rc.r1 * q0, t2, t3, mask=mask)
-        self.q.reset(q0, self.t1.t1_hat, t2, mask=mask)
+        self.t1_filter.reset(self.t1.t1_hat, mask=mask)
+        self.q.reset(q0, self.t1_filter.y, t2, mask=mask)
         sel = slice(None) if mask is None else np.asarray(mask, dtype=bool)
         self._pending[sel] = 0.0
 
@@ -108,10 +122,10 @@ class RiseSliceObservers:
         n_sub = np.where(moving, np.ceil(elapsed / self.substep - 1e-9), 0).astype(int)
         if n_sub.max(initial=0) <= 1:
             if moving.all() and np.all(elapsed == dt):  # the common case: one step for all
-                t1_hat = self.t1.step(t2, t3, dt)
+                t1_hat = self.t1_filter.step(self.t1.step(t2, t3, dt), dt)
                 q_hat = self.q.step(t1_hat, t2, dt)
             else:
-                t1_hat = self.t1.step(t2, t3, elapsed, moving)
+                t1_hat = self.t1_filter.step(self.t1.step(t2, t3, elapsed, moving), elapsed, moving)
                 q_hat = self.q.step(t1_hat, t2, elapsed, moving)
         else:
             t1_hat, q_hat = self._bridge(t2, t3, elapsed, moving, n_sub)
@@ -124,12 +138,12 @@ class RiseSliceObservers:
         p2, p3 = self.t1._in.prev[0].copy(), self.t1._in.prev[1].copy()
         n = np.maximum(n_sub, 1)
         h = elapsed / n
-        t1_hat, q_hat = self.t1.t1_hat, self.q.q_hat
+        t1_hat, q_hat = self.t1_filter.y, self.q.q_hat
         for j in range(1, int(n_sub.max()) + 1):
             active = moving & (n_sub >= j)
             f = j / n
             x2 = p2 + (t2 - p2) * f
             x3 = p3 + (t3 - p3) * f
-            t1_hat = self.t1.step(x2, x3, h, active)
+            t1_hat = self.t1_filter.step(self.t1.step(x2, x3, h, active), h, active)
             q_hat = self.q.step(t1_hat, x2, h, active)
         return t1_hat, q_hat

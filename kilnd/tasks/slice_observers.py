@@ -33,9 +33,11 @@ class RiseSlices:
     t1_std = q_std = None
 
     def __init__(self, rc: SliceRC, cfg: Thermal, dt: float) -> None:
-        g1, gq = cfg.t1_observer, cfg.q_observer
+        g1, gq = cfg.observer_gains(rc, dt)  # as configured, or derived per slice
         self.rc = rc
-        self.obs = RiseSliceObservers(rc, (g1.k1, g1.k2, g1.tau_s), (gq.k1, gq.k2, gq.tau_s), dt)
+        self.obs = RiseSliceObservers(
+            rc, (g1.k1, g1.k2, g1.tau), (gq.k1, gq.k2, gq.tau), dt, filter_rad_s=g1.filter_rad_s
+        )
 
     @property
     def convergence_t1(self) -> np.ndarray:
