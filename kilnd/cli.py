@@ -24,6 +24,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "plot": ("kilnd.tools.plot", "PNG figures of a recording"),
     "dashboard": ("kilnd.apps.dashboard.server", "live web dashboard of the bus"),
     "opcua": ("kilnd.apps.opcua.gateway", "OPC UA gateway of the bus for a DCS or historian"),
+    "router": ("kilnd.apps.router.main", "Zenoh router for a plant: kiln PCs, historian and dashboards connect to it"),
+    "historian": ("kilnd.apps.historian.main", "store every sample in PostgreSQL and answer history queries"),
     "sim-hardware": ("sim_hardware.bench", "serve the simulated kiln over the real wire protocols"),
 }
 

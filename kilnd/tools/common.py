@@ -15,6 +15,7 @@ Inside the body a user's mistake is raised (a :class:`ToolError`, a ``ConfigErro
 from __future__ import annotations
 
 import argparse
+import csv
 import math
 import os
 import sys
@@ -81,8 +82,9 @@ class Tool:
         path: str,
         cfg: KilndConfig | None,
         column_map_file: str | None = None,
-        columns: Iterable[str] | None = None,
+        columns: Iterable[str] | Callable[[str], bool] | None = None,
     ) -> Recording:
+        """The recording of a CSV file or a ``postgresql://`` source (:func:`load_recording`)."""
         return load_recording(path, cfg, column_map_file, columns, self.note)
 
 
@@ -115,16 +117,41 @@ def load_recording(
     path: str,
     cfg: KilndConfig | None,
     column_map_file: str | None = None,
-    columns: Iterable[str] | None = None,
+    columns: Iterable[str] | Callable[[str], bool] | None = None,
     note: Callable[[str], None] = lambda msg: None,
 ) -> Recording:
-    """Read a recording through ``column_map_file`` (else the config's ``[recording] columns``), only
-    ``columns`` if given; each notice of the reader goes to ``note``."""
-    cmap = column_map(cfg, column_map_file)
-    rec = read_recording(path, cmap, columns=None if columns is None else set(columns))
+    """A recording from ``path``: a CSV file, read through ``column_map_file`` (else the config's
+    ``[recording] columns``), or the historian's database for a ``postgresql://...?prefix=P&from=T0``
+    URL (:mod:`kilnd.tools.pg_source`; its keys are kilnd's names, so no column map). ``columns``
+    (kilnd names, or a predicate on them) reads only those signals; each notice of the reader
+    goes to ``note``."""
+    from kilnd.tools.pg_source import is_pg_source
+
+    if is_pg_source(path):
+        from kilnd.tools.pg_source import read_pg_recording
+
+        if column_map_file:
+            note(f"--column-map {column_map_file} ignored: a database source has kilnd's own signal names")
+        rec = read_pg_recording(path, columns)
+    else:
+        cmap = column_map(cfg, column_map_file)
+        wanted = _header_columns(path, cmap, columns) if callable(columns) else columns
+        rec = read_recording(path, cmap, columns=None if wanted is None else set(wanted))
     for msg in rec.notices:
         note(msg)
     return rec
+
+
+def _header_columns(path: str, cmap: dict[str, str] | None, keep: Callable[[str], bool]) -> set[str] | None:
+    """The header's columns (after the map) that ``keep`` keeps; None when the header cannot be
+    read here (read_recording then says why, naming the line)."""
+    try:
+        with open(path, newline="", encoding="utf-8-sig") as f:
+            header = next(csv.reader(f))
+    except (OSError, UnicodeDecodeError, csv.Error, StopIteration):
+        return None
+    names = ((cmap or {}).get(h.strip(), h.strip()) for h in header)
+    return {n for n in names if keep(n)}
 
 
 # ---------------------------------------------------------------------------------------------

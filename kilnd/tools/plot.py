@@ -30,7 +30,6 @@ its signal has a gap.
 from __future__ import annotations
 
 import argparse
-import csv
 import re
 import sys
 from collections.abc import Callable, Iterator
@@ -39,8 +38,8 @@ from pathlib import Path
 
 from kilnd.config.root import KilndConfig
 from kilnd.signals.names import pyrometer_key, slice_key, truth
-from kilnd.tools.common import Tool, column_map, run
-from kilnd.tools.csv_format import STD_SUFFIX, Recording, read_recording
+from kilnd.tools.common import Tool, run
+from kilnd.tools.csv_format import STD_SUFFIX, Recording
 from kilnd.tools.figures import (
     PlotError,
     Sources,
@@ -327,18 +326,6 @@ def plot_recording(
 # ---------------------------------------------------------------------------------------------
 # command line
 # ---------------------------------------------------------------------------------------------
-def _known_columns(path: str, cmap: dict[str, str] | None) -> set[str] | None:
-    """The header's columns (after the map) that a figure draws; None when the header cannot be
-    read here (read_recording then says why, naming the line)."""
-    try:
-        with open(path, newline="", encoding="utf-8-sig") as f:
-            header = next(csv.reader(f))
-    except (OSError, UnicodeDecodeError, csv.Error, StopIteration):
-        return None
-    names = ((cmap or {}).get(h.strip(), h.strip()) for h in header)
-    return {n for n in names if _KNOWN.fullmatch(n)}
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="kilnd plot",
@@ -369,10 +356,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _main(args: argparse.Namespace, tool: Tool) -> int:
     cfg = tool.config(args.config)
-    cmap = column_map(cfg, args.column_map)
-    rec = read_recording(args.recording, cmap, columns=_known_columns(args.recording, cmap))
-    for msg in rec.notices:
-        tool.note(msg)
+    rec = tool.recording(args.recording, cfg, args.column_map, lambda name: bool(_KNOWN.fullmatch(name)))
     written = plot_recording(rec, args.out, pyrometer_slices(cfg), note=tool.note)
     tool.say(f"wrote {len(written)} figure(s) to {args.out}: " + ", ".join(p.name for p in written))
     return 0
