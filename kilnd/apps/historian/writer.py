@@ -1,7 +1,8 @@
 """The historian's database writer: batches from the backlog into ``kilnd.samples`` by binary COPY,
 exactly once, with the partitions and the retention kept up.
 
-One thread, one connection. Each transaction copies the rows of one or more batches (up to
+One thread, one connection (``synchronous_commit=on``: a commit is on disk before its batch is forgotten).
+Each transaction copies the rows of one or more batches (up to
 ``max_rows``) and records their ids in ``kilnd.batches``; a batch whose outcome is unknown (the
 connection broke during a commit, or it comes from the spool of an earlier run) is first looked
 up there, so a retry never stores it twice. While the database is down or refuses the schema,
@@ -164,7 +165,9 @@ class Writer(threading.Thread):
         if self._conn is not None and not self._conn.closed:
             return self._conn
         self._conn = None
-        conn = connect(self.url, self.connect_timeout, "kilnd-historian")
+        # A commit must be durable before its batch leaves the spool, whatever the server's
+        # default (synchronous_commit=off loses the last commits in a crash).
+        conn = connect(self.url, self.connect_timeout, "kilnd-historian", options="-c synchronous_commit=on")
         try:
             check_schema(conn)
             self._ids = load_signal_ids(conn)
