@@ -368,7 +368,12 @@ def build_parser() -> argparse.ArgumentParser:
         "6-21) and print them as a config snippet; parameters the data do not excite are "
         "marked not identified.",
     )
-    p.add_argument("recording", metavar="RECORDING")
+    p.add_argument(
+        "recording",
+        metavar="RECORDING",
+        help="recording CSV (kilnd record's format), or the historian's database: "
+        "postgresql://USER@HOST/DB?prefix=kiln/2&from=T0[&to=T1] (T: RFC 3339 or now(-1h))",
+    )
     p.add_argument(
         "config",
         nargs="?",

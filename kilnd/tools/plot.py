@@ -333,7 +333,12 @@ def build_parser() -> argparse.ArgumentParser:
         "heat rate, load torque, speed (temperatures.png, t1.png, heat_rate.png, torque.png, "
         "speed.png). A figure whose signals the recording lacks is skipped with a notice.",
     )
-    p.add_argument("recording", metavar="RECORDING", help="recording CSV (kilnd record's or replay's format)")
+    p.add_argument(
+        "recording",
+        metavar="RECORDING",
+        help="recording CSV (kilnd record's or replay's format), or the historian's database: "
+        "postgresql://USER@HOST/DB?prefix=kiln/2&from=T0[&to=T1] (T: RFC 3339 or now(-1h))",
+    )
     p.add_argument(
         "config",
         nargs="?",

@@ -584,7 +584,12 @@ def build_parser() -> argparse.ArgumentParser:
         description="Run the configured observers on a recording, faster than real time, and write "
         "the virtual signals. The drive, when replayed, observes but does not control.",
     )
-    p.add_argument("recording", metavar="RECORDING", help="recording CSV (kilnd record's format)")
+    p.add_argument(
+        "recording",
+        metavar="RECORDING",
+        help="recording CSV (kilnd record's format), or the historian's database: "
+        "postgresql://USER@HOST/DB?prefix=kiln/2&from=T0[&to=T1] (T: RFC 3339 or now(-1h))",
+    )
     p.add_argument(
         "config", nargs="?", default=None, metavar="CONFIG", help="TOML config (default: the shipped lab kiln)"
     )
