@@ -341,3 +341,32 @@ def test_a_database_that_hangs_never_holds_up_the_bus(bus, tmp_path):
     finally:
         h.stop()
         silent.close()
+
+
+def test_tail_since_shows_the_history_then_the_live_samples_once_each(initialised, bus, tmp_path):
+    pg = initialised
+    router, client, ep = bus
+    h = start_historian(pg.url, ep, tmp_path / "spool")
+    try:
+        status = Status(client)
+        wait_subscribed(router)
+        key = "kiln/5/thermal/slice/2/t1_hat"
+        now = time.time()
+        for i in range(20):  # the last 20 minutes, one a minute, and one an hour ago
+            router.put(key, signal(1000.0 + i, now - 60.0 * (20 - i) + 30.0))
+        router.put(key, signal(900.0, now - 3600.0))
+        status.wait(STATUS, lambda s: s["rows"] == 21)
+        feed = Feed(router, [key], rate=5.0)  # live: values 0, 1, 2, ...
+        tail = Proc(["tail", "kiln/5/**", "--since", "10m", "--lines", "--duration", "4", "-e", ep, "--mode", "client"])
+        assert tail.p.wait(30) == 0, tail.output()
+        feed.stop()
+        lines = [ln for ln in tail.output().splitlines() if ln.startswith(key)]
+        values = [float(ln.split()[1]) for ln in lines]
+        history_part = values[:10]
+        assert history_part == [1010.0 + i for i in range(10)]  # since 10 minutes ago, in order
+        live = values[10:]  # (the first of them perhaps from the database already)
+        assert live and live == sorted(set(live)) and all(v < 1000.0 for v in live)  # each once, in order
+        bad = Proc(["tail", "--since", "yesterday", "-e", ep])
+        assert bad.p.wait(30) == 2 and "--since 'yesterday'" in bad.output()
+    finally:
+        assert h.stop() == 0, h.output()

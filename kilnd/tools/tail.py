@@ -2,6 +2,7 @@
 
     kilnd tail [KEYEXPR] [--connect EP ...] [--mode peer|client] [--scout]
                [--once] [--count N] [--duration S] [--raw] [--lines] [--zenoh-config FILE]
+               [--since AGE|TIME]
 
 On a terminal: a live table, one row per key (key, value, unit, quality, age, update rate),
 redrawn in place at ~4 Hz with ANSI escapes; liveliness tokens (``*/status/alive``) show as
@@ -17,6 +18,10 @@ Status objects under ``*/status/loop/*`` are summarised as
 
 Unsuffixed groups are seconds (``"latency": {"max": 8.5e-5}``); flat names (``latency_max_us``)
 and a ``"phases": {"compute": {...}}`` nesting are understood too.
+
+``--since 10m`` (or an RFC 3339 time) first asks the plant's historian for the history of KEYEXPR
+since then (a ``KEYEXPR?_time=[...]`` query, see ``kilnd historian``) and shows it, then the live
+samples; a live sample the history already showed is not shown twice.
 
 Threading: zenoh delivers samples on its own thread; the callback only stores the bytes under a
 lock (and wakes the main thread). Decoding and printing happen in the main thread.
@@ -41,6 +46,7 @@ from kilnd.bus.encoding import decode
 from kilnd.tools.common import (
     DEFAULT_KEYEXPR,
     Tool,
+    ToolError,
     add_bus_options,
     bus_settings,
     check_keyexpr,
@@ -328,6 +334,11 @@ def build_parser(prog: str = "kilnd tail") -> argparse.ArgumentParser:
     p.add_argument("--duration", "-d", type=positive_float, metavar="S", help="exit after S seconds")
     p.add_argument("--raw", action="store_true", help="print 'key <JSON payload>' per sample")
     p.add_argument("--lines", action="store_true", help="one line per sample even on a terminal")
+    p.add_argument(
+        "--since",
+        metavar="AGE|TIME",
+        help="first the history since AGE ago (10m, 2h) or TIME (RFC 3339), from the historian; then live",
+    )
     return p
 
 
@@ -373,16 +384,20 @@ def _main(args: argparse.Namespace, tool: Tool) -> int:
     line_mode = (args.raw or args.lines or not tty) and not args.once
     ansi = tty and not args.once and not line_mode and not os.environ.get("NO_COLOR")
     duration = args.duration if args.duration is not None else (1.0 if args.once else None)
+    since = _since(args.since) if args.since else None
 
     session = open_session(settings)
 
     col = _Collector(keep_lines=line_mode, wake_on_sample=args.count is not None)
     subs = []
     old_term = None
+    printed = 0
     try:
         subs.append(session.declare_subscriber(args.keyexpr, col.on_sample))
         if not line_mode:
             subs.append(session.liveliness().declare_subscriber(args.keyexpr, col.on_alive, history=True))
+        if since is not None:  # subscribed first: what arrives meanwhile waits in the collector
+            printed = _history(session, args, since, col, out, tool, line_mode)
         if threading.current_thread() is threading.main_thread():
 
             def _term(signum: int, frame: Any) -> None:
@@ -390,7 +405,7 @@ def _main(args: argparse.Namespace, tool: Tool) -> int:
 
             old_term = signal.signal(signal.SIGTERM, _term)
         if line_mode:
-            _run_lines(col, out, args, duration)
+            _run_lines(col, out, args, duration, printed)
         else:
             _run_table(col, out, args, duration, ansi)
     except KeyboardInterrupt:
@@ -411,10 +426,9 @@ def _main(args: argparse.Namespace, tool: Tool) -> int:
     return 0
 
 
-def _run_lines(col: _Collector, out: _Out, args: argparse.Namespace, duration: float | None) -> None:
+def _run_lines(col: _Collector, out: _Out, args: argparse.Namespace, duration: float | None, printed: int = 0) -> None:
     assert col.lines is not None
     deadline = None if duration is None else time.monotonic() + duration
-    printed = 0
     while not out.broken:
         timeout = 0.5 if deadline is None else max(0.0, deadline - time.monotonic())
         with col.cond:
@@ -422,6 +436,8 @@ def _run_lines(col: _Collector, out: _Out, args: argparse.Namespace, duration: f
                 col.cond.wait(timeout)
             batch = list(col.lines)
             col.lines.clear()
+        if args.count is not None and printed >= args.count:
+            return
         if batch:
             if args.count is not None:
                 batch = batch[: args.count - printed]
@@ -461,6 +477,100 @@ def _run_table(col: _Collector, out: _Out, args: argparse.Namespace, duration: f
             col.cond.wait(max(0.0, wake - time.monotonic()))
     if not ansi:
         out.write("".join(ln + "\n" for ln in render_table(col, args.keyexpr, time.monotonic(), ansi=False)))
+
+
+# --------------------------------------------------------------------------------------------
+# --since: the history first (the startup path of a tail that looks back)
+# --------------------------------------------------------------------------------------------
+HISTORY_TIMEOUT_S = 15.0
+
+
+def _since(text: str) -> str:
+    """The start of the ``_time`` range: ``now(-600s)`` for an age, the instant as given for a time."""
+    from kilnd.bus.time_range import TimeRangeError, parse_duration, parse_instant
+
+    try:
+        age = parse_duration(text)
+    except TimeRangeError:
+        try:
+            parse_instant(text, 0.0)
+        except TimeRangeError:
+            raise ToolError(
+                f"--since {text!r}: give an age (10m, 2h, 90s) or an RFC 3339 time (2025-03-01T06:00:00Z)"
+            ) from None
+        return text
+    if age <= 0:
+        raise ToolError(f"--since {text!r}: give a positive age, e.g. 10m")
+    return f"now(-{age!r}s)"
+
+
+def _history(
+    session: Any, args: argparse.Namespace, since: str, col: _Collector, out: _Out, tool: Tool, line_mode: bool
+) -> int:
+    """Show the history of ``args.keyexpr`` since ``since`` (lines printed, or rows of the table);
+    then drop the live samples that arrived meanwhile and the history already holds. Returns the
+    lines printed."""
+    import zenoh
+
+    from kilnd.bus.errors import zenoh_message
+
+    selector = f"{args.keyexpr}?_time=[{since}..]"
+    last_ts: dict[str, float] = {}
+    latest: dict[str, bytes] = {}
+    printed = 0
+    errors: list[str] = []
+    try:
+        replies = session.get(selector, consolidation=zenoh.ConsolidationMode.NONE, timeout=HISTORY_TIMEOUT_S)
+        for reply in replies:
+            if reply.ok is None:
+                errors.append(reply.err.payload.to_bytes().decode("utf-8", "replace"))
+                continue
+            key, payload = str(reply.ok.key_expr), reply.ok.payload.to_bytes()
+            ts = _payload_ts(payload)
+            if ts is not None:
+                last_ts[key] = max(ts, last_ts.get(key, ts))
+            latest[key] = payload
+            if line_mode and (args.count is None or printed < args.count):
+                out.write(
+                    f"{key} {payload.decode('utf-8', 'replace')}\n" if args.raw else format_line(key, payload) + "\n"
+                )
+                printed += 1
+    except zenoh.ZError as exc:
+        errors.append(f"history query failed: {zenoh_message(exc)}")
+    for e in errors:
+        tool.note(e if e != "Timeout" else f"the history query timed out after {HISTORY_TIMEOUT_S:g} s")
+    if not latest and not errors:
+        tool.note(f"no history for {selector} (is a kilnd historian answering on {args.keyexpr}?)")
+    now_wall, now_mono = time.time(), time.monotonic()
+    with col.cond:
+        if col.lines is not None:  # live samples the history already showed
+            kept = [x for x in col.lines if not _already(x[0], x[1], last_ts)]
+            col.lines.clear()
+            col.lines.extend(kept)
+        for key, payload in latest.items():  # the table: the newest of each key, aged by its ts
+            if key in col.rows:
+                continue
+            row = col.rows[key] = _Row(key)
+            row.payload = payload
+            ts = last_ts.get(key)
+            row.last = now_mono - (now_wall - ts if ts is not None else 0.0)
+    return printed
+
+
+def _payload_ts(payload: bytes) -> float | None:
+    try:
+        ts = decode(payload).get("ts")
+    except ValueError:
+        return None
+    return float(ts) if _isnum(ts) else None
+
+
+def _already(key: str, payload: bytes, last_ts: dict[str, float]) -> bool:
+    last = last_ts.get(key)
+    if last is None:
+        return False
+    ts = _payload_ts(payload)
+    return ts is not None and ts <= last
 
 
 if __name__ == "__main__":
