@@ -1,14 +1,19 @@
 """``kilnd dashboard``: serve a live web page of a kilnd daemon's bus.
 
-    kilnd dashboard [--listen HOST:PORT] [--connect EP ...] [--prefix P] [--history RECORDING ...]
-                    [--column-map FILE.toml] [--mode peer|client] [--scout] [--zenoh-config FILE]
-                    [--read-only]
+    kilnd dashboard [--listen HOST:PORT] [--connect EP ...] [--prefix P | --kilns KEYEXPR]
+                    [--history RECORDING ...] [--column-map FILE.toml] [--mode peer|client] [--scout]
+                    [--zenoh-config FILE] [--read-only]
 
 It joins the Zenoh network like ``kilnd tail`` (connects to ``tcp/127.0.0.1:7447``, where a
 local daemon listens, unless given ``--connect``), so the daemon may run on another machine.
 It listens on 127.0.0.1:8050 by default: only this machine's browsers reach it. Another
 ``--listen`` host (``0.0.0.0:8050``) exposes the page, and its alarm acknowledge, to the
 network; ``--read-only`` refuses acknowledges.
+
+With ``--prefix P`` it shows that one kiln; without it, every kiln it sees under ``--kilns``
+(default ``kiln/**``): an overview tile per kiln at ``/`` and each kiln's page at ``/<prefix>/``
+(:mod:`.plant`). A trend zoomed out past what the page holds is completed from the plant's
+historian, when one answers (:mod:`.plant_history`).
 
 Threads: zenoh's callbacks queue raw samples (:mod:`.bridge`); one push thread drains them
 every 0.25 s into the state, and broadcasts what changed to the browsers' bounded queues
@@ -35,7 +40,7 @@ __all__ = ["Dashboard", "main", "build_parser", "parse_listen", "DEFAULT_LISTEN"
 log = logging.getLogger("kilnd.apps.dashboard")
 
 DEFAULT_LISTEN = "127.0.0.1:8050"
-DEFAULT_PREFIX = "kiln/lab"
+DEFAULT_KILNS = "kiln/**"
 PUSH_INTERVAL_S = 0.25
 BUS_POLL_S = 1.0
 
@@ -171,9 +176,16 @@ def build_parser(prog: str = "kilnd dashboard") -> argparse.ArgumentParser:
     add_bus_options(p)
     p.add_argument(
         "--prefix",
-        default=DEFAULT_PREFIX,
+        default=None,
         metavar="P",
-        help=f"the daemon's key prefix ([zenoh] prefix; default {DEFAULT_PREFIX})",
+        help="show this one kiln: the daemon's key prefix ([zenoh] prefix, e.g. kiln/lab); "
+        "default: every kiln seen under --kilns",
+    )
+    p.add_argument(
+        "--kilns",
+        default=DEFAULT_KILNS,
+        metavar="KEYEXPR",
+        help=f"where the plant's kilns are found without --prefix (default {DEFAULT_KILNS})",
     )
     p.add_argument(
         "--history",
@@ -198,6 +210,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _main(args: argparse.Namespace, tool: Tool) -> int:
     from kilnd.apps.dashboard.history import load_history
+    from kilnd.apps.dashboard.plant_history import HistoryFill, StateWithHistory
     from kilnd.apps.dashboard.state import DashboardState
     from kilnd.bus.session import open_session
     from kilnd.loop.logs import setup_logging
@@ -205,18 +218,22 @@ def _main(args: argparse.Namespace, tool: Tool) -> int:
 
     out = sys.stdout
     settings = bus_settings(args)
-    prefix = settings.prefix
     if not logging.getLogger().handlers:  # `kilnd dashboard` has set it up already
         setup_logging("INFO")
-
-    state = DashboardState(prefix)
+    state = DashboardState(settings.prefix)
     # Read before joining the bus: a bad file is a quick, clear error, not a half-started page.
     cmap = load_column_map(args.column_map) if args.column_map else None
     loaded = load_history(state, args.history, cmap) if args.history else []
+    if args.prefix is None:
+        if args.history:
+            raise ToolError("--history needs --prefix (the kiln the recordings are of)")
+        return _plant(args, tool, settings)
+    prefix = settings.prefix
     session = open_session(settings)
     try:
+        history = HistoryFill(session)
         try:
-            dash = Dashboard(session, state, args.listen, read_only=args.read_only)
+            dash = Dashboard(session, StateWithHistory(state, history), args.listen, read_only=args.read_only)
         except OSError as exc:
             host, port = args.listen
             raise ToolError(f"cannot listen on {host}:{port}: {exc.strerror or exc}") from None
@@ -247,6 +264,54 @@ def _main(args: argparse.Namespace, tool: Tool) -> int:
         finally:
             signal.signal(signal.SIGTERM, old)
             dash.close()
+            history.close()
+    finally:
+        session.close()
+    return 0
+
+
+def _plant(args: argparse.Namespace, tool: Tool, settings: Any) -> int:
+    """Every kiln under --kilns (kilnd.apps.dashboard.plant)."""
+    from kilnd.apps.dashboard.plant import PlantDashboard
+    from kilnd.apps.dashboard.plant_history import HistoryFill
+    from kilnd.bus.session import open_session
+    from kilnd.tools.common import check_keyexpr
+
+    check_keyexpr(args.kilns)
+    session = open_session(settings)
+    try:
+        history = HistoryFill(session)
+        try:
+            dash = PlantDashboard(session, args.listen, kilns=args.kilns, read_only=args.read_only, history=history)
+        except OSError as exc:
+            host, port = args.listen
+            raise ToolError(f"cannot listen on {host}:{port}: {exc.strerror or exc}") from None
+        dash.start()
+        where = ", ".join(settings.connect) or (f"config {args.zenoh_config}" if args.zenoh_config else "scouting")
+        sys.stdout.write(
+            f"kilnd dashboard: {dash.url}  (bus {where}, kilns {args.kilns}{', read-only' if args.read_only else ''})\n"
+        )
+        sys.stdout.flush()
+        if not dash.http.loopback_only:
+            what = "the pages are" if args.read_only else "the pages and their alarm acknowledge are"
+            tool.say(
+                f"warning: listening on {args.listen[0]}: {what} reachable from the network without "
+                "authentication (put it behind a reverse proxy with TLS and login"
+                f"{'' if args.read_only else ', or use --read-only'})"
+            )
+
+        def _term(signum: int, frame: Any) -> None:
+            raise KeyboardInterrupt
+
+        old = signal.signal(signal.SIGTERM, _term)
+        try:
+            dash.serve_forever()
+        except KeyboardInterrupt:
+            pass
+        finally:
+            signal.signal(signal.SIGTERM, old)
+            dash.close()
+            history.close()
     finally:
         session.close()
     return 0
