@@ -3,12 +3,14 @@
 # one client certificate per common name (CN). The daemon's access control (config/zenoh/
 # kilnd-tls.json5) decides by CN who may send commands, so a CN names a role or a person.
 #
-#   scripts/make-certs.sh [-o DIR] [-n NAME]... [-d DAYS] [-f] [CLIENT_CN ...]
+#   scripts/make-certs.sh [-o DIR] [-n NAME]... [-s SERVER] [-d DAYS] [-f] [CLIENT_CN ...]
 #
 #   -o DIR   where the files go (default ./tls; on the kiln PC: /etc/kilnd/tls)
 #   -n NAME  a DNS name or IP address clients use to reach the daemon (repeatable). The daemon's
 #            certificate holds them as subjectAltName, which clients verify. Default: this
 #            host's name, localhost and 127.0.0.1.
+#   -s SERVER  the name (and CN) of the certificate that listens, SERVER.pem (default kilnd, the
+#            daemon's); e.g. -s kilnd-router -n router.plant.example for the plant's router
 #   -d DAYS  validity of the daemon and client certificates (default 825); the CA gets 10 years
 #   -f       replace existing daemon/client certificates (the CA is never replaced)
 #   CLIENT_CN  client certificates to make (default: kilnd-operator kilnd-opcua kilnd-dashboard
@@ -30,13 +32,15 @@ usage() { sed -n '2,/^set -euo/p' "$0" | sed '$d; s/^# \{0,1\}//'; exit "${1:-0}
 die() { echo "make-certs: error: $*" >&2; exit 2; }
 
 out=./tls
+server=kilnd
 days=825
 force=0
 names=()
-while getopts ":o:n:d:fh" opt; do
+while getopts ":o:n:s:d:fh" opt; do
     case $opt in
         o) out=$OPTARG ;;
         n) names+=("$OPTARG") ;;
+        s) server=$OPTARG ;;
         d) days=$OPTARG ;;
         f) force=1 ;;
         h) usage 0 ;;
@@ -51,11 +55,13 @@ clients=("$@")
 
 command -v openssl >/dev/null || die "openssl is not installed (apt-get install openssl)"
 [[ $days =~ ^[1-9][0-9]*$ ]] || die "-d DAYS must be a positive whole number, got '$days'"
+[[ $server =~ ^[A-Za-z0-9][A-Za-z0-9._-]*$ ]] && [ "$server" != ca ] \
+    || die "-s '$server': use letters, digits, '.', '_' and '-' (e.g. kilnd-router)"
 for cn in "${clients[@]}"; do
     # The CN becomes a file name and an ACL entry: keep it to a safe alphabet.
     [[ $cn =~ ^[A-Za-z0-9][A-Za-z0-9._-]*$ ]] \
         || die "client name '$cn': use letters, digits, '.', '_' and '-' (e.g. kilnd-operator)"
-    [ "$cn" != kilnd ] && [ "$cn" != ca ] || die "client name '$cn' is reserved (daemon / CA files)"
+    [ "$cn" != "$server" ] && [ "$cn" != ca ] || die "client name '$cn' is reserved (server / CA files)"
 done
 san=()
 for n in "${names[@]}"; do
@@ -125,7 +131,7 @@ leaf() {
     echo "made $out/$1.pem + $1.key (CN $2${4:+, $4})"
 }
 chmod 644 "$out/ca.pem"
-leaf kilnd kilnd server_ext "subjectAltName $san_list"
+leaf "$server" "$server" server_ext "subjectAltName $san_list"
 for cn in "${clients[@]}"; do
     leaf "$cn" "$cn" client_ext
 done
