@@ -91,9 +91,12 @@ def _template() -> Path:
 
 
 class PgCluster:
-    """A running cluster: ``url`` (TCP on 127.0.0.1), ``stop()``, ``start()``, ``close()``."""
+    """A running cluster: ``url`` (TCP on 127.0.0.1), ``stop()``, ``start()``, ``close()``.
+    Tests run it without fsync (fast, and a stop of the server loses nothing the OS holds);
+    ``durable=True`` keeps PostgreSQL's defaults (fsync, full page writes), as a plant would."""
 
-    def __init__(self, port: int | None = None) -> None:
+    def __init__(self, port: int | None = None, durable: bool = False) -> None:
+        self.durable = durable
         self.root = Path(tempfile.mkdtemp(prefix="kilnd-pg-"))
         _own(self.root)
         self.root.chmod(0o700)
@@ -114,10 +117,9 @@ class PgCluster:
         )
 
     def start(self) -> None:
-        opts = (
-            f"-p {self.port} -k {self.root} -c listen_addresses=127.0.0.1 "
-            "-c fsync=off -c synchronous_commit=off -c full_page_writes=off"
-        )
+        opts = f"-p {self.port} -k {self.root} -c listen_addresses=127.0.0.1"
+        if not self.durable:
+            opts += " -c fsync=off -c synchronous_commit=off -c full_page_writes=off"
         r = self._ctl("-l", str(self.log), "-w", "-t", "30", "-o", opts, "start")
         if r.returncode != 0:
             raise RuntimeError(f"pg_ctl start failed: {r.stderr}{self.log.read_text() if self.log.exists() else ''}")
