@@ -219,6 +219,19 @@ def stored(url: str, prefixes: list[str]) -> dict[str, int]:
         return out
 
 
+def table_size(url: str) -> tuple[int, int]:
+    """(bytes of kilnd.samples' partitions with their indexes, rows)."""
+    import psycopg
+
+    with psycopg.connect(url) as conn:
+        (size,) = conn.execute(
+            "SELECT coalesce(sum(pg_total_relation_size(i.inhrelid)), 0) FROM pg_inherits i "
+            "WHERE i.inhparent = 'kilnd.samples'::regclass"
+        ).fetchone()
+        (rows,) = conn.execute("SELECT count(*) FROM kilnd.samples").fetchone()
+    return int(size), int(rows)
+
+
 def run_step(args, ep, url, sampler, procs, n: int, scale: float, step_no: int) -> dict:
     prefixes = [f"kiln/s{step_no}k{k}" for k in range(1, n + 1)]
     pids = {"historian": procs["historian"].p.pid, "router": procs["router"].p.pid}
@@ -380,6 +393,9 @@ def main() -> int:
                 f"sustained with zero loss: {best['published_per_s']:.0f} samples/s ({best['kilns']} kilns x "
                 f"{PER_KILN * best['scale']:.0f}/s), lag max {best['lag_max_s']:.2f} s"
             )
+        size, n_rows = table_size(pg.url)
+        per_row = size / max(n_rows, 1)
+        print(f"database: {n_rows} rows in kilnd.samples, {size / 1e6:.0f} MB with indexes: {per_row:.0f} B a row")
         # one hour of one signal
         fill = subprocess.run(
             [sys.executable, __file__, "--publish", ep, "kiln/hour", "0", "1", "1"], capture_output=True, text=True

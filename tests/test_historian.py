@@ -370,3 +370,21 @@ def test_tail_since_shows_the_history_then_the_live_samples_once_each(initialise
         assert bad.p.wait(30) == 2 and "--since 'yesterday'" in bad.output()
     finally:
         assert h.stop() == 0, h.output()
+
+
+def test_the_historian_waits_for_a_router_that_is_not_up_yet(initialised, zenoh_endpoint, tmp_path):
+    pg = initialised
+    h = Proc(["historian", "--db", pg.url, "--connect", zenoh_endpoint, "--spool", str(tmp_path / "spool")])
+    try:
+        h.wait_for(r"Unable to connect.*retrying every 2 s")
+        router = session("router", listen=[zenoh_endpoint])
+        try:
+            h.wait_for(r"kilnd historian: storing ")
+            wait_subscribed(router)
+            router.put("kiln/6/drive/speed", signal(1.0, time.time()))
+            assert wait_until(lambda: stored(pg) == 1, 15.0)
+        finally:
+            assert h.stop() == 0, h.output()
+            router.close()
+    finally:
+        h.kill()

@@ -254,8 +254,9 @@ def _main(args: argparse.Namespace, tool: Tool) -> int:
     session = None
     server = None
     try:
-        session = _open(settings, stop, tool, open_session, BusError)
-        if session is None:
+        session = _open(settings, stop, tool, open_session, BusError, notify)
+        if session is None:  # stopped while waiting for the router: what the spool had is written
+            _finish(None, batcher, writer, backlog, intake, spool_dir, tool)
             return 0
         try:
             sub = session.declare_subscriber(args.keyexpr, intake.on_sample)
@@ -289,23 +290,7 @@ def _main(args: argparse.Namespace, tool: Tool) -> int:
             next_at += STATUS_INTERVAL_S
             stop.wait(max(0.0, next_at - time.monotonic()))
         notify.stopping()
-        # Stop taking samples, batch what is queued, write what can be written in time.
-        try:
-            sub.undeclare()
-        except zenoh.ZError:
-            pass
-        batcher.stop()
-        if not writer.drain(STOP_DRAIN_S):
-            log.warning("database not done within %.0f s: the rest goes to the spool", STOP_DRAIN_S)
-        writer.stop()
-        spilled = backlog.spill()
-        if spilled:
-            tool.note(f"{spilled} rows spooled to {spool_dir} for the next start")
-        w = writer.counters()
-        tool.say(
-            f"stored {w['rows']} rows; received {intake.received}, dropped {intake.dropped + backlog.dropped}, "
-            f"rejected {batcher.rejected + w['rejected']}"
-        )
+        _finish(sub, batcher, writer, backlog, intake, spool_dir, tool)
         del token
     finally:
         for s, h in old.items():
@@ -319,9 +304,31 @@ def _main(args: argparse.Namespace, tool: Tool) -> int:
     return 0
 
 
-def _open(settings: Any, stop: threading.Event, tool: Tool, open_session: Any, bus_error: type) -> Any:
+def _finish(sub: Any, batcher: Any, writer: Any, backlog: Any, intake: Any, spool_dir: Path, tool: Tool) -> None:
+    """Stop taking samples, batch what is queued, write what can be written in time, spool the rest."""
+    if sub is not None:
+        try:
+            sub.undeclare()
+        except Exception:  # the session is closing
+            pass
+    batcher.stop()
+    if not writer.drain(STOP_DRAIN_S):
+        log.warning("database not done within %.0f s: the rest goes to the spool", STOP_DRAIN_S)
+    writer.stop()
+    spilled = backlog.spill()
+    if spilled:
+        tool.note(f"{spilled} rows spooled to {spool_dir} for the next start")
+    w = writer.counters()
+    tool.say(
+        f"stored {w['rows']} rows; received {intake.received}, dropped {intake.dropped + backlog.dropped}, "
+        f"rejected {batcher.rejected + w['rejected']}"
+    )
+
+
+def _open(settings: Any, stop: threading.Event, tool: Tool, open_session: Any, bus_error: type, notify: Any) -> Any:
     """The session; while the only trouble is that the router cannot be reached yet, wait for it
-    (the writer meanwhile empties the spool). None if stopped while waiting."""
+    (the writer meanwhile empties the spool; systemd hears it is running). None if stopped while
+    waiting."""
     said = False
     while True:
         try:
@@ -331,7 +338,9 @@ def _open(settings: Any, stop: threading.Event, tool: Tool, open_session: Any, b
                 raise
             if not said:
                 tool.note(f"{exc}; retrying every 2 s")
+                notify.ready("waiting for the router")
                 said = True
+        notify.watchdog()
         if stop.wait(2.0):
             return None
 
