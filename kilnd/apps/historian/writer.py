@@ -183,6 +183,15 @@ class Writer(threading.Thread):
         return conn
 
     def _maintain(self, conn: psycopg.Connection) -> None:
+        try:
+            self._maintain_now(conn)
+        except psycopg.errors.LockNotAvailable:
+            # a long query holds kilnd.samples: the partitions and the retention can wait, the
+            # writes cannot (the partitions are made days ahead)
+            log.warning("maintenance: kilnd.samples is busy (lock timeout); retrying in a minute")
+            self._next_maintenance = time.monotonic() + 60.0
+
+    def _maintain_now(self, conn: psycopg.Connection) -> None:
         today = day_of(self._clock())
         with conn.transaction():
             conn.execute("SET LOCAL lock_timeout = '2s'")
