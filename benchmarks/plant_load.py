@@ -33,6 +33,7 @@ import os
 import statistics
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -284,15 +285,12 @@ def run_step(args, ep, url, sampler, procs, n: int, scale: float, step_no: int) 
     }
 
 
-def daemon_rate(ep: str, seconds: float) -> float:
+def daemon_rate(ep: str, seconds: float, tmp: Path) -> float:
     """A real `kilnd run` (lab kiln, defaults) through the router: the samples/s it publishes."""
-    import tempfile
-
     from plant_procs import Proc, session
 
     from kilnd.config import DEFAULT_CONFIG
 
-    tmp = Path(tempfile.mkdtemp())
     cfg = tmp / "kiln.toml"
     text = DEFAULT_CONFIG.read_text()
     text = text.replace('prefix = "kiln/lab"', 'prefix = "kiln/rate"').replace(
@@ -354,6 +352,8 @@ def main() -> int:
     from plant_procs import Proc, session, start_historian, start_router
 
     pg = PgCluster(durable=True)
+    workdir = tempfile.TemporaryDirectory(prefix="kilnd-plant-load-")
+    work = Path(workdir.name)
     ep = f"tcp/127.0.0.1:{_free_port()}"
     procs: dict[str, Proc] = {}
     client = None
@@ -361,15 +361,13 @@ def main() -> int:
     try:
         assert Proc(["historian", "--db", pg.url, "--init"]).p.wait(60) == 0
         procs["router"] = start_router(ep)
-        import tempfile
-
-        procs["historian"] = start_historian(pg.url, ep, Path(tempfile.mkdtemp()) / "spool")
+        procs["historian"] = start_historian(pg.url, ep, work / "spool")
         client = session("client", connect=[ep])
         sampler = Sampler(client)
         time.sleep(2.0)
         print(f"machine: {os.cpu_count()} CPUs, {os.uname().release}; a kiln = {PER_KILN:.0f} samples/s")
         if args.daemon_s > 0:
-            r = daemon_rate(ep, args.daemon_s)
+            r = daemon_rate(ep, args.daemon_s, work)
             print(f"a real `kilnd run` (lab kiln, defaults, simulated): {r:.0f} samples/s through the router")
             wait_idle(sampler)
         for i, spec in enumerate(args.kilns.split(",")):
@@ -418,6 +416,7 @@ def main() -> int:
         for p in procs.values():
             p.stop()
         pg.close()
+        workdir.cleanup()
 
 
 if __name__ == "__main__":

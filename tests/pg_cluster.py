@@ -9,6 +9,7 @@ copied for each use (a copy of an initialised data directory takes ~0.1 s, initd
 
 from __future__ import annotations
 
+import atexit
 import glob
 import os
 import shutil
@@ -87,6 +88,7 @@ def _template() -> Path:
             capture_output=True,
         )
         _TEMPLATE = root
+        atexit.register(shutil.rmtree, root, True)  # made once per process, removed with it
     return _TEMPLATE
 
 
