@@ -143,7 +143,7 @@ def _main(args: argparse.Namespace, tool: Tool) -> int:
         except zenoh.ZError as exc:
             raise BusError(f"cannot declare {prefix}/status/*: {zenoh_message(exc)}") from None
         zid = str(session.info.zid())
-        listen = list(settings.listen) or ["(the --zenoh-config file's)"]
+        listen = list(settings.listen) or _file_listen(args.zenoh_config)
         sys.stdout.write(f"kilnd router: zid {zid}, listening on {', '.join(listen)}, status on {prefix}/status/*\n")
         sys.stdout.flush()
         notify.ready(f"listening on {', '.join(listen)}")
@@ -177,6 +177,21 @@ def _main(args: argparse.Namespace, tool: Tool) -> int:
         session.close()  # without it a process with zenoh callbacks can hang at exit
         notify.close()
     return 0
+
+
+def _file_listen(path: str | None) -> list[str]:
+    """The listen endpoints a zenoh config file gives (for the statistics)."""
+    import json
+
+    import zenoh
+
+    try:
+        value = json.loads(zenoh.Config.from_file(path).get_json("listen/endpoints")) if path else []
+    except (zenoh.ZError, ValueError, TypeError):
+        return []
+    if isinstance(value, dict):  # per-mode endpoints, {"router": [...], ...}
+        value = value.get("router", [])
+    return [str(v) for v in value] if isinstance(value, list) else []
 
 
 if __name__ == "__main__":
