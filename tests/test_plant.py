@@ -48,7 +48,8 @@ def kiln_config(tmp_path, k: int, router: str):
         "multicast_scouting = false\n"
         'json5 = { "scouting/gossip/enabled" = false }\n\n'
         "[drive]\n"
-        "encoder_bandwidth_hz = 5.0\n\n"
+        "speed_crossover_hz = 2.0\n"  # the bench's loop at 100 Hz: margin through the tracking loop
+        "encoder_bandwidth_hz = 4.0\n\n"
         "[loop]\n"
         "drive = { rate_hz = 100.0, publish_hz = 50.0 }\n"
         "thermal = { rate_hz = 2.0, publish_hz = 1.0 }\n"
