@@ -182,6 +182,7 @@ def _gap_run(gap: float, compress: bool):
     return np.array(t), np.array(err), est
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("gap", [3.0, 30.0])
 def test_across_a_gap_the_estimates_stay_as_good_as_the_undisturbed_slices(gap):
     t, err, est = _gap_run(gap, compress=False)

@@ -108,6 +108,7 @@ def test_loop_statistics_are_published_for_both_tasks(lab_run):
     assert drive["errors"] == 0 and thermal["errors"] == 0
 
 
+@pytest.mark.slow
 def test_a_cold_start_heats_up_and_the_observer_follows():
     # Ambient start with the burner on: T1 rises fastest; T1 hat must follow from the outer
     # thermocouples. Only the thermal task runs, so that four hours of virtual time take seconds.

@@ -35,6 +35,7 @@ def test_a_jittering_period_and_overruns_compute_nothing_in_the_step():
     assert kf.at_steady_state and math.isfinite(kf.torque_hat)
 
 
+@pytest.mark.slow
 def test_the_estimate_is_the_exact_per_dt_filters():
     class Exact(DriveKalman):
         def step(self, omega_meas, motor_torque, dt):

@@ -93,6 +93,7 @@ def test_a_lost_encoder_on_a_cold_kiln_coasts_it():
     assert task.command == 0.0 and abs(plant.kiln_rpm) < 0.1
 
 
+@pytest.mark.slow
 def test_unknown_kiln_temperature_counts_as_hot():
     task, plant, sched = setup({"drive/armature_current"}, t_fail=5.0)  # no thermal task wired
     sched.run(20.0)
@@ -125,6 +126,7 @@ def test_the_safe_state_is_left_only_by_an_operator_once_the_cause_is_gone():
     assert task.modes.safe_reason is None and task.modes.mode == "auto"
 
 
+@pytest.mark.slow
 def test_an_operator_stop_on_a_hot_kiln_in_safe_state_is_obeyed():
     task, plant, sched = setup({"drive/armature_current"}, t_fail=3.0, temperature=900.0)
     sched.run(8.0)
@@ -184,6 +186,7 @@ class Flicker(Breaking):
                     image.value[i] = float("nan")
 
 
+@pytest.mark.slow
 def test_an_encoder_that_drops_single_samples_is_ridden_through():
     task, plant, sched = setup(temperature=900.0)
     task.hw = Flicker(task.hw.hw, every=30, t_fail=3.0)
@@ -271,6 +274,7 @@ class Restarting(Breaking):
             image.value[i] = float((int(image.value[i]) - int(self.offset)) & 0xFFFFFFFF)
 
 
+@pytest.mark.slow
 def test_an_encoder_that_restarts_its_count_after_a_short_gap_is_locked_onto_anew():
     task, plant, sched = setup(temperature=900.0)
     task.hw = Restarting(task.hw.hw, t_fail=5.0)

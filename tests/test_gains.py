@@ -65,6 +65,7 @@ def test_the_state_space_model_is_the_observers_step(values, dt):
     np.testing.assert_allclose(h3, h[:, 1][None, :], rtol=1e-8)
 
 
+@pytest.mark.slow
 def test_the_noise_gain_is_the_simulated_one():
     rc = rc_of(LAB)
     g = default_t1_gains(rc.r1 * rc.c2, 1.0)
@@ -203,6 +204,7 @@ def test_white_noise_is_measured_through_a_slow_signal():
     assert white_noise_std(y) == pytest.approx(0.37, rel=0.03)
 
 
+@pytest.mark.slow
 def test_a_random_walk_heat_rate_is_recovered_from_the_temperatures():
     """The lab slice driven by a random-walk heat rate (q 10 W^2/s) for 24 h: the Whittle fit of
     T1, T2, T3 (a validation thermocouple recorded) gives q within 30 %."""

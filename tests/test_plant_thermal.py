@@ -43,6 +43,7 @@ def _steady(rc: SliceRC, q: float):
     return np.array([t[0] for t in rc.steady_state(np.array([q]), AMB)])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "params, q, dt, duration",
     [(THESIS, 100.0, 0.1, 150.0), (THESIS, 100.0, 10.0, 150.0), (LAB, 400.0, 10.0, 15 * 30812.0)],
