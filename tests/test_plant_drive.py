@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import replace
 
@@ -214,3 +215,98 @@ def test_invalid_parameters():
         replace(lab_kiln_load(), breakaway_ratio=0.5)
     with pytest.raises(TypeError):
         KilnLoadParams(gear_ratio=10.0)  # geometry is required
+
+
+def _running(discretisation="exact", seed=3):
+    """The lab kiln's plant (eccentric, breakaway, burden noise) run up to ~2 rad/s under a
+    current reference, in the regime of the exact steps."""
+    kiln = lab_kiln_load(unbalance_kg_m=0.5, breakaway_ratio=2.5, load_noise_std_nm=0.02, load_noise_tau_s=2.0)
+    p = DrivePlant(MOTOR, kiln, AmplifierParams(mode="current"), np.random.default_rng(seed))
+    p.discretisation = discretisation
+    for _ in range(1500):
+        p.step(1e-3, 0.4 if p.omega_m < 2.0 else 0.12)
+    return p
+
+
+def _one_step(p: DrivePlant, dt: float, cmd: float, mode: str, h: float = 50e-6) -> DrivePlant:
+    q = copy.deepcopy(p)  # the same state, random stream included
+    q.discretisation = mode
+    q.max_substep_s = h
+    q.step(dt, cmd)
+    return q
+
+
+def test_exact_step_is_the_limit_of_the_substeps():
+    # From one state, the exact step against substeps of 50 and 5 us. The difference comes from
+    # the amplifier's PI running at the substep rate: it is proportional to the step in the
+    # current the step starts with (its transient) and to h (10x finer substeps, ~10x
+    # closer). With the reference held the steps agree to the eccentric load's variation.
+    p = _running()
+    for amp in (0.0, 0.002, 0.05, 0.5):  # A; the speed PI moves it by ~1e-3 A per cycle
+        worst = {50e-6: np.zeros(3), 5e-6: np.zeros(3)}
+        q = p
+        for k in range(12):
+            cmd = 0.12 + amp * math.sin(k)
+            step = abs(cmd - q.i_a)  # the current loop's error the step starts with
+            exact = _one_step(q, 1e-3, cmd, "exact")
+            assert exact.exact_steps == q.exact_steps + 1
+            for h in worst:
+                sub = _one_step(q, 1e-3, cmd, "substep", h)
+                err = np.abs([exact.omega_m - sub.omega_m, exact.i_a - sub.i_a, exact.theta_m - sub.theta_m])
+                if h == 50e-6:  # per A of the current's error: 3e-4 rad/s, 1.8e-3 A, 2e-7 rad
+                    bound = np.array([3.5e-4, 2.5e-3, 2.5e-7]) * step + [3e-8, 1e-12, 1e-10]
+                    assert np.all(err <= bound), (amp, err, bound)
+                worst[h] = np.maximum(worst[h], err)
+            q = exact
+        if amp > 0.0:
+            assert np.all(worst[5e-6][:2] < worst[50e-6][:2] / 5)  # theta: down to the held load
+
+
+def test_exact_steps_only_where_the_model_is_linear():
+    p = _plant("current")
+    p.step(1e-3, 0.5)
+    assert (p.exact_steps, p.substepped_steps) == (0, 1)  # standstill: the friction's steep zone
+    p = _running()
+    n = p.exact_steps
+    p.step(1e-3, 0.12)
+    assert p.exact_steps == n + 1
+    q = copy.deepcopy(p)
+    q.step(1e-3, 10.0)  # a 10 A step drives the amplifier (22 ohm of kp) to its 90 V rail
+    assert q.exact_steps == p.exact_steps and q.substepped_steps == p.substepped_steps + 1
+    q = copy.deepcopy(p)
+    q.step(3e-3, 0.12)  # longer than max_exact_step_s
+    assert q.exact_steps == p.exact_steps
+    q = copy.deepcopy(p)
+    q.enabled = False
+    q.step(1e-3, 0.12)
+    assert q.exact_steps == p.exact_steps and q.i_a == 0.0
+    v = DrivePlant(MOTOR, lab_kiln_load(), AmplifierParams(mode="voltage"), omega0=2.0)
+    v.step(1e-3, 6.0)
+    assert (v.exact_steps, v.substepped_steps) == (0, 1)  # voltage mode: the current limit is not linear
+
+
+def test_substep_count_is_not_thrown_by_rounding():
+    # 1e-3 as a virtual clock's grid gives it past 100 s is 20 substeps of 50 us, not 21.
+    p = _plant("current")
+    assert p._coefficients(0.00100000000009)[0] == 20
+    assert p._coefficients(1e-3)[0] == 20
+    assert p._coefficients(1.01e-3)[0] == 21
+
+
+def test_exact_steps_on_a_jittering_clock():
+    # A real clock's dt jitters: each distinct length (on the 1 us grid) gets its map once, the
+    # part of dt off the grid is carried (no time lost), and the result stays the substeps' one.
+    rng = np.random.default_rng(7)
+    dts = 1e-3 + rng.uniform(-60e-6, 60e-6, 3000)
+    exact, sub = _running(), _running("substep")
+    t0 = exact.time_s
+    for dt in dts:
+        exact.step(float(dt), 0.12)
+        sub.step(float(dt), 0.12)
+    assert exact.time_s - t0 == pytest.approx(float(dts.sum()), rel=1e-12)
+    assert len(exact._maps) <= 122  # 1 ms +- 60 us on a 1 us grid (and the 1 ms made up front)
+    assert abs(exact._carry) <= 0.5e-6
+    # closed to nothing: the same reference open loop, so the speeds drift apart only by the
+    # substeps' own error accumulated over 3 s
+    assert exact.omega_m == pytest.approx(sub.omega_m, rel=1e-4)
+    assert exact.i_a == pytest.approx(sub.i_a, abs=2e-5)

@@ -65,5 +65,18 @@ class Profile:
 
     __call__ = value
 
+    def held_over(self, t: float) -> tuple[float, float]:
+        """An interval [start, end) around t over which `value` does not change (empty, (t, t),
+        where a linear segment slopes), so a caller stepping time looks up again only past it."""
+        ts = self._t
+        k = bisect_right(ts, t)
+        if k == 0:
+            return -math.inf, ts[0]
+        if k == len(ts):
+            return ts[-1], math.inf
+        if self.kind == "step" or self._v[k - 1] == self._v[k]:
+            return ts[k - 1], ts[k]
+        return t, t
+
     def __repr__(self) -> str:
         return f"Profile({self.points!r}, kind={self.kind!r})"

@@ -23,14 +23,33 @@ is negligible at w_eps = 0.001 kiln rpm. The steep slope T_c / w_eps is stiff, s
 update is linearly implicit in the friction (its derivative enters the denominator), which
 is stable for any w_eps and substep.
 
-Integration. `step(dt, command)` holds the command over dt and runs n = ceil(dt / h_max)
-substeps (h_max = 50 us: the armature time constant L_a/R_a is 2.1 ms and the amplifier's
-current loop crosses over at ~1 kHz). Each substep: the amplifier computes v (current mode: the
-current PI from `kilnd.algorithms.pi` with back-EMF feedforward, clamped to +-v_max; voltage mode:
-the commanded voltage clamped to +-v_max with the amplifier's current limit), the armature
-current is advanced exactly for v - k_e w held (i' = a i + (1 - a)/R (v - k_e w), a =
-exp(-h R/L)), then the speed with the mid-step current, and the angle by the trapezoid rule.
-All coefficients are precomputed per dt; the loop is pure-Python floats.
+Integration. `step(dt, command)` holds the command over dt. In general it runs n = ceil(dt /
+h_max) substeps (h_max = 50 us: the armature time constant L_a/R_a is 2.1 ms and the amplifier's
+current loop crosses over at ~1 kHz; the count is taken with a relative tolerance, so a dt that
+is 20 h_max up to rounding is 20 substeps, not 21). Each substep: the amplifier computes v
+(current mode: the current PI from `kilnd.algorithms.pi` with back-EMF feedforward, clamped to
++-v_max; voltage mode: the commanded voltage clamped to +-v_max with the amplifier's current
+limit), the armature current is advanced exactly for v - k_e w held (i' = a i + (1 - a)/R (v -
+k_e w), a = exp(-h R/L)), then the speed with the mid-step current, and the angle by the
+trapezoid rule. All coefficients are precomputed per dt; the loop is pure-Python floats.
+
+Exact steps (``discretisation="exact"``, the default). Where the drive runs, the model is linear:
+in current mode with the bridge enabled, the amplifier's PI not at its rails and |w| above
+w_lin = max(14 w_eps, 5.3 w_s) (where tanh and the Stribeck term are flat to 1e-12), the back-EMF
+feedforward cancels k_e w in L di/dt exactly and the Coulomb torque is the constant +-T_c, so
+x = (i, I, w, theta) obeys x' = A x + B (i_ref, T_load) with the amplifier's PI continuous. Such a
+step is the zero-order-hold map of that model (`kilnd.algorithms.linalg.discretize`): one affine
+map instead of 20 substeps, with the load held at its value at the mid-step angle (the eccentric
+term moves by ~1e-4 N m per ms; the burden noise is drawn once per step either way). The
+amplifier's PI zero cancels the armature pole, so its output moves monotonically over a step and
+checking the rails at both ends covers it. A step outside that regime (standstill, start-up and
+reversal, a current step that drives the amplifier to its rails, voltage mode, an open bridge, a
+step longer than `max_exact_step_s`) runs the substeps instead. The maps are kept per step
+length on a 1 us grid (the rest of dt is carried to the next step, so no time is lost), each made
+from the map of one grid step by a matrix power (~20 us, once per distinct length), so a jittering
+real-time dt never recomputes an exponential in the loop. The exact step is the continuous model
+the substeps approximate: against 50 us substeps it differs by their own discretisation error
+(about 1e-5 A and 1e-6 rad/s per step; docs/benchmarks.md, benchmarks/plant_discretisation.py).
 """
 
 from __future__ import annotations
@@ -41,6 +60,7 @@ from typing import Literal
 
 import numpy as np
 
+from kilnd.algorithms.linalg import discretize
 from kilnd.algorithms.pi import PI, current_pi_gains
 from kilnd.algorithms.profile import Profile
 
@@ -60,6 +80,8 @@ G = 9.81  # m/s2, as in the thesis
 _TWO_PI = 2.0 * math.pi
 _RPM = 60.0 / _TWO_PI  # rad/s -> rpm
 _COS30 = math.cos(math.radians(30.0))
+_GRID_PER_S = 1_000_000  # exact maps are kept per step length on a 1 us grid
+DISCRETISATIONS = ("exact", "substep")
 
 
 @dataclass(frozen=True)
@@ -205,9 +227,12 @@ class DrivePlant:
     """PMDC motor + amplifier + gear + kiln; `step(dt, command)` advances by dt.
 
     Attributes after each step: omega_m (rad/s), theta_m (rad, cumulative), i_a (A), v_a (V, the
-    armature voltage of the last substep), motor_torque (k_t i_a, N m), load_torque (N m at the
-    motor shaft, without B w), j_eq (kg m2), time_s (simulated s), burden_kg, command.
-    ``enabled = False`` opens the bridge: the current is zero and the kiln coasts.
+    armature voltage at the end of the step: of the last substep when substepped), motor_torque
+    (k_t i_a, N m), load_torque (N m at the motor shaft, without B w), j_eq (kg m2), time_s
+    (simulated s), burden_kg, command; exact_steps and substepped_steps count the steps each way
+    went (see the module docstring). ``enabled = False`` opens the bridge: the current is zero and
+    the kiln coasts. ``discretisation="substep"`` always runs the substeps (the reference the exact
+    steps are checked against).
     """
 
     def __init__(
@@ -220,16 +245,22 @@ class DrivePlant:
         max_substep_s: float = 50e-6,
         omega0: float = 0.0,
         theta0: float = 0.0,
+        discretisation: str = "exact",
+        max_exact_step_s: float = 2e-3,
     ) -> None:
         if not max_substep_s > 0.0:
             raise ValueError("max_substep_s must be > 0")
+        if discretisation not in DISCRETISATIONS:
+            raise ValueError(f"discretisation must be one of {DISCRETISATIONS}, got {discretisation!r}")
+        if not max_exact_step_s >= 0.0:
+            raise ValueError("max_exact_step_s must be >= 0")
         if kiln.load_noise_std_nm > 0.0 and not isinstance(rng, np.random.Generator):
             raise TypeError("load noise needs a numpy.random.Generator")
         self.motor = motor
         self.kiln = kiln
         self.amplifier = amplifier
         self.rng = rng
-        self.max_substep_s = float(max_substep_s)
+        self._max_substep_s = float(max_substep_s)
         self.j_eq = kiln.j_eq(motor.j_m)
         self.current_mode = amplifier.mode == "current"
         kp, ki = current_pi_gains(motor.l_a, motor.r_a, amplifier.current_crossover_hz)
@@ -241,10 +272,25 @@ class DrivePlant:
         self._coef: dict[float, tuple[int, float, float, float]] = {}
         self._noise_buf: list[float] = []
         self._noise_i = 0
+        # The exact steps: where they apply (|w| > w_lin: tanh and the Stribeck term are flat to
+        # 1e-12 there), and their maps by step length in grid steps.
+        self._discretisation = discretisation
+        self.max_exact_step_s = float(max_exact_step_s)
+        self._exact_ok = self.current_mode and discretisation == "exact"
+        w_lin = 14.0 * self._w_eps
+        if kiln.breakaway_ratio != 1.0:
+            w_lin = max(w_lin, 5.3 * self._w_s)
+        self.w_lin = w_lin
+        self._maps: dict[int, tuple[float, ...]] = {}
+        self._grid_map: np.ndarray | None = None
+        self.exact_steps = 0
+        self.substepped_steps = 0
         self.enabled = True
         self.command = 0.0
         self.reset(omega0=omega0, theta0=theta0)
         self._coefficients(1e-3)
+        if self._exact_ok:
+            self._exact_map(round(1e-3 * _GRID_PER_S))
 
     # ----------------------------------------------------------------------------- state
     def reset(self, *, omega0: float = 0.0, theta0: float = 0.0, i0: float = 0.0) -> None:
@@ -254,14 +300,56 @@ class DrivePlant:
         self.v_a = 0.0
         self.time_s = 0.0
         self.load_noise_nm = 0.0
+        self._carry = 0.0  # time the exact steps' grid has not integrated yet (< 0.5 us)
         self.current_pi.reset(0.0)
+        self._burden_from, self._burden_until = math.inf, -math.inf  # burden_kg holds in between
         self._set_burden(self.kiln.burden_at(0.0))
-        self.motor_torque = self.motor.k_t * self.i_a
-        self.load_torque = self._load(self.omega_m, self.theta_m)[0]
+
+    @property
+    def discretisation(self) -> str:
+        return self._discretisation
+
+    @discretisation.setter
+    def discretisation(self, mode: str) -> None:
+        if mode not in DISCRETISATIONS:
+            raise ValueError(f"discretisation must be one of {DISCRETISATIONS}, got {mode!r}")
+        self._discretisation = mode
+        self._exact_ok = self.current_mode and mode == "exact"
+
+    @property
+    def max_substep_s(self) -> float:
+        return self._max_substep_s
+
+    @max_substep_s.setter
+    def max_substep_s(self, h: float) -> None:
+        if not h > 0.0:
+            raise ValueError("max_substep_s must be > 0")
+        self._max_substep_s = float(h)
+        self._coef.clear()
+
+    @property
+    def motor_torque(self) -> float:
+        return self.motor.k_t * self.i_a
+
+    @property
+    def load_torque(self) -> float:
+        """T_load now (burden, noise and angle of the last step), N m at the motor shaft."""
+        return self._load(self.omega_m, self.theta_m)[0]
 
     def _set_burden(self, m: float) -> None:
         self.burden_kg = m
         self._tc = self.kiln.coulomb_torque_motor_nm(m)
+
+    def _update_burden(self, t: float) -> None:
+        """The burden profile's value at t; it is looked up again only once it may change."""
+        prof = self.kiln.burden_profile
+        if prof is None:
+            self._burden_from, self._burden_until = -math.inf, math.inf
+            return
+        m = self.kiln.burden_at(t)
+        if m != self.burden_kg:
+            self._set_burden(m)
+        self._burden_from, self._burden_until = prof.held_over(t)
 
     def _load(self, w: float, theta: float) -> tuple[float, float]:
         """(T_load, dT_load/dw clipped at >= 0) with the current burden and noise."""
@@ -277,7 +365,9 @@ class DrivePlant:
     def _coefficients(self, dt: float) -> tuple[int, float, float, float]:
         c = self._coef.get(dt)
         if c is None:
-            n = max(1, math.ceil(dt / self.max_substep_s - 1e-9))
+            # Relative tolerance: on a virtual clock dt is 1e-3 up to rounding (1.00000000009e-3
+            # after 100 s), which is 20 substeps of 50 us, not 21.
+            n = max(1, math.ceil(dt / self.max_substep_s * (1.0 - 1e-9)))
             h = dt / n
             a = math.exp(-h * self.motor.r_a / self.motor.l_a)
             c = (n, h, a, (1.0 - a) / self.motor.r_a)
@@ -296,22 +386,123 @@ class DrivePlant:
         a = math.exp(-dt / k.load_noise_tau_s)
         self.load_noise_nm = a * self.load_noise_nm + k.load_noise_std_nm * math.sqrt(1.0 - a * a) * self._noise_buf[i]
 
+    # ----------------------------------------------------------------------------- exact steps
+    def _continuous(self) -> tuple[np.ndarray, np.ndarray]:
+        """(A, B) of x = (i, I, w, theta), u = (i_ref, T_load) in the linear regime: current mode,
+        PI v = kp (i_ref - i) + I + k_e w unsaturated (so L di/dt = kp (i_ref - i) + I - R i),
+        I' = ki (i_ref - i), J w' = k_t i - B w - T_load, theta' = w."""
+        mot, pi, j = self.motor, self.current_pi, self.j_eq
+        la, kp, ki = mot.l_a, pi.kp, pi.ki
+        a = np.array(
+            [
+                [-(kp + mot.r_a) / la, 1.0 / la, 0.0, 0.0],
+                [-ki, 0.0, 0.0, 0.0],
+                [mot.k_t / j, 0.0, -mot.b / j, 0.0],
+                [0.0, 0.0, 1.0, 0.0],
+            ]
+        )
+        b = np.array([[kp / la, 0.0], [ki, 0.0], [0.0, -1.0 / j], [0.0, 0.0]])
+        return a, b
+
+    def _exact_map(self, k: int) -> tuple[float, ...]:
+        """The step of k grid steps: rows i, I, w, delta theta over columns i, I, w, i_ref,
+        T_load, flat. The map of one grid step raised to the k-th power (the ZOH map of k*dt
+        with the inputs held is the k-th power of that of dt)."""
+        c = self._maps.get(k)
+        if c is None:
+            if self._grid_map is None:
+                f, g = discretize(*self._continuous(), 1.0 / _GRID_PER_S)
+                aug = np.eye(6)
+                aug[:4, :4], aug[:4, 4:] = f, g
+                self._grid_map = aug
+            e = np.linalg.matrix_power(self._grid_map, k)
+            c = tuple(e[:4][:, [0, 1, 2, 4, 5]].ravel().tolist())
+            self._maps[k] = c  # at most max_exact_step_s * 1e6 of them
+        return c
+
+    def _step_exact(self, dt: float, command: float) -> bool:
+        """One exact step in the linear regime; False, having changed nothing the substeps do not
+        redo, outside it."""
+        w = self.omega_m
+        wl = self.w_lin
+        if -wl <= w <= wl:
+            return False
+        carry = self._carry + dt
+        k = round(carry * _GRID_PER_S)
+        if k < 1:
+            return False
+        c = self._maps.get(k)
+        if c is None:
+            c = self._exact_map(k)
+        imax = self.amplifier.i_max
+        iref = -imax if command < -imax else (imax if command > imax else command)
+        t = self.time_s
+        if not self._burden_from <= t < self._burden_until:
+            self._update_burden(t)
+        kiln = self.kiln
+        tn = self.load_noise_nm
+        noise_i = self._noise_i
+        if kiln.load_noise_std_nm > 0.0:
+            if noise_i >= len(self._noise_buf):
+                self._noise_buf = self.rng.standard_normal(1024).tolist()  # type: ignore[union-attr]
+                self._noise_i = noise_i = 0
+            a = math.exp(-dt / kiln.load_noise_tau_s)
+            tn = a * tn + kiln.load_noise_std_nm * math.sqrt(1.0 - a * a) * self._noise_buf[noise_i]
+            noise_i += 1
+        # T_load held over the step: +-T_c (|w| > w_lin), the noise, the eccentric term at the
+        # mid-step angle.
+        tl = (self._tc if w > 0.0 else -self._tc) + tn
+        th = self.theta_m
+        if self._unb:
+            h = k / _GRID_PER_S
+            tl += self._unb * math.sin((th + 0.5 * h * w) * self._inv_n + kiln.unbalance_phase_rad)
+        pi = self.current_pi
+        kp, ke, vmax = pi.kp, self.motor.k_e, self.amplifier.v_max
+        i, ii = self.i_a, pi.integral
+        if not -vmax < kp * (iref - i) + ii + ke * w < vmax:
+            return False  # the amplifier starts the step at its rail
+        f00, f01, f02, f03, f04, f10, f11, f12, f13, f14, f20, f21, f22, f23, f24, f30, f31, f32, f33, f34 = c
+        w1 = f20 * i + f21 * ii + f22 * w + f23 * iref + f24 * tl
+        if not (w1 > wl if w > 0.0 else w1 < -wl):
+            return False  # into the friction's steep zone (stopping, reversing)
+        i1 = f00 * i + f01 * ii + f02 * w + f03 * iref + f04 * tl
+        ii1 = f10 * i + f11 * ii + f12 * w + f13 * iref + f14 * tl
+        v1 = kp * (iref - i1) + ii1 + ke * w1
+        if not -vmax < v1 < vmax:
+            return False  # and ends it there
+        self.theta_m = th + (f30 * i + f31 * ii + f32 * w + f33 * iref + f34 * tl)
+        self.omega_m = w1
+        self.i_a = i1
+        self.v_a = v1
+        pi.integral = ii1
+        pi.output = v1
+        pi.saturated = False
+        self.load_noise_nm = tn
+        self._noise_i = noise_i
+        self._carry = carry - k / _GRID_PER_S
+        self.time_s = t + dt
+        self.command = command
+        self.exact_steps += 1
+        return True
+
     # ----------------------------------------------------------------------------- stepping
     def step(self, dt: float, command: float) -> None:
         """Advance by dt (s) with `command` held: armature current reference (A) in current mode,
         armature voltage (V) in voltage mode."""
+        command = float(command)
+        if self._exact_ok and self.enabled and 0.0 < dt <= self.max_exact_step_s and self._step_exact(dt, command):
+            return
         if not dt > 0.0:
             if dt == 0.0:
                 return
             raise ValueError(f"dt must be >= 0, got {dt}")
-        command = float(command)
         self.command = command
+        self.substepped_steps += 1
         n, h, a, bi = self._coefficients(dt)
         kiln = self.kiln
-        if kiln.burden_profile is not None:
-            m = kiln.burden_at(self.time_s)
-            if m != self.burden_kg:
-                self._set_burden(m)
+        t = self.time_s
+        if not self._burden_from <= t < self._burden_until:
+            self._update_burden(t)
         if kiln.load_noise_std_nm > 0.0:
             self._noise_step(dt)
 
@@ -402,8 +593,6 @@ class DrivePlant:
         self.i_a = i
         self.v_a = v
         self.time_s += dt
-        self.motor_torque = kt * i
-        self.load_torque = self._load(w, th)[0]
 
     # ----------------------------------------------------------------------------- outputs
     @property
