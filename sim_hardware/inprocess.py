@@ -31,11 +31,17 @@ from sim_hardware.sensor_faults import SensorFaultError, SensorFaults
 from sim_hardware.wiring import Source, Wiring
 
 RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
+GOOD = scaling.GOOD
+_TWO_PI = 2.0 * math.pi
 
 
 def to_engineering(src: Source) -> tuple[float, int]:
     """One source's reading in engineering units with its quality, as a driver would scale it."""
-    p, raw = src.point, src.read()
+    return _scaled(src, src.read())
+
+
+def _scaled(src: Source, raw: float) -> tuple[float, int]:
+    p = src.point
     if src.kind == "thermocouple":
         return scaling.thermocouple(raw)
     if src.kind == "current":
@@ -92,12 +98,28 @@ def _sources(wiring: Wiring, points: list[Point]) -> list[Source]:
     return out
 
 
+_NODES = ("t1", "t2", "t3", "t4")
+
+
 class SimThermalHardware:
+    """The thermal task's inputs. While no sensor fault is set, the leading run of slice
+    thermocouples (the config lists them first) is read as one vector from the same noise stream
+    as scalar reads give, so the values are the same either way."""
+
     def __init__(self, wiring: Wiring, inputs: list[Point]) -> None:
         self.wiring = wiring
         self.sim = wiring.thermal
         self.clock = _Lockstep()
         self._sources = _sources(wiring, inputs)
+        self._faults = wiring.faults
+        k = 0
+        while k < len(self._sources) and self._sources[k].tc_at is not None:
+            k += 1
+        self._tc_run = k
+        at = [src.tc_at for src in self._sources[:k] if src.tc_at is not None]
+        self._tc_node = np.array([_NODES.index(node) for node, _ in at], dtype=np.intp)
+        self._tc_slice = np.array([i for _, i in at], dtype=np.intp)
+        self._good = [scaling.GOOD] * k
         self.truth = self._truth_signals(self.sim.rc.n)
 
     def _truth_signals(self, n: int) -> list[TruthSignal]:
@@ -124,9 +146,23 @@ class SimThermalHardware:
         self.sim.advance(self.clock.elapsed(t))
         self.wiring.snapshot_thermal()
         value, quality, stamp = image.value, image.quality, image.stamp
-        for i, src in enumerate(self._sources):
-            value[i], quality[i] = to_engineering(src)
-            stamp[i] = t
+        k = self._tc_run if not self._faults.any_set() and self.sim.tc.open_circuit is False else 0
+        if k:
+            temps = self.wiring.temps
+            true = np.stack([temps[node] for node in _NODES])[self._tc_node, self._tc_slice]
+            v = self.sim.tc.read_each(true)
+            bad = ~np.isfinite(v) | (v == scaling.TC_INVALID)
+            if bad.any():  # what scaling.thermocouple makes of them
+                v[bad] = math.nan
+            if isinstance(value, list):
+                value[:k] = v.tolist()
+                quality[:k] = self._good if not bad.any() else np.where(bad, scaling.BAD, scaling.GOOD).tolist()
+            else:
+                value[:k] = v
+                quality[:k] = np.where(bad, scaling.BAD, scaling.GOOD)
+        for i in range(k, len(self._sources)):
+            value[i], quality[i] = to_engineering(self._sources[i])
+        stamp[:] = [t] * len(stamp) if isinstance(stamp, list) else t
 
     def write(self, t: float, dt: float, image: IOImage) -> None:
         pass
@@ -138,11 +174,30 @@ class SimThermalHardware:
         return {"sim": "ok"}
 
 
+_ENCODER, _LEM, _OTHER = 0, 1, 2
+
+
 class SimDriveHardware:
+    """The drive task's inputs and output. While no sensor fault is set, the sources are read
+    without the fault table's wrapper and the encoder and the LEM sensor inline (what the
+    wiring's sources and kilnd.io.scaling compute, in the same float operations); the command
+    goes to the drive as the wiring's sink would take it. The same values, fewer calls at 1 kHz."""
+
     def __init__(self, wiring: Wiring, inputs: list[Point], outputs: list[Point], gear: float) -> None:
         self.sim = wiring.drive
         self.clock = _Lockstep()
+        self._t_last: float | None = None
         self._sources = _sources(wiring, inputs)
+        self._faults = wiring.faults
+        self._direct = []
+        for i, src in enumerate(self._sources):
+            p = src.point
+            if p.kind == "encoder":  # Wiring._drive_source: the plant's count
+                self._direct.append((i, _ENCODER, src.raw, p.params["counts_per_rev"], 0.0))
+            elif p.kind == "analog" and p.signal == "drive/armature_current":  # the LEM's volts
+                self._direct.append((i, _LEM, src.raw, p.params["scale"], p.params["offset_v"]))
+            else:
+                self._direct.append((i, _OTHER, src.raw, 0.0, 0.0))
         self._sinks = []
         for p in outputs:
             sink = wiring.sink(p.device, p.channel)
@@ -163,16 +218,47 @@ class SimDriveHardware:
         pass
 
     def read(self, t: float, dt: float, image: IOImage) -> None:
-        self.sim.advance(self.clock.elapsed(t))
+        last, self._t_last = self._t_last, t  # lockstep: the plant advances to the read's time
+        if last is not None and t > last:
+            sim = self.sim
+            sim.plant.step(t - last, sim.command)
         value, quality, stamp = image.value, image.quality, image.stamp
-        for i, src in enumerate(self._sources):
-            value[i], quality[i] = to_engineering(src)
+        if self._faults.any_set():
+            for i, src in enumerate(self._sources):
+                value[i], quality[i] = to_engineering(src)
+                stamp[i] = t
+            return
+        sim = self.sim
+        plant = sim.plant
+        for i, kind, raw, a, b in self._direct:
+            if kind == _ENCODER:  # DrivePlant.encoder_count: floor, wrapped to signed 32 bit
+                c = math.floor(plant.theta_m * a / _TWO_PI)
+                value[i], quality[i] = float(((c + 0x8000_0000) & 0xFFFF_FFFF) - 0x8000_0000), GOOD
+            elif kind == _LEM:
+                x = sim.current_sensor.read(plant.i_a) / a + b
+                if x - x == 0.0:  # finite: scaling.analog
+                    value[i], quality[i] = (x - b) * a, GOOD
+                else:
+                    value[i], quality[i] = math.nan, scaling.BAD
+            else:
+                value[i], quality[i] = _scaled(self._sources[i], raw())  # type: ignore[misc]
             stamp[i] = t
 
     def write(self, t: float, dt: float, image: IOImage) -> None:
-        for i, (sink, fs, fs_v, zero) in enumerate(self._sinks):
-            sink.write(scaling.analog_out(image.out[i], fs, fs_v, zero))
-            image.out_quality[i] = scaling.GOOD
+        out = image.out
+        for i, (_sink, fs, fs_v, zero) in enumerate(self._sinks):
+            # Every sink is the drive's command input (Wiring._command_sink): scaling.analog_out,
+            # then what that input makes of the volts (clamped like an ADC, volts_to_value).
+            value = out[i]
+            if value - value == 0.0:
+                v = value / fs * fs_v
+                volts = zero + (fs_v if v > fs_v else (-fs_v if v < -fs_v else v))
+            else:
+                volts = zero
+            lo, hi = zero - fs_v, zero + fs_v
+            volts = hi if volts > hi else (lo if volts < lo else volts)
+            self.sim.command = (volts - zero) / fs_v * fs
+            image.out_quality[i] = GOOD
 
     def close(self) -> None:
         pass

@@ -151,6 +151,10 @@ class SensorFaults:
         (the serial MFC emulator answers from the plant's flow itself)."""
         self._excluded[device] = why
 
+    def any_set(self) -> bool:
+        """Whether any fault is set or scheduled: a reader may skip the table while there is none."""
+        return bool(self._faults)
+
     def clear_all(self) -> None:
         with self._lock:
             self._faults = {}

@@ -41,6 +41,8 @@ class Source:
     kind: str
     read: Callable[[], float]
     part: str  # "thermal" or "drive": which part of the plant a read needs advanced
+    raw: Callable[[], float] | None = None  # the same read without the fault table (none set)
+    tc_at: tuple[str, int] | None = None  # a slice thermocouple: (node, slice index)
 
 
 @dataclass(frozen=True)
@@ -66,9 +68,11 @@ class Wiring:
             ("drive", d_in, self._drive_source),
         ):
             for p in points:
-                kind, read = make(p)
-                read = self.faults.wrap(p.device, p.channel, p.signal, kind, read, clocks[part])
-                self.sources[(p.device, p.channel)] = Source(p, kind, read, part)
+                kind, raw = make(p)
+                read = self.faults.wrap(p.device, p.channel, p.signal, kind, raw, clocks[part])
+                m = _SLICE.match(p.signal)
+                tc_at = (m[2], int(m[1]) - 1) if m else None
+                self.sources[(p.device, p.channel)] = Source(p, kind, read, part, raw, tc_at)
         self.sinks = {(p.device, p.channel): Sink(p, "voltage", self._command_sink(p)) for p in d_out}
 
     def source(self, device: str, channel: str) -> Source | None:

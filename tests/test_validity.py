@@ -70,3 +70,34 @@ def test_a_fault_breaks_a_frozen_run():
         read(img, t, 812.25)
         v.apply(t)
     assert img.quality[0] == GOOD  # 1 s since the run restarted, not 4
+
+
+def test_the_array_image_gets_the_same_checks_as_the_list_image():
+    # The thermal task's image is numpy arrays and its validator works on all inputs at once:
+    # bad from the device, out of range (NaN too), frozen and recovering, input by input as the
+    # loop over a list image decides.
+    import numpy as np
+
+    rng = np.random.default_rng(4)
+    pts = [Point(f"thermal/slice/{i}/t2", "thermocouple", "t7", f"AIN{i}", "degC", {"tc": "K"}) for i in range(40)]
+    pts += [Point("pyrometer/1/temperature", "current_4_20", "ni", "ai0", "degC", {}), pts[0]]
+    lists, arrays = IOImage(pts, []), IOImage(pts, [], arrays=True)
+    checks = InputChecks(frozen_s=3.0)
+    a, b = InputValidator(lists, checks, 1.0), InputValidator(arrays, checks, 1.0)
+    values = 800.0 + rng.normal(0.0, 1.0, len(pts))
+    seen: set = set()
+    for t in range(60):
+        moving = rng.random(len(pts)) < 0.6  # the others repeat bit for bit: frozen after 3 s
+        values = np.where(moving, values + rng.normal(0.0, 1.0, len(pts)), values)
+        v = values.copy()
+        v[rng.random(len(pts)) < 0.05] = np.nan
+        v[rng.random(len(pts)) < 0.05] = 1500.0  # above a type K's range
+        q = np.where(rng.random(len(pts)) < 0.05, BAD, GOOD)
+        lists.value[:], lists.quality[:] = v.tolist(), q.tolist()
+        arrays.value[:], arrays.quality[:] = v, q
+        a.apply(float(t))
+        b.apply(float(t))
+        assert lists.quality == arrays.quality.tolist()
+        assert a.fault == b.fault
+        seen |= set(a.fault)
+    assert seen == {None, "device", OUT_OF_RANGE, FROZEN}  # every path was taken

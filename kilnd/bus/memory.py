@@ -2,11 +2,16 @@
 
 For runs with no bus (virtual-time simulations, tests of the tasks) and for reading the
 daemon's outputs in-process. It implements the same declare/put/put_json as SignalPublisher.
+
+``put`` is the light path of a virtual-time run: it stores one tuple per handle in a list made at
+``declare`` (no dict per sample, no lock: a list item assignment is atomic under the GIL and each
+handle has one writer task); ``latest`` and ``counts`` are built when read. ``wants(handle)``
+says whether a put on that handle is kept at all (always, here; a subclass that keeps only some
+signals lets a task skip the others).
 """
 
 from __future__ import annotations
 
-import math
 import threading
 from typing import Any
 
@@ -15,38 +20,66 @@ class MemoryPublisher:
     def __init__(self, keep_history: bool = False) -> None:
         self.suffixes: list[str] = []
         self.units: list[str] = []
-        self.latest: dict[str, dict[str, Any]] = {}
         self.history: dict[str, list[tuple[float | None, Any, str]]] | None = {} if keep_history else None
-        self.counts: dict[str, int] = {}
-        self._lock = threading.Lock()
+        self._last: list[Any] = []  # (value, quality, ts, extra) or a put_json dict; None: nothing yet
+        self._n: list[int] = []
+        self._hist: list[list | None] = []
+        self._handle: dict[str, int] = {}
+        self._lock = threading.Lock()  # declare only
 
     def declare(self, suffix: str, unit: str = "") -> int:
+        """The handle of ``suffix`` (the same one if it was declared before, as on the bus)."""
         with self._lock:
+            h = self._handle.get(suffix)
+            if h is not None:
+                return h
+            self._handle[suffix] = len(self.suffixes)
             self.suffixes.append(suffix)
             self.units.append(unit)
-            self.counts[suffix] = 0
+            self._last.append(None)
+            self._n.append(0)
+            hist = None
             if self.history is not None:
-                self.history[suffix] = []
+                hist = self.history[suffix] = []
+            self._hist.append(hist)
             return len(self.suffixes) - 1
 
+    def wants(self, handle: int) -> bool:
+        return True
+
     def put(self, handle: int, value: Any, quality: str = "good", ts: float | None = None, **extra: Any) -> bool:
-        key = self.suffixes[handle]
-        if isinstance(value, float) and not math.isfinite(value):
+        if value.__class__ is float and value - value != 0.0:  # NaN, inf: no value, bad
             value, quality = None, "bad"
-        sample = {"value": value, "unit": self.units[handle], "quality": quality, "ts": ts, **extra}
-        with self._lock:
-            self.latest[key] = sample
-            self.counts[key] += 1
-            if self.history is not None:
-                self.history[key].append((ts, value, quality))
+        self._last[handle] = (value, quality, ts, extra)
+        self._n[handle] += 1
+        h = self._hist[handle]
+        if h is not None:
+            h.append((ts, value, quality))
         return True
 
     def put_json(self, handle: int, obj: dict) -> bool:
-        key = self.suffixes[handle]
-        with self._lock:
-            self.latest[key] = dict(obj)
-            self.counts[key] += 1
+        self._last[handle] = dict(obj)
+        self._n[handle] += 1
         return True
 
+    def _sample(self, handle: int) -> dict[str, Any]:
+        s = self._last[handle]
+        if isinstance(s, dict):
+            return s
+        value, quality, ts, extra = s
+        return {"value": value, "unit": self.units[handle], "quality": quality, "ts": ts, **extra}
+
+    @property
+    def latest(self) -> dict[str, dict[str, Any]]:
+        """The latest sample (or status object) of every signal put at least once."""
+        return {self.suffixes[h]: self._sample(h) for h in range(len(self._last)) if self._last[h] is not None}
+
+    @property
+    def counts(self) -> dict[str, int]:
+        return dict(zip(self.suffixes, self._n))
+
     def value(self, suffix: str) -> Any:
-        return self.latest[suffix]["value"]
+        h = self._handle[suffix]
+        if self._last[h] is None:
+            raise KeyError(suffix)
+        return self._sample(h)["value"]

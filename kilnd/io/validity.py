@@ -7,12 +7,17 @@ register, a frozen transmitter). Each sets the point's quality to BAD and record
 ``fault`` (published next to the value). A stale sample is the device layer's: every driver
 returns a fresh reading or fails its read (BAD, 'device') within its timeout.
 
-Pure and allocation-free per cycle: plain lists, indexed by the task's IOImage inputs.
+Pure and allocation-free per cycle on a list image (the drive's handful of inputs: a loop over
+the checked points); on an array image (``IOImage(arrays=True)``, the thermal task) the same
+checks are array operations over all inputs, and the reasons are codes in ``fault_code``
+(index into ``FAULTS``), from which ``fault`` is read as a list.
 """
 
 from __future__ import annotations
 
 import math
+
+import numpy as np
 
 from kilnd.config.safety import InputChecks
 from kilnd.io.image import IOImage
@@ -35,6 +40,7 @@ TC_RANGE = {
 
 # Why a point is not good; None when it is good or uncertain for the driver's own reason.
 DEVICE, OUT_OF_RANGE, FROZEN = "device", "out_of_range", "frozen"
+FAULTS = (None, DEVICE, OUT_OF_RANGE, FROZEN)  # fault_code -> fault
 
 
 class InputValidator:
@@ -71,29 +77,48 @@ class InputValidator:
             elif p.kind == "analog" and p.signal == "drive/armature_current":
                 self.low[i], self.high[i] = checks.armature_current.low, checks.armature_current.high
                 self.frozen_s[i] = frozen
-        self._last = [math.nan] * n
-        self._since = [math.inf] * n  # when the value last changed
-        self.fault: list[str | None] = [None] * n
+        self._arrays = bool(getattr(image, "arrays", False))
+        if self._arrays:
+            self._low, self._high = np.array(self.low), np.array(self.high)
+            self._frozen = np.array(self.frozen_s)
+            self._checked = self._frozen > 0.0
+            self._last_a = np.full(n, math.nan)
+            self._since_a = np.full(n, math.inf)
+            self.fault_code = np.zeros(n, dtype=np.int8)
+        else:
+            self._checks = list(zip(range(n), self.low, self.high, self.frozen_s))
+            self._last = [math.nan] * n
+            self._since = [math.inf] * n  # when the value last changed
+            self._fault: list[str | None] = [None] * n
+
+    @property
+    def fault(self) -> list[str | None]:
+        """Why each input is bad (None: no fault found): a list, indexed like the image."""
+        if self._arrays:
+            return [FAULTS[c] for c in self.fault_code.tolist()]
+        return self._fault
 
     def apply(self, t: float) -> None:
+        if self._arrays:
+            self._apply_arrays(t)
+            return
         img = self.image
         value, quality = img.value, img.quality
-        last, since, fault = self._last, self._since, self.fault
-        for i in range(len(value)):
-            q = quality[i]
-            v = value[i]
-            if q == BAD:
+        last, since, fault = self._last, self._since, self._fault
+        inf = math.inf
+        for i, lo, hi, f in self._checks:
+            if quality[i] == BAD:
                 fault[i] = DEVICE
-                since[i] = math.inf  # a fault breaks a frozen run
+                since[i] = inf  # a fault breaks a frozen run
                 continue
-            if not self.low[i] <= v <= self.high[i]:  # NaN too
+            v = value[i]
+            if not lo <= v <= hi:  # NaN too
                 quality[i] = BAD
                 fault[i] = OUT_OF_RANGE
-                since[i] = math.inf
+                since[i] = inf
                 continue
-            f = self.frozen_s[i]
             if f > 0.0:
-                if v != last[i] or since[i] == math.inf:
+                if v != last[i] or since[i] == inf:
                     last[i] = v
                     since[i] = t
                 elif t - since[i] >= f:
@@ -101,3 +126,25 @@ class InputValidator:
                     fault[i] = FROZEN
                     continue
             fault[i] = None
+
+    def _apply_arrays(self, t: float) -> None:
+        """The loop above as array operations (the same outcome input by input)."""
+        img = self.image
+        v, q = img.value, img.quality
+        assert isinstance(v, np.ndarray) and isinstance(q, np.ndarray)
+        last, since, code = self._last_a, self._since_a, self.fault_code
+        device = q == BAD
+        with np.errstate(invalid="ignore"):
+            in_range = (self._low <= v) & (v <= self._high)  # NaN: out of range
+        out = ~device & ~in_range
+        checked = ~device & in_range & self._checked
+        moved = checked & ((v != last) | (since == math.inf))
+        last[moved] = v[moved]
+        since[moved] = t
+        frozen = checked & ~moved & (t - since >= self._frozen)
+        since[device | out] = math.inf
+        q[out | frozen] = BAD
+        code[:] = 0
+        code[device] = 1
+        code[out] = 2
+        code[frozen] = 3

@@ -49,13 +49,13 @@ class VirtualClock:
 
     def __init__(self, start: float = 0.0, wall_offset: float = 1.7e9) -> None:
         self._t = start
-        self._wall_offset = wall_offset
+        self.wall_offset = wall_offset  # wall() - now()
 
     def now(self) -> float:
         return self._t
 
     def wall(self) -> float:
-        return self._t + self._wall_offset
+        return self._t + self.wall_offset
 
     def advance(self, seconds: float) -> None:
         if seconds < 0:

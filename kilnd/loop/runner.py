@@ -2,6 +2,11 @@
 
 An exception out of a task phase is a bug, not a device fault (drivers turn those into signal
 quality). It is counted and logged at a limited rate and the loop goes on with the next cycle.
+
+`cycle_virtual` is `cycle` for a clock that stands still within a cycle (a VirtualClock whose
+tasks never advance it, as the daemon's and the replay's): every phase takes no time, so it
+reads the clock twice instead of nine times and adds the cycles to the statistics in one go at
+each report. `spin_to_deadline` busy-waits the last ``spin_s`` before a deadline (real time).
 """
 
 from __future__ import annotations
@@ -46,6 +51,7 @@ class TaskRunner:
         record: int = 0,
         fifo_priority: int | None = None,
         cpu: int | None = None,
+        spin_s: float = 0.0,
     ) -> None:
         self.task = task
         self.clock = clock
@@ -60,6 +66,9 @@ class TaskRunner:
         self._overruns_logged = 0
         self.fifo_priority = fifo_priority
         self.cpu = cpu
+        self.spin_s = float(spin_s)
+        self._zero_cycles = 0  # cycle_virtual's, not yet in the statistics
+        self._last_report: float | None = None
         self.rt: dict[str, object] = {}  # what the scheduler's thread settings achieved
         # Clock time at the end of the last healthy cycle (no exception, not in a run of
         # overruns): the daemon's watchdog pings only while every task has one that is recent.
@@ -117,16 +126,64 @@ class TaskRunner:
             )
             self._overruns_logged = grid.overruns
         if t4 >= self._next_stats:
-            self._next_stats += self.stats_interval * max(1, int((t4 - self._next_stats) // self.stats_interval) + 1)
-            if self.stats_sink is not None:
-                report = self.stats.report(grid, clock.wall())
-                report["rt"] = self.rt
-                try:
-                    self.stats_sink(task.name, report)
-                except Exception:
-                    self.stats.errors += 1
-                    if self._error_log.ready(t4):
-                        log.exception("%s: publishing loop statistics failed", task.name)
+            self._report(t4)
+
+    def _report(self, now: float) -> None:
+        self._next_stats += self.stats_interval * max(1, int((now - self._next_stats) // self.stats_interval) + 1)
+        self.stats.add_zero_cycles(self._zero_cycles)
+        self._zero_cycles = 0
+        if self.stats_sink is None:
+            return
+        interval = None if self._last_report is None else now - self._last_report
+        self._last_report = now
+        assert self.grid is not None
+        report = self.stats.report(self.grid, self.clock.wall(), interval)
+        report["rt"] = self.rt
+        try:
+            self.stats_sink(self.task.name, report)
+        except Exception:
+            self.stats.errors += 1
+            if self._error_log.ready(now):
+                log.exception("%s: publishing loop statistics failed", self.task.name)
+
+    def cycle_virtual(self, t0: float, wall: float) -> None:
+        """`cycle` at t0 (wall: its wall time) on a clock that stands still within the cycle: the
+        same task calls, grid and reports, with every phase and the latency 0. The scheduler
+        has set the clock to t0 and checks that no task moved it."""
+        task, grid = self.task, self.grid
+        assert grid is not None, "start() before cycle()"
+        last = self._last_wake
+        dt = task.period if last is None else t0 - last
+        self._last_wake = t0
+        try:
+            task.read(t0, dt)
+            task.compute(t0, dt)
+            task.write(t0, dt)
+            task.publish(t0, wall)
+            self.last_healthy = t0
+        except Exception:
+            self.stats.errors += 1
+            if self._error_log.ready(t0):
+                log.exception("%s: cycle failed (%d errors so far)", task.name, self.stats.errors)
+        self._zero_cycles += 1
+        # Grid.advance(t0): a cycle that ends at its own deadline is never an overrun.
+        grid.consecutive = 0
+        slot = grid.slot = grid.slot + 1
+        grid.deadline = grid.start + slot * grid.period
+        if t0 >= self._next_stats:
+            self._report(t0)
+
+    def spin_to_deadline(self) -> None:
+        """Busy-wait until the deadline (the scheduler slept until spin_s before it); the time
+        spun goes to the statistics. It holds the GIL: keep spin_s to tens of microseconds."""
+        now = self.clock.now
+        deadline = self.deadline
+        t0 = t = now()
+        while t < deadline:
+            t = now()
+        self.stats.add_spin(t - t0)
 
     def stop(self) -> None:
+        self.stats.add_zero_cycles(self._zero_cycles)
+        self._zero_cycles = 0
         self.task.stop()

@@ -24,10 +24,18 @@ class ThreadedScheduler:
     """Start-up in two steps: every task starts (opens its devices) in its own thread; then,
     once all have, `before_run` runs (the daemon freezes the heap there, while no loop runs) and
     every task goes on one grid from a common t0. A task thread that dies or fails to start sets
-    `stop_event` and records why in `failures`, so the daemon stops instead of running half."""
+    `stop_event` and records why in `failures`, so the daemon stops instead of running half.
+    ``after_cycle``: per task name, called in that task's thread after each of its cycles, outside
+    its timed phases (the daemon's garbage collections in the thermal task's slack)."""
 
-    def __init__(self, runners: list[TaskRunner], before_run: Callable[[], None] = lambda: None) -> None:
+    def __init__(
+        self,
+        runners: list[TaskRunner],
+        before_run: Callable[[], None] = lambda: None,
+        after_cycle: dict[str, Callable[[], None]] | None = None,
+    ) -> None:
         self.runners = runners
+        self._after_cycle = dict(after_cycle or {})  # by task name: run in its thread after each cycle
         self.stop_event = threading.Event()
         self.failures: list[BaseException] = []
         self._before_run = before_run
@@ -57,8 +65,13 @@ class ThreadedScheduler:
             if self.stop_event.is_set():
                 return
             runner.begin(self._t0)
-            while runner.clock.sleep_until(runner.deadline, self.stop_event):
+            spin, after = runner.spin_s, self._after_cycle.get(runner.task.name)
+            while runner.clock.sleep_until(runner.deadline - spin, self.stop_event):
+                if spin:
+                    runner.spin_to_deadline()
                 runner.cycle()
+                if after is not None:
+                    after()
         except threading.BrokenBarrierError:
             pass
         except BaseException as exc:
@@ -98,31 +111,79 @@ class ThreadedScheduler:
 
 
 class VirtualScheduler:
-    def __init__(self, runners: list[TaskRunner], clock: VirtualClock) -> None:
+    """All runners in one thread in deadline order (the first in list order on a tie). The
+    earliest runs a batch of cycles up to the next deadline of another, so the order is that of
+    picking the earliest before every cycle without doing so. ``still_clock=True``: no task
+    advances the clock within a cycle (the daemon's, the replay's), so the runners use
+    `TaskRunner.cycle_virtual`; tests whose tasks spend virtual time leave it False."""
+
+    def __init__(self, runners: list[TaskRunner], clock: VirtualClock, still_clock: bool = False) -> None:
         for r in runners:
             if r.clock is not clock:
                 raise ValueError("all runners must share the scheduler's virtual clock")
         self.runners = runners
         self.clock = clock
+        self.still_clock = still_clock
         self.stop_event = threading.Event()
 
     def run(self, duration: float) -> None:
-        for r in self.runners:
-            r.task.start(self.clock.now())
-        t0 = self.clock.now()
-        for r in self.runners:
+        runners, clock, stop = self.runners, self.clock, self.stop_event
+        for r in runners:
+            r.task.start(clock.now())
+        t0 = clock.now()
+        for r in runners:
             r.begin(t0)
         end = t0 + duration
         try:
-            while not self.stop_event.is_set():
-                runner = min(self.runners, key=lambda r: r.deadline)
+            while not stop.is_set():
+                i = min(range(len(runners)), key=lambda j: runners[j].deadline)
+                runner = runners[i]
                 if runner.deadline > end:
                     break
-                self.clock.sleep_until(runner.deadline, self.stop_event)
-                runner.cycle()
+                # run it while its deadline comes before every other's (or ties and it is first)
+                bound, first = end, True  # first: runner i goes before the others at `bound`
+                for j, r in enumerate(runners):
+                    if j == i:
+                        continue
+                    if r.deadline < bound:
+                        bound, first = r.deadline, i < j
+                    elif r.deadline == bound and j < i:
+                        first = False
+                grid = runner.grid
+                assert grid is not None
+                if self.still_clock:
+                    self._batch_still(runner, grid, bound, first, end)
+                    continue
+                while True:
+                    dl = grid.deadline
+                    if dl > bound or (dl == bound and not first) or dl > end:
+                        break
+                    clock.sleep_until(dl, stop)
+                    runner.cycle()
+                    if stop.is_set():
+                        break
         finally:
-            for r in self.runners:
+            for r in runners:
                 r.stop()
+
+    def _batch_still(self, runner: TaskRunner, grid, bound: float, first: bool, end: float) -> None:
+        """The batch of `run` with `TaskRunner.cycle_virtual`: the clock is set here (it only
+        moves forward: deadlines do) and must not move within a cycle; a stop request is seen
+        within 16 cycles."""
+        clock, stop = self.clock, self.stop_event
+        cycle, offset = runner.cycle_virtual, clock.wall_offset
+        k = 0
+        while True:
+            dl = grid.deadline
+            if dl > bound or (dl == bound and not first) or dl > end:
+                break
+            clock._t = dl
+            cycle(dl, dl + offset)
+            if clock._t != dl:
+                raise RuntimeError(f"{runner.task.name}: a task moved the virtual clock; use still_clock=False")
+            k += 1
+            if not k & 15 and stop.is_set():
+                break
 
     def request_stop(self) -> None:
         self.stop_event.set()

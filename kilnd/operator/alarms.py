@@ -33,6 +33,9 @@ class Alarm:
     since: float | None = None  # when it last went active (the caller's clock)
     _pending: float | None = None  # when the condition first held, for the on-delay
     changed: bool = True  # since the last publish
+    # Active or its on-delay running: an update with a false condition (a value at or below the
+    # limit) changes nothing else while this is False, so a loop may skip the call then.
+    watching: bool = False
 
     def update_value(self, value: float, t: float) -> None:
         if not math.isfinite(value):
@@ -63,6 +66,7 @@ class Alarm:
                 else:
                     self.state = RTN_UNACK
                 self.changed = True
+        self.watching = self.active or self._pending is not None
 
     def ack(self) -> bool:
         """Acknowledge; True if that changed the state (acking a normal alarm does nothing)."""

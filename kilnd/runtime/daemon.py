@@ -172,7 +172,7 @@ class Daemon:
         if isinstance(self.clock, VirtualClock):
             if duration is None:
                 raise ValueError("a virtual-time run needs a duration")
-            self._scheduler = VirtualScheduler(self.runners, self.clock)
+            self._scheduler = VirtualScheduler(self.runners, self.clock, still_clock=True)
             if self._stop.is_set():
                 self._scheduler.request_stop()
             self._scheduler.run(duration)

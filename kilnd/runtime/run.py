@@ -89,8 +89,9 @@ def run_daemon(args: argparse.Namespace) -> int:
         if session is not None:
             session.close()
     if isinstance(publisher, MemoryPublisher):
-        for key in sorted(publisher.latest):
-            sample = publisher.latest[key]
+        latest = publisher.latest
+        for key in sorted(latest):
+            sample = latest[key]
             if "value" in sample and "quality" in sample:
                 print(f"{key:40s} {sample['value']!s:>14} {sample['unit']:6s} {sample['quality']}")
     return 0

@@ -220,9 +220,10 @@ class DriveTask:
             self._enc_gap_since = None
         self.coasting = False
         self._t_enc = t
-        if not self._locked(t, int(count), dt_enc):
+        count = int(count)
+        if not (self._started and self._lock_until is not None) and not self._locked(t, count, dt_enc):
             return
-        self.omega = self.speed_est.step(int(count), dt_enc)
+        self.omega = self.speed_est.step(count, dt_enc)
         # Ramp-limit the reference so a setpoint step does not ask for start-up torque.
         step = self.ramp * dt
         err = self.speed_target - self.speed_ref
@@ -268,11 +269,18 @@ class DriveTask:
         self.speed_ref = 0.0
 
     def _update_alarms(self, t: float) -> None:
-        if self._overload is not None and self.q_torque != BAD and self._started:
-            self._overload.update_value(abs(self.torque_hat) / self.rated_torque, t)
+        ov = self._overload
+        if ov is not None and self.q_torque != BAD and self._started:
+            v = abs(self.torque_hat) / self.rated_torque
+            if ov.watching or not v <= ov.limit:  # type: ignore[operator]
+                ov.update_value(v, t)
+            else:
+                ov.value = v  # at or below the limit, idle: nothing else would change
         q = self.image.quality
         for alarm, i in self._sensor_alarms:
-            alarm.update_condition(q[i] == BAD, t)
+            bad = q[i] == BAD
+            if bad or alarm.watching:
+                alarm.update_condition(bad, t)
 
     def _locked(self, t: float, count: int, dt: float) -> bool:
         """Bumpless start: the kiln may already be turning (a restart). For the first `lock_s`

@@ -44,6 +44,7 @@ class DriveModes:
         self._cause: str | None = None  # the cause now, latched or not
         self._encoder_seen = False
         self._current_seen = False
+        self._quiet = False  # the last observe found nothing to watch (see observe)
 
     # -- per cycle ------------------------------------------------------------------------
     def observe(
@@ -58,6 +59,17 @@ class DriveModes:
         """``overrun_s``: how long the task has overrun every cycle (since its last on-time
         cycle); ``temperature_c``: the kiln's hottest temperature, NaN if unknown."""
         s = self.cfg
+        if (
+            self._quiet
+            and not (encoder_bad or current_bad or overspeed)
+            and overrun_s < s.max_overrun_s
+            and self._t_first is not None
+        ):
+            # The usual cycle (both inputs good and seen, nothing pending, no safe state): what the
+            # general path below would do comes down to this.
+            self.hot = kiln_is_hot(temperature_c, s.hot_above_c, self.hot)
+            self._cause = None
+            return
         if self._t_first is None:
             self._t_first = t
         self.hot = kiln_is_hot(temperature_c, s.hot_above_c, self.hot)
@@ -78,6 +90,13 @@ class DriveModes:
         self._overspeed_since = (
             (self._overspeed_since if self._overspeed_since is not None else t) if overspeed else None
         )
+        self._quiet = (
+            self._encoder_seen
+            and self._current_seen
+            and self._encoder_bad_since is None
+            and self._current_bad_since is None
+            and self._overspeed_since is None
+        )
         cause = None
         if self._encoder_bad_since is not None and t - self._encoder_bad_since >= s.stale_s:
             cause = ENCODER_BAD
@@ -91,6 +110,7 @@ class DriveModes:
         if cause is not None and self.safe_reason is None:
             self.safe_reason = cause
             self.changed = True
+        self._quiet = self._quiet and cause is None and self.safe_reason is None
         if self.safe_reason is not None:
             # Creep needs a speed measurement: blind, neither a held current (the lab kiln's
             # friction falls with speed: it runs away) nor the drive model (its eccentric load

@@ -282,6 +282,8 @@ class DrivePlant:
             w_lin = max(w_lin, 5.3 * self._w_s)
         self.w_lin = w_lin
         self._maps: dict[int, tuple[float, ...]] = {}
+        self._imax, self._vmax, self._ke = amplifier.i_max, amplifier.v_max, motor.k_e
+        self._unb_phase = kiln.unbalance_phase_rad
         self._grid_map: np.ndarray | None = None
         self.exact_steps = 0
         self.substepped_steps = 0
@@ -406,8 +408,9 @@ class DrivePlant:
 
     def _exact_map(self, k: int) -> tuple[float, ...]:
         """The step of k grid steps: rows i, I, w, delta theta over columns i, I, w, i_ref,
-        T_load, flat. The map of one grid step raised to the k-th power (the ZOH map of k*dt
-        with the inputs held is the k-th power of that of dt)."""
+        T_load, flat, then the burden noise's coefficients. The map of one grid step raised to
+        the k-th power (the ZOH map of k*dt with the inputs held is the k-th power of that of
+        dt)."""
         c = self._maps.get(k)
         if c is None:
             if self._grid_map is None:
@@ -416,82 +419,77 @@ class DrivePlant:
                 aug[:4, :4], aug[:4, 4:] = f, g
                 self._grid_map = aug
             e = np.linalg.matrix_power(self._grid_map, k)
-            c = tuple(e[:4][:, [0, 1, 2, 4, 5]].ravel().tolist())
+            kiln, h = self.kiln, k / _GRID_PER_S
+            a = math.exp(-h / kiln.load_noise_tau_s)  # the burden noise over the step: a x + b N(0, 1)
+            b = kiln.load_noise_std_nm * math.sqrt(1.0 - a * a)
+            c = (*e[:4][:, [0, 1, 2, 4, 5]].ravel().tolist(), a, b)
             self._maps[k] = c  # at most max_exact_step_s * 1e6 of them
         return c
-
-    def _step_exact(self, dt: float, command: float) -> bool:
-        """One exact step in the linear regime; False, having changed nothing the substeps do not
-        redo, outside it."""
-        w = self.omega_m
-        wl = self.w_lin
-        if -wl <= w <= wl:
-            return False
-        carry = self._carry + dt
-        k = round(carry * _GRID_PER_S)
-        if k < 1:
-            return False
-        c = self._maps.get(k)
-        if c is None:
-            c = self._exact_map(k)
-        imax = self.amplifier.i_max
-        iref = -imax if command < -imax else (imax if command > imax else command)
-        t = self.time_s
-        if not self._burden_from <= t < self._burden_until:
-            self._update_burden(t)
-        kiln = self.kiln
-        tn = self.load_noise_nm
-        noise_i = self._noise_i
-        if kiln.load_noise_std_nm > 0.0:
-            if noise_i >= len(self._noise_buf):
-                self._noise_buf = self.rng.standard_normal(1024).tolist()  # type: ignore[union-attr]
-                self._noise_i = noise_i = 0
-            a = math.exp(-dt / kiln.load_noise_tau_s)
-            tn = a * tn + kiln.load_noise_std_nm * math.sqrt(1.0 - a * a) * self._noise_buf[noise_i]
-            noise_i += 1
-        # T_load held over the step: +-T_c (|w| > w_lin), the noise, the eccentric term at the
-        # mid-step angle.
-        tl = (self._tc if w > 0.0 else -self._tc) + tn
-        th = self.theta_m
-        if self._unb:
-            h = k / _GRID_PER_S
-            tl += self._unb * math.sin((th + 0.5 * h * w) * self._inv_n + kiln.unbalance_phase_rad)
-        pi = self.current_pi
-        kp, ke, vmax = pi.kp, self.motor.k_e, self.amplifier.v_max
-        i, ii = self.i_a, pi.integral
-        if not -vmax < kp * (iref - i) + ii + ke * w < vmax:
-            return False  # the amplifier starts the step at its rail
-        f00, f01, f02, f03, f04, f10, f11, f12, f13, f14, f20, f21, f22, f23, f24, f30, f31, f32, f33, f34 = c
-        w1 = f20 * i + f21 * ii + f22 * w + f23 * iref + f24 * tl
-        if not (w1 > wl if w > 0.0 else w1 < -wl):
-            return False  # into the friction's steep zone (stopping, reversing)
-        i1 = f00 * i + f01 * ii + f02 * w + f03 * iref + f04 * tl
-        ii1 = f10 * i + f11 * ii + f12 * w + f13 * iref + f14 * tl
-        v1 = kp * (iref - i1) + ii1 + ke * w1
-        if not -vmax < v1 < vmax:
-            return False  # and ends it there
-        self.theta_m = th + (f30 * i + f31 * ii + f32 * w + f33 * iref + f34 * tl)
-        self.omega_m = w1
-        self.i_a = i1
-        self.v_a = v1
-        pi.integral = ii1
-        pi.output = v1
-        pi.saturated = False
-        self.load_noise_nm = tn
-        self._noise_i = noise_i
-        self._carry = carry - k / _GRID_PER_S
-        self.time_s = t + dt
-        self.command = command
-        self.exact_steps += 1
-        return True
 
     # ----------------------------------------------------------------------------- stepping
     def step(self, dt: float, command: float) -> None:
         """Advance by dt (s) with `command` held: armature current reference (A) in current mode,
         armature voltage (V) in voltage mode."""
         command = float(command)
-        if self._exact_ok and self.enabled and 0.0 < dt <= self.max_exact_step_s and self._step_exact(dt, command):
-            return
+        if self._exact_ok and self.enabled and 0.0 < dt <= self.max_exact_step_s:
+            # An exact step if the drive is in the linear regime (module docstring); where it is
+            # not, nothing below has been changed that the substeps do not redo.
+            w = self.omega_m
+            wl = self.w_lin
+            carry = self._carry + dt
+            k = round(carry * _GRID_PER_S)
+            if (w > wl or w < -wl) and k >= 1:
+                c = self._maps.get(k)
+                if c is None:
+                    c = self._exact_map(k)
+                imax = self._imax
+                iref = -imax if command < -imax else (imax if command > imax else command)
+                t = self.time_s
+                if not self._burden_from <= t < self._burden_until:
+                    self._update_burden(t)
+                (f00, f01, f02, f03, f04, f10, f11, f12, f13, f14) = c[:10]
+                (f20, f21, f22, f23, f24, f30, f31, f32, f33, f34, na, nb) = c[10:]
+                tn = self.load_noise_nm
+                noise_i = self._noise_i
+                if nb:  # burden avalanche noise: one draw per step
+                    if noise_i >= len(self._noise_buf):
+                        self._noise_buf = self.rng.standard_normal(1024).tolist()  # type: ignore[union-attr]
+                        self._noise_i = noise_i = 0
+                    tn = na * tn + nb * self._noise_buf[noise_i]
+                    noise_i += 1
+                # T_load held over the step: +-T_c, the noise, the eccentric term at mid-step.
+                tl = (self._tc if w > 0.0 else -self._tc) + tn
+                th = self.theta_m
+                if self._unb:
+                    tl += self._unb * math.sin((th + (0.5 / _GRID_PER_S) * k * w) * self._inv_n + self._unb_phase)
+                pi = self.current_pi
+                kp, ke, vmax = pi.kp, self._ke, self._vmax
+                i, ii = self.i_a, pi.integral
+                w1 = f20 * i + f21 * ii + f22 * w + f23 * iref + f24 * tl
+                # the amplifier off its rails at both ends (so all through), and w1 still beyond
+                # the friction's steep zone (not stopping, not reversing)
+                if -vmax < kp * (iref - i) + ii + ke * w < vmax and (w1 > wl if w > 0.0 else w1 < -wl):
+                    i1 = f00 * i + f01 * ii + f02 * w + f03 * iref + f04 * tl
+                    ii1 = f10 * i + f11 * ii + f12 * w + f13 * iref + f14 * tl
+                    v1 = kp * (iref - i1) + ii1 + ke * w1
+                    if -vmax < v1 < vmax:
+                        self.theta_m = th + (f30 * i + f31 * ii + f32 * w + f33 * iref + f34 * tl)
+                        self.omega_m = w1
+                        self.i_a = i1
+                        self.v_a = v1
+                        pi.integral = ii1
+                        pi.output = v1
+                        pi.saturated = False
+                        self.load_noise_nm = tn
+                        self._noise_i = noise_i
+                        self._carry = carry - k / _GRID_PER_S
+                        self.time_s = t + dt
+                        self.command = command
+                        self.exact_steps += 1
+                        return
+        self._substeps(dt, command)
+
+    def _substeps(self, dt: float, command: float) -> None:
         if not dt > 0.0:
             if dt == 0.0:
                 return

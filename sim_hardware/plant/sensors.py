@@ -36,23 +36,47 @@ LOOP_MAX_MA = 21.5
 
 
 class _NormalBuffer:
-    """Standard normal samples from `rng`, fetched in blocks (cheap scalar draws)."""
+    """Standard normal samples from `rng`, fetched in blocks: cheap scalar draws (`()`) and
+    vector draws (`take(k)`) from one stream, so k scalar draws and one take(k) give the same
+    numbers."""
 
-    __slots__ = ("_rng", "_buf", "_i", "_block")
+    __slots__ = ("_rng", "_buf", "_arr", "_i", "_block")
 
     def __init__(self, rng: np.random.Generator, block: int = 1024) -> None:
         self._rng = rng
         self._block = block
+        self._arr = np.zeros(0)
         self._buf: list[float] = []
+        self._i = 0
+
+    def _refill(self) -> None:
+        self._arr = self._rng.standard_normal(self._block)
+        self._buf = self._arr.tolist()
         self._i = 0
 
     def __call__(self) -> float:
         i = self._i
         if i >= len(self._buf):
-            self._buf = self._rng.standard_normal(self._block).tolist()
+            self._refill()
             i = 0
         self._i = i + 1
         return self._buf[i]
+
+    def take(self, k: int) -> np.ndarray:
+        """The next k samples as an array (the ones k scalar draws would give)."""
+        i = self._i
+        if i + k <= len(self._buf):
+            self._i = i + k
+            return self._arr[i : i + k]
+        parts = []
+        while k > 0:
+            if self._i >= len(self._buf):
+                self._refill()
+            j = min(len(self._buf), self._i + k)
+            parts.append(self._arr[self._i : j])
+            k -= j - self._i
+            self._i = j
+        return np.concatenate(parts) if len(parts) != 1 else parts[0]
 
 
 def _check_rng(rng: object) -> np.random.Generator:
@@ -87,6 +111,15 @@ class Thermocouple:
         out = t + self.offset_c + self.noise_std_c * self.rng.standard_normal(t.shape)
         if np.any(self.open_circuit):
             out = np.where(np.broadcast_to(self.open_circuit, t.shape), np.nan, out)
+        return out
+
+    def read_each(self, true_c: np.ndarray) -> np.ndarray:
+        """What one scalar `read` per element, in order, returns, as one array: the same noise
+        stream (the block buffer), so it can replace a loop of scalar reads bit for bit."""
+        out = np.asarray(true_c, dtype=float) + float(self.offset_c)
+        out += self.noise_std_c * self._gauss.take(out.shape[0])
+        if self.open_circuit is True:
+            out[:] = math.nan
         return out
 
 
