@@ -139,6 +139,14 @@ class SimThermalHardware:
         out.append(TruthSignal("burner/air_flow", "SLPM", lambda: sim.burner.air.flow))
         return out
 
+    def truth_values(self) -> list[float]:
+        """Every truth signal's value now, in the order of `truth` (what each read gives)."""
+        temps, sim = self.wiring.temps, self.sim
+        q = sim.burner.heat_to_slices()
+        per_slice = np.stack([temps["t1"], temps["t2"], temps["t3"], temps["t4"], q], axis=1).ravel()
+        pyro = np.asarray(temps["t1"])[sim.pyrometer_slice] if sim.pyrometer_slice else np.zeros(0)
+        return [*per_slice.tolist(), *pyro.tolist(), sim.burner.fuel.flow, sim.burner.air.flow]
+
     def open(self) -> None:
         self.wiring.snapshot_thermal()
 

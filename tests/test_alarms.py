@@ -94,3 +94,28 @@ def test_board_publishes_changes_at_once_and_everything_at_the_republish_interva
     assert board.ack("all") == ["bzt_high"] and board.ack("nope") == []
     j = a.to_json(1000.6, 1001.0)
     assert j["state"] == ACKED and j["active"] and j["acked"] and j["value"] == 120.0 and j["since"] == 1000.6
+
+
+def test_an_unchanged_alarm_is_republished_as_its_last_payload_with_the_new_ts():
+    from kilnd.bus.memory import MemoryPublisher
+    from kilnd.operator.alarm_sets import AlarmOutput
+
+    hi = Alarm("bzt_high", "BZT high", "degC", limit=1450.0, deadband=5.0)
+    sensor = Alarm("sensor/x", "x failed")
+    board = AlarmBoard([hi, sensor], republish_s=1.0)
+    pub = MemoryPublisher()
+    out = AlarmOutput(board, pub)
+    wall0 = 1.7e9
+
+    def step(t: float, temp: float, bad: bool) -> dict:
+        hi.update_value(temp, t)
+        sensor.update_condition(bad, t)
+        out.publish(t, wall0 + t)
+        return pub.latest
+
+    for t, temp, bad in [(0.0, 1400.0, False), (1.0, 1400.0, False), (2.0, 1460.0, True), (3.0, 1460.0, True)]:
+        latest = step(t, temp, bad)
+        for a in (hi, sensor):  # what a full encoding of each alarm now says
+            since = None if a.since is None else a.since + wall0
+            assert latest[f"alarms/{a.name}"] == a.to_json(since, wall0 + t)
+    assert pub.counts["alarms/sensor/x"] == 4 and hi.active and sensor.active

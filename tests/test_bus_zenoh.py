@@ -398,3 +398,43 @@ def test_clients_through_a_python_router(zenoh_endpoint, key_prefix, wait_for) -
             assert decode(inbox.samples[0][1])["value"] == 1.9
     finally:
         router.close()
+
+
+def test_put_many_and_republish_send_what_put_and_put_json_send(zenoh_pair, key_prefix, wait_for) -> None:
+    # A cycle's samples in one put_many (values formatted in one call, one ts) are byte for byte
+    # the payloads one put each gives; a status object republished with a new ts is the one
+    # put_json would send with that ts.
+    server, client, _ = zenoh_pair
+    inbox = Inbox()
+    client.declare_subscriber(f"{key_prefix}/**", inbox)
+    enc = {"degC": SignalEncoder("degC"), "W": SignalEncoder("W")}
+    with SignalPublisher(server, key_prefix) as pub:
+        specs = [("a", "degC"), ("b", "W"), ("c", "degC"), ("d", "degC"), ("e", "W")]
+        hs = [pub.declare(s, u) for s, u in specs]
+        st = pub.declare("alarms/x")
+        values = [812.25, math.nan, -0.0, 1e-300, math.inf]
+        quality = ["good", "uncertain", "bad", "good", "good"]
+        ts = 1765555200.123456
+        faults = [None, "device", None, "frozen", None]
+        obj = {"name": "x", "state": "normal", "value": None, "limit": 1450.0, "ts": 1.5}
+        assert wait_for(lambda: client.info.peers_zid() and server.info.peers_zid(), 5.0)
+
+        def arrived() -> bool:
+            with inbox.lock:
+                inbox.samples.clear()
+            assert pub.put_many(hs, values, quality, ts, {"fault": faults}) == 5
+            assert pub.put_many(hs[:2], values[:2], quality[:2], ts) == 2
+            assert pub.put_json(st, obj) and pub.republish(st, ts) and pub.republish_many([st, hs[0]], 2.5) == [hs[0]]
+            return wait_for(lambda: len(inbox.samples) == 10, 1.0)
+
+        assert wait_for(arrived, 10.0, poll=0.1)
+        got = [s[1] for s in inbox.samples]
+        for k, (s, u) in enumerate(specs):
+            extra = {"fault": faults[k]} if faults[k] else {}
+            assert got[k] == enc[u].encode(values[k], quality[k], ts, **extra), s
+        assert got[5:7] == [enc["degC"].encode(812.25, "good", ts), enc["W"].encode(math.nan, "uncertain", ts)]
+        assert got[7] == dumps(obj)
+        assert got[8] == dumps({**obj, "ts": ts}) and got[9] == dumps({**obj, "ts": 2.5})
+        assert decode(got[1])["quality"] == "bad" and decode(got[1])["value"] is None
+        with pytest.raises(ValueError, match="quality"):
+            pub.put_many(hs[:1], [1.0], ["fine"], ts)

@@ -72,3 +72,14 @@ def test_vector_draws_are_the_scalar_draws():
     assert [tc_a.read(x) for x in true] == tc_b.read_each(true).tolist()
     tc_b.open_circuit = True
     assert np.isnan(tc_b.read_each(true[:3])).all()
+
+
+def test_truth_values_are_the_truth_reads():
+    cfg = load_config(None)
+    backend = load_backend(cfg)
+    points = cfg.thermal_points()
+    hw = backend.hardware("thermal", points, [])
+    image = IOImage(points, [], arrays=True)
+    hw.open()
+    hw.read(5.0, 5.0, image)
+    assert hw.truth_values() == [float(ts.read()) for ts in hw.truth]

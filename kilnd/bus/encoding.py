@@ -12,7 +12,9 @@ time of the measurement, float) and any extra fields after them (e.g. ``std``).
 The loop encodes from its real-time thread, a few hundred messages a second, so
 :class:`SignalEncoder` pre-builds the constant parts once per signal (one bytes template per
 quality) and encodes with a single bytes ``%`` format: no ``json.dumps``, no dict, no str->bytes
-copy. Floats are written with ``repr`` (the shortest text that round-trips exactly).
+copy. Floats are written with ``repr`` (the shortest text that round-trips exactly); that
+formatting is most of the cost, so a cycle's samples, which share one ``ts``, format it once
+(``ts_text``), and :func:`float_texts` formats a whole list of values in one call.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ import json
 import math
 from typing import Any
 
-__all__ = ["QUALITIES", "SignalEncoder", "decode", "dumps"]
+__all__ = ["QUALITIES", "SignalEncoder", "decode", "dumps", "float_texts", "status_head", "ts_text"]
 
 QUALITIES = ("good", "uncertain", "bad")
 _RESERVED = frozenset({"value", "unit", "quality", "ts"})
@@ -54,7 +56,7 @@ class SignalEncoder:
     programming error and raises ValueError.
     """
 
-    __slots__ = ("unit", "_head", "_closed", "_open", "_bad_null_closed", "_bad_null_open", "_keys")
+    __slots__ = ("unit", "_head", "_closed", "_open", "_bad_null_closed", "_bad_null_open", "_keys", "plain", "null")
 
     def __init__(self, unit: str) -> None:
         if not isinstance(unit, str):
@@ -66,11 +68,15 @@ class SignalEncoder:
         self._closed: dict[str, bytes] = {}
         self._open: dict[str, bytes] = {}
         for q in QUALITIES:
-            t = b'{"value":%s,"unit":' + u + b',"quality":"' + q.encode() + b'","ts":%r'
+            t = b'{"value":%s,"unit":' + u + b',"quality":"' + q.encode() + b'","ts":%s'
             self._open[q] = t
             self._closed[q] = t + b"}"
         self._bad_null_closed = self._closed["bad"].replace(b"%s", b"null", 1)
         self._bad_null_open = self._open["bad"].replace(b"%s", b"null", 1)
+        # For a caller that formats itself (SignalPublisher.put_many): quality -> the template of
+        # a sample without extras, `plain[q] % (value_text, ts_text)`; `null % ts_text`.
+        self.plain = self._closed
+        self.null = self._bad_null_closed
         self._keys: dict[str, bytes] = {}  # extra field name -> b',"name":'
 
     def _key(self, name: str) -> bytes:
@@ -82,26 +88,34 @@ class SignalEncoder:
         return frag
 
     def encode(self, value: Any, quality: str, ts: float, **extra: Any) -> bytes:
-        ts = float(ts)
-        if ts - ts != 0.0:  # NaN or inf: never publish invalid JSON
-            raise ValueError(f"ts must be finite Unix seconds, got {ts!r}")
-        # Fast path: a finite float. `v - v == 0.0` is False for NaN and +-inf.
-        if type(value) is float and value - value == 0.0:
-            tmpl = self._closed if not extra else self._open
-            try:
-                head = tmpl[quality] % (b"%r" % value, ts)
-            except KeyError:
-                raise ValueError(f"quality must be one of {QUALITIES}, got {quality!r}") from None
-        else:
-            if quality not in self._closed:
-                raise ValueError(f"quality must be one of {QUALITIES}, got {quality!r}")
-            v = _value_bytes(value)
-            if v is None:  # no usable value: null, and the quality can only be bad
-                head = (self._bad_null_closed if not extra else self._bad_null_open) % (ts,)
+        return self.encode_text(None, value, quality, ts_text(ts), extra)
+
+    def encode_text(self, text: bytes | None, value: Any, quality: str, ts: bytes, extra: dict | None = None) -> bytes:
+        """`encode` with ``ts`` already formatted (`ts_text`) and, when ``text`` is given, the
+        value's text too (`float_texts`: None there for a non-finite value)."""
+        if text is None:
+            # Fast path: a finite float. `v - v == 0.0` is False for NaN and +-inf.
+            if type(value) is float and value - value == 0.0:
+                text = b"%r" % value
             else:
-                head = ((self._closed if not extra else self._open)[quality]) % (v, ts)
-        if not extra:
-            return head
+                if quality not in self._closed:
+                    raise ValueError(f"quality must be one of {QUALITIES}, got {quality!r}")
+                text = _value_bytes(value)
+                if text is None:  # no usable value: null, and the quality can only be bad
+                    head = (self._bad_null_closed if not extra else self._bad_null_open) % (ts,)
+                    return head if not extra else self._extras(head, extra)
+        try:
+            head = (self._closed if not extra else self._open)[quality] % (text, ts)
+        except KeyError:
+            raise ValueError(f"quality must be one of {QUALITIES}, got {quality!r}") from None
+        return head if not extra else self._extras(head, extra)
+
+    def encode_null(self, ts: bytes, extra: dict | None = None) -> bytes:
+        """A sample without a value: null, bad."""
+        head = (self._bad_null_closed if not extra else self._bad_null_open) % (ts,)
+        return head if not extra else self._extras(head, extra)
+
+    def _extras(self, head: bytes, extra: dict) -> bytes:
         parts = [head]
         for name, v in extra.items():
             parts.append(self._key(name))
@@ -118,6 +132,40 @@ class SignalEncoder:
         return b"".join(parts)
 
     __call__ = encode
+
+
+def ts_text(ts: float) -> bytes:
+    """The JSON text of a sample time (finite Unix seconds; ValueError otherwise)."""
+    ts = float(ts)
+    if ts - ts != 0.0:  # NaN or inf: never publish invalid JSON
+        raise ValueError(f"ts must be finite Unix seconds, got {ts!r}")
+    return b"%r" % ts
+
+
+def float_texts(values: list[float]) -> list[bytes | None]:
+    """The JSON text of each of a list of floats, formatted in one call (``repr`` of the list:
+    the shortest round-trip text of each); None for NaN and +-inf (no value)."""
+    if not values:
+        return []
+    text = repr(values).encode()
+    out: list[bytes | None] = text[1:-1].split(b", ")  # type: ignore[assignment]
+    if b"n" in text:  # nan, inf (a float's repr has no other n): no JSON number
+        out = [None if t is None or t.endswith((b"nan", b"inf")) else t for t in out]
+    return out
+
+
+def status_head(payload: bytes) -> bytes | None:
+    """The part of a status object's payload before its ``ts`` value, when ``ts`` is its last
+    field (``{..., "ts": 1.7e9}``): republishing it with a new time is head + text + ``}``."""
+    k = payload.rfind(b',"ts":')
+    if k < 0 or not payload.endswith(b"}"):
+        return None
+    tail = payload[k + 6 : -1]
+    try:
+        float(tail)
+    except ValueError:
+        return None
+    return payload[: k + 6]
 
 
 def _value_bytes(value: Any) -> bytes | None:

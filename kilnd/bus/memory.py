@@ -57,8 +57,37 @@ class MemoryPublisher:
             h.append((ts, value, quality))
         return True
 
+    def put_many(
+        self,
+        handles: list[int],
+        values: list[float],
+        qualities: list[str],
+        ts: float,
+        extras: dict[str, list[Any]] | None = None,
+    ) -> int:
+        put = self.put
+        if not extras:
+            for h, v, q in zip(handles, values, qualities):
+                put(h, v, q, ts)
+            return len(handles)
+        names = list(extras)
+        for k, h in enumerate(handles):
+            put(h, values[k], qualities[k], ts, **{n: extras[n][k] for n in names if extras[n][k] is not None})
+        return len(handles)
+
     def put_json(self, handle: int, obj: dict) -> bool:
         self._last[handle] = dict(obj)
+        self._n[handle] += 1
+        return True
+
+    def republish_many(self, handles: list[int], ts: float) -> list[int]:
+        return [h for h in handles if not self.republish(h, ts)]
+
+    def republish(self, handle: int, ts: float) -> bool:
+        last = self._last[handle]
+        if not isinstance(last, dict) or "ts" not in last:
+            return False
+        self._last[handle] = {**last, "ts": ts}
         self._n[handle] += 1
         return True
 

@@ -17,7 +17,7 @@ from typing import Any
 
 import zenoh
 
-from kilnd.bus.encoding import SignalEncoder, dumps
+from kilnd.bus.encoding import SignalEncoder, dumps, float_texts, status_head, ts_text
 from kilnd.bus.errors import BusError, zenoh_message
 from kilnd.signals.names import check_key
 
@@ -46,6 +46,8 @@ class SignalPublisher:
         self._errors: list[int] = []
         self._sent: list[int] = []
         self._last_error: list[str | None] = []
+        self._heads: list[bytes | None] = []  # a status object's payload up to its ts, to republish
+        self._ts: tuple[float, bytes] = (float("nan"), b"")  # the last ts and its text
         self._closed = False
         self._lock = threading.Lock()  # declare/close only; never taken by put
 
@@ -83,6 +85,7 @@ class SignalPublisher:
             self._errors.append(0)
             self._sent.append(0)
             self._last_error.append(None)
+            self._heads.append(None)
             self._by_suffix[suffix] = h
             return h
 
@@ -94,17 +97,103 @@ class SignalPublisher:
         ``null`` with quality ``"bad"``. A bad quality string or handle is a programming error
         and raises (ValueError / IndexError).
         """
-        payload = self._encoders[handle].encode(value, quality, _time() if ts is None else ts, **extra)
+        payload = self._encoders[handle].encode_text(None, value, quality, self._ts_text(ts), extra)
         return self._send(handle, payload)
 
+    def _ts_text(self, ts: float | None) -> bytes:
+        """A cycle's samples share one ts: format it once."""
+        if ts is None:
+            ts = _time()
+        last = self._ts
+        if ts is last[0]:
+            return last[1]
+        text = ts_text(ts)
+        self._ts = (ts, text)
+        return text
+
+    def put_many(
+        self,
+        handles: list[int],
+        values: list[float],
+        qualities: list[str],
+        ts: float,
+        extras: dict[str, list[Any]] | None = None,
+    ) -> int:
+        """Publish one sample on each handle, all of time ``ts`` (one cycle's): ``values`` Python
+        floats (NaN and +-inf publish as null, bad), ``qualities`` labels, ``extras`` per field a
+        list with each sample's value (None: no such field on that sample). The same payloads as
+        one `put` each, with the values formatted in one call. Returns how many were handed to
+        zenoh (the rest failed and were counted)."""
+        tsb = self._ts_text(ts)
+        texts = float_texts(values)
+        encoders, pubs, sent = self._encoders, self._pubs, self._sent
+        names = list(extras) if extras else []
+        ok = 0
+        for k, h in enumerate(handles):
+            text = texts[k]
+            enc = encoders[h]
+            if not names:  # the usual sample: one template, formatted here
+                if text is None:
+                    payload = enc.null % (tsb,)
+                else:
+                    try:
+                        payload = enc.plain[qualities[k]] % (text, tsb)
+                    except KeyError:
+                        raise ValueError(f"quality must be one of good, uncertain, bad, got {qualities[k]!r}") from None
+            else:
+                extra = {n: extras[n][k] for n in names if extras[n][k] is not None}  # type: ignore[index]
+                if text is None:
+                    payload = enc.encode_null(tsb, extra)
+                else:
+                    payload = enc.encode_text(text, None, qualities[k], tsb, extra)
+            try:
+                pubs[h].put(payload)
+            except Exception as exc:  # zenoh.ZError (session closed, ...) or anything from the binding
+                self._count(h, str(exc))
+                continue
+            sent[h] += 1
+            ok += 1
+        return ok
+
     def put_json(self, handle: int, obj: dict[str, Any]) -> bool:
-        """Publish a status object (loop statistics, ...) as compact JSON; NaN becomes null."""
+        """Publish a status object (loop statistics, ...) as compact JSON; NaN becomes null. An
+        object whose last field is ``ts`` can then be sent again with a new time: `republish`."""
         try:
             payload = dumps(obj)
         except (TypeError, ValueError) as exc:
             self._count(handle, f"not JSON serialisable: {exc}")
             return False
+        self._heads[handle] = status_head(payload)
         return self._send(handle, payload)
+
+    def republish(self, handle: int, ts: float) -> bool:
+        """Send the last status object of this handle again with ``ts`` as its time (an alarm
+        republished unchanged); False when there is none to send this way (then put_json it)."""
+        head = self._heads[handle]
+        if head is None:
+            return False
+        return self._send(handle, head + self._ts_text(ts) + b"}")
+
+    def republish_many(self, handles: list[int], ts: float) -> list[int]:
+        """`republish` of each handle; returns those that had nothing to send this way."""
+        tail = self._ts_text(ts) + b"}"
+        heads, pubs, sent = self._heads, self._pubs, self._sent
+        missing = []
+        for h in handles:
+            head = heads[h]
+            if head is None:
+                missing.append(h)
+                continue
+            try:
+                pubs[h].put(head + tail)
+            except Exception as exc:
+                self._count(h, str(exc))
+                continue
+            sent[h] += 1
+        return missing
+
+    def wants(self, handle: int) -> bool:
+        return True  # every declared signal goes on the bus
 
     def _send(self, handle: int, payload: bytes) -> bool:
         try:

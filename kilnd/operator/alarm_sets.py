@@ -67,20 +67,46 @@ def alarm_names(alarms: Alarms, drive_inputs: list[Point], thermal_inputs: list[
 
 
 class AlarmOutput:
-    """Declares ``alarms/{name}`` for a board's alarms; publishes the due ones as JSON."""
+    """Declares ``alarms/{name}`` for a board's alarms; publishes the due ones as JSON.
+
+    An alarm republished as it was (the every-``republish_s`` round: most alarms are normal and
+    stay so) is sent as its last payload with the new ``ts`` (``Publisher.republish``): no dict,
+    no JSON encoding. Nothing is published when the publisher keeps none of the alarms."""
 
     def __init__(self, board: AlarmBoard, publisher: Publisher) -> None:
         self.board = board
         self.pub = publisher
         self._handles = {a.name: publisher.declare(ALARM_PREFIX + a.name, a.unit) for a in board}
+        self._said: dict[str, tuple] = {}  # what each alarm's last payload said, but its ts
+        self._same: list[tuple[int, Alarm]] = []  # this round's alarms unchanged since then
+        self._silent = not any(publisher.wants(h) for h in self._handles.values())
         self._wall_offset = 0.0  # wall - monotonic, to stamp 'since' in wall time
         self._wall = 0.0
 
     def publish(self, t: float, wall: float) -> None:
+        if self._silent:
+            return
         self._wall_offset = wall - t
         self._wall = wall
+        self._same = []
         self.board.publish(t, self._emit)
+        if self._same:
+            missing = set(self.pub.republish_many([h for h, _ in self._same], wall))
+            for h, alarm in self._same:
+                if h in missing:
+                    self._put(h, alarm)
 
     def _emit(self, alarm: Alarm) -> None:
+        handle = self._handles[alarm.name]
+        if self._said.get(alarm.name) == self._key(alarm):
+            self._same.append((handle, alarm))  # as last sent: republished with the new ts
+        else:
+            self._put(handle, alarm)
+
+    def _key(self, alarm: Alarm) -> tuple:
         since = None if alarm.since is None else alarm.since + self._wall_offset
-        self.pub.put_json(self._handles[alarm.name], alarm.to_json(since, self._wall))
+        return (alarm.state, alarm.active, alarm.value, since, alarm.limit)
+
+    def _put(self, handle: int, alarm: Alarm) -> None:
+        key = self._said[alarm.name] = self._key(alarm)
+        self.pub.put_json(handle, alarm.to_json(key[3], self._wall))

@@ -1,8 +1,15 @@
-"""What a task needs of the bus: declare a signal once at start, then put it by handle."""
+"""What a task needs of the bus: declare a signal once at start, then put it by handle.
+
+``put_many`` publishes a cycle's samples of many signals at once (one ``ts``). ``republish``
+sends a handle's last status object again with a new ``ts``; False when it cannot, and then the
+task builds the object and ``put_json``s it (``republish_many`` returns the handles it could
+not). ``wants`` says whether a handle's samples are kept at all (a replay keeps only its
+outputs), so a task may skip the others.
+"""
 
 from __future__ import annotations
 
-from typing import Protocol
+from typing import Any, Protocol
 
 
 class Publisher(Protocol):
@@ -10,4 +17,19 @@ class Publisher(Protocol):
 
     def put(self, handle: int, value: float, quality: str, ts: float, **extra) -> bool: ...
 
+    def put_many(
+        self,
+        handles: list[int],
+        values: list[float],
+        qualities: list[str],
+        ts: float,
+        extras: dict[str, list[Any]] | None = None,
+    ) -> int: ...
+
     def put_json(self, handle: int, obj: dict) -> bool: ...
+
+    def republish(self, handle: int, ts: float) -> bool: ...
+
+    def republish_many(self, handles: list[int], ts: float) -> list[int]: ...
+
+    def wants(self, handle: int) -> bool: ...

@@ -19,7 +19,7 @@ import numpy as np
 from kilnd.config.parts import ThermalPart
 from kilnd.io.hardware import Hardware, TruthSignal
 from kilnd.io.image import IOImage
-from kilnd.io.validity import InputValidator
+from kilnd.io.validity import FAULTS, InputValidator
 from kilnd.operator.alarm_sets import AlarmOutput, thermal_alarms
 from kilnd.operator.alarms import AlarmBoard
 from kilnd.operator.commands import AlarmAck, CommandLog, CommandQueue, TuneCommand
@@ -31,6 +31,8 @@ from kilnd.tasks.estimation import PARAMS, OnlineEstimation
 from kilnd.tasks.slice_observers import RiseSlices, slice_observers
 
 GOOD, UNCERTAIN, BAD = int(Quality.GOOD), int(Quality.UNCERTAIN), int(Quality.BAD)
+_LABELS = np.array(LABELS, dtype=object)  # quality code -> label, for whole arrays at once
+_FAULTS = np.array(FAULTS, dtype=object)
 
 
 class ThermalTask:
@@ -54,7 +56,7 @@ class ThermalTask:
         self.n = n = self.rc.n
         self.settle_s = th.settle_s
         self.heating_value = part.burner.heating_value_w_per_unit
-        self.image = IOImage(part.inputs, [])
+        self.image = IOImage(part.inputs, [], arrays=True)
         self.validator = InputValidator(self.image, part.signals, self.period, digital_devices=part.digital_devices)
         idx = self.image.index
         # Alarms, and the kiln's hottest temperature for the drive's safe state (read from the
@@ -62,11 +64,16 @@ class ThermalTask:
         self.alarms = AlarmBoard(thermal_alarms(part.alarms, self.image.inputs), part.alarms.republish_s)
         self._bzt = self.alarms.alarms.get("bzt_high")
         self._shell = self.alarms.alarms.get("shell_high")
-        self._sensor_alarms = [
+        pairs = [
             (self.alarms.alarms[f"sensor/{p.signal}"], i)
             for i, p in enumerate(self.image.inputs)
             if f"sensor/{p.signal}" in self.alarms.alarms
         ]
+        # The sensor alarms as a bank: which input each watches, and which are watching (active
+        # or in their on-delay); a cycle updates only those with something to do.
+        self._sensor_alarms = [a for a, _ in pairs]
+        self._sensor_idx = np.array([i for _, i in pairs], dtype=np.intp)
+        self._sensor_watching = np.zeros(len(pairs), dtype=bool)
         self._shell_idx = np.array(
             [idx(slice_key(i + 1, "t4")) for i, sl in enumerate(th.slices) if sl.t4 is not None], dtype=int
         )
@@ -103,24 +110,46 @@ class ThermalTask:
         self._cycle = 0
 
     def start(self, t: float) -> None:
+        pub = self.pub
         spec = []
         for i in range(1, self.n + 1):
             spec += [(slice_key(i, "t1_hat"), "degC"), (slice_key(i, "q_hat"), "W")]
-        self._virtual_handles = np.array([self.pub.declare(s, u) for s, u in spec]).reshape(self.n, 2)
-        self._input_handles = [self.pub.declare(p.signal, p.unit) for p in self.image.inputs]
-        self._heat_handle = self.pub.declare(BURNER_HEAT, "W")
+        self._virtual_handles = np.array([pub.declare(s, u) for s, u in spec]).reshape(self.n, 2)
+        self._input_handles = [pub.declare(p.signal, p.unit) for p in self.image.inputs]
+        self._heat_handle = pub.declare(BURNER_HEAT, "W")
         self._param_handles = (
             []
             if self.estimation is None
             else [
-                [self.pub.declare(slice_key(int(i) + 1, name), unit) for name, unit in PARAMS]
-                for i in self.estimation.idx
+                [pub.declare(slice_key(int(i) + 1, name), unit) for name, unit in PARAMS] for i in self.estimation.idx
             ]
         )
         truth: list[TruthSignal] = self.hw.truth if self.publish_truth else []
-        self._truth = [(self.pub.declare(truth_key(ts.signal), ts.unit), ts.read) for ts in truth]
-        self._alarm_out = AlarmOutput(self.alarms, self.pub)
+        self._truth = [(pub.declare(truth_key(ts.signal), ts.unit), ts.read) for ts in truth]
+        self._alarm_out = AlarmOutput(self.alarms, pub)
+        self._plan_publish()
         self.hw.open()
+
+    def _plan_publish(self) -> None:
+        """What publish() puts, once: the handles the publisher keeps (a replay's keep only its
+        outputs), as index arrays into the task's arrays."""
+        wants = self.pub.wants
+        self._pub_inputs = np.array([k for k, h in enumerate(self._input_handles) if wants(h)], dtype=np.intp)
+        self._pub_input_handles = [self._input_handles[k] for k in self._pub_inputs.tolist()]
+        vh = self._virtual_handles
+        self._pub_slices = {
+            col: np.array([i for i in range(self.n) if wants(int(vh[i, col]))], dtype=np.intp) for col in (0, 1)
+        }
+        self._pub_virtual = {col: [int(vh[i, col]) for i in self._pub_slices[col].tolist()] for col in (0, 1)}
+        self._pub_params = [
+            (row, col, h) for row, hs in enumerate(self._param_handles) for col, h in enumerate(hs) if wants(h)
+        ]
+        self._pub_heat = wants(self._heat_handle)
+        self._truth = [(h, read) for h, read in self._truth if wants(h)]
+        # A sim backend can give every truth value at once, in the order of hw.truth.
+        truth_values = getattr(self.hw, "truth_values", None)
+        all_truth = self.publish_truth and len(self._truth) == len(getattr(self.hw, "truth", ()))
+        self._truth_values = truth_values if all_truth else None
 
     def hottest_temperature(self) -> float:
         """The hottest good reading or estimate of the kiln (degC); NaN when none is good."""
@@ -180,8 +209,11 @@ class ThermalTask:
             self._estimate(t, dt, value, quality)
 
     def _measured_alarms(self, t: float, value: np.ndarray, quality: np.ndarray) -> None:
-        for alarm, i in self._sensor_alarms:
-            alarm.update_condition(bool(quality[i] == BAD), t)
+        bad = quality[self._sensor_idx] == BAD
+        for k in np.flatnonzero(bad | self._sensor_watching).tolist():
+            alarm = self._sensor_alarms[k]  # an idle alarm with a good input would not change
+            alarm.update_condition(bool(bad[k]), t)
+            self._sensor_watching[k] = alarm.watching
         if self._shell is not None and self._shell_idx.size:
             good = quality[self._shell_idx] != BAD
             if good.any():
@@ -245,41 +277,44 @@ class ThermalTask:
         pass  # the thermal task has no outputs yet (burner control is the DCS's)
 
     def publish(self, t: float, wall: float) -> None:
+        """A cycle's samples, one ``put_many`` per kind (they share ``wall`` as their time), and
+        the alarms due. No Python loop over the slices but the publisher's own."""
         self._cycle += 1
         if (self._cycle - 1) % self.publish_every:
             return
-        put = self.pub.put
+        pub = self.pub
         img = self.image
-        for handle, v, q, why in zip(self._input_handles, img.value, img.quality, self.validator.fault):
-            if why is None:
-                put(handle, v, LABELS[q], wall)
-            else:
-                put(handle, v, LABELS[q], wall, fault=why)
+        k = self._pub_inputs
+        if k.size:
+            codes = self.validator.fault_code[k]
+            extras = {"fault": _FAULTS[codes].tolist()} if codes.any() else None
+            pub.put_many(self._pub_input_handles, img.value[k].tolist(), _LABELS[img.quality[k]].tolist(), wall, extras)
         t1_std, q_std = self.obs.t1_std, self.obs.q_std
-        for i in range(self.n):
-            h_t1, h_q = self._virtual_handles[i]
-            label = LABELS[self.q_virtual[i]]
-            if t1_std is None or q_std is None:
-                put(int(h_t1), float(self.t1_hat[i]), label, wall)
-                put(int(h_q), float(self.q_hat[i]), label, wall)
-            else:  # the Kalman filter says how sure it is
-                put(int(h_t1), float(self.t1_hat[i]), label, wall, std=float(t1_std[i]))
-                put(int(h_q), float(self.q_hat[i]), label, wall, std=float(q_std[i]))
-        if self.estimation is not None:
+        for col, values, std in ((0, self.t1_hat, t1_std), (1, self.q_hat, q_std)):
+            sel = self._pub_slices[col]
+            if sel.size:
+                labels = _LABELS[self.q_virtual[sel]].tolist()
+                extra = None if std is None else {"std": std[sel].tolist()}  # the Kalman filter says how sure it is
+                pub.put_many(self._pub_virtual[col], values[sel].tolist(), labels, wall, extra)
+        if self._pub_params:
             est = self.estimation
-            for row, handles in enumerate(self._param_handles):
-                for col, h in enumerate(handles):
-                    v = float(est.values[row, col])
-                    put(
-                        h,
-                        v,
-                        "good" if v == v else "bad",
-                        wall,
-                        excitation=float(est.info[row, col]),
-                        q_source=est.q_source,
-                    )
-        fuel_i = img.index(BURNER_FUEL)
-        put(self._heat_handle, img.value[fuel_i] * self.heating_value, LABELS[img.quality[fuel_i]], wall)
-        for handle, read in self._truth:
-            put(handle, read(), "good", wall)
+            assert est is not None
+            rows = [r for r, _, _ in self._pub_params]
+            cols = [c for _, c, _ in self._pub_params]
+            values = est.values[rows, cols]
+            n = len(rows)
+            pub.put_many(
+                [h for _, _, h in self._pub_params],
+                values.tolist(),
+                _LABELS[np.where(np.isfinite(values), GOOD, BAD)].tolist(),
+                wall,
+                {"excitation": est.info[rows, cols].tolist(), "q_source": [est.q_source] * n},
+            )
+        if self._pub_heat:
+            fuel_i = img.index(BURNER_FUEL)
+            q = int(img.quality[fuel_i])
+            pub.put(self._heat_handle, float(img.value[fuel_i]) * self.heating_value, LABELS[q], wall)
+        if self._truth:
+            values = self._truth_values() if self._truth_values is not None else [read() for _, read in self._truth]
+            pub.put_many([h for h, _ in self._truth], values, ["good"] * len(values), wall)
         self._alarm_out.publish(t, wall)

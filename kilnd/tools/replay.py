@@ -191,6 +191,12 @@ class _ReplayPublisher(MemoryPublisher):
         self._kept.append(suffix in self._outputs)
         return handle
 
+    def wants(self, handle: int) -> bool:
+        return self._kept[handle]
+
+    def put_json(self, handle: int, obj: dict) -> bool:
+        return True  # status and alarm objects are no part of RESULT.csv
+
     def put(self, handle: int, value, quality: str = "good", ts: float | None = None, **extra) -> bool:
         if not self._kept[handle]:
             return True
