@@ -284,11 +284,12 @@ class ThermalTask:
             return
         pub = self.pub
         img = self.image
+        value, quality = np.asarray(img.value), np.asarray(img.quality)
         k = self._pub_inputs
         if k.size:
             codes = self.validator.fault_code[k]
             extras = {"fault": _FAULTS[codes].tolist()} if codes.any() else None
-            pub.put_many(self._pub_input_handles, img.value[k].tolist(), _LABELS[img.quality[k]].tolist(), wall, extras)
+            pub.put_many(self._pub_input_handles, value[k].tolist(), _LABELS[quality[k]].tolist(), wall, extras)
         t1_std, q_std = self.obs.t1_std, self.obs.q_std
         for col, values, std in ((0, self.t1_hat, t1_std), (1, self.q_hat, q_std)):
             sel = self._pub_slices[col]
@@ -312,9 +313,9 @@ class ThermalTask:
             )
         if self._pub_heat:
             fuel_i = img.index(BURNER_FUEL)
-            q = int(img.quality[fuel_i])
-            pub.put(self._heat_handle, float(img.value[fuel_i]) * self.heating_value, LABELS[q], wall)
+            q = int(quality[fuel_i])
+            pub.put(self._heat_handle, float(value[fuel_i]) * self.heating_value, LABELS[q], wall)
         if self._truth:
-            values = self._truth_values() if self._truth_values is not None else [read() for _, read in self._truth]
-            pub.put_many([h for h, _ in self._truth], values, ["good"] * len(values), wall)
+            truth = self._truth_values() if self._truth_values is not None else [read() for _, read in self._truth]
+            pub.put_many([h for h, _ in self._truth], truth, ["good"] * len(truth), wall)
         self._alarm_out.publish(t, wall)
