@@ -488,3 +488,38 @@ def test_drive_time_varying_start_and_dt_rule():
     assert abs(kf.torque_hat - load) < 0.01  # model dt within 1 % of 10 ms: ~0.003 N m
     with pytest.raises(ValueError):
         DriveKalman(j, 0.0, 1e-3, 0.0, q)
+
+
+def test_steady_step_formulations_agree():
+    # The steady-state step is formulated three ways: one shared model by matrix products, per
+    # slice as structure of arrays (from 64 slices), per slice as batched small products. On one
+    # set of slices all three give the same estimates.
+    n = 100
+    rc = SliceRC.from_values([dict(LAB, r1=0.62 * (1 + 0.01 * (i % 7))) for i in range(n)])
+    rng = np.random.default_rng(11)
+    t1, t2, t3, t4 = rc.steady_state(np.full(n, 700.0), AMB)
+    soa = SliceKalman(rc, 1.0, NOISE, q_heat=3.0)  # per-slice models, n >= 64
+    small = [
+        SliceKalman(SliceRC.from_values([dict(LAB, r1=0.62 * (1 + 0.01 * (i % 7)))]), 1.0, NOISE, q_heat=3.0)
+        for i in range(n)
+    ]
+    same = SliceRC.from_values([LAB] * n)
+    shared = SliceKalman(same, 1.0, NOISE, q_heat=3.0)
+    batched_same = SliceKalman(same, 1.0, NOISE, q_heat=3.0)
+    assert soa._cur.shared is None and shared._cur.shared is not None
+    batched_same._cur.shared = None  # the same slices through the per-slice path
+    for _ in range(30):
+        y2 = t2 + NOISE * rng.standard_normal(n)
+        y3 = t3 + NOISE * rng.standard_normal(n)
+        y4 = t4 + NOISE * rng.standard_normal(n)
+        a = [v.copy() for v in soa.step(y2, y3, y4, 1.0)]
+        steps = [
+            [v.copy() for v in f.step(y2[i : i + 1], y3[i : i + 1], y4[i : i + 1], 1.0)] for i, f in enumerate(small)
+        ]
+        b = [np.concatenate([r[j] for r in steps]) for j in (0, 1)]
+        c = [v.copy() for v in shared.step(y2, y3, y4, 1.0)]
+        d = [v.copy() for v in batched_same.step(y2, y3, y4, 1.0)]
+        for j in (0, 1):
+            np.testing.assert_allclose(a[j], b[j], rtol=1e-11, atol=1e-9)
+            np.testing.assert_allclose(c[j], d[j], rtol=1e-11, atol=1e-9)
+    assert soa.at_steady_state.all() and shared.at_steady_state.all()

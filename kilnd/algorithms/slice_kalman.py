@@ -33,7 +33,10 @@ doubling).  The error covariance is carried per slice only while it is away from
 state - after reset() (large initial covariance), while a slice's measurements are invalid
 (prediction only: its std grows) and until it has recovered - and then with the time-varying
 (optimal) gain, which converges to the steady-state gain; a slice whose covariance is within
-1e-6 (relative) of the steady state snaps to it and costs only the state update.  A dt more than
+1e-6 (relative) of the steady state snaps to it and costs only the state update, done for all
+slices by a few matrix products: one model's matrices for every slice when the slices share it
+(identical slices: x F^T by BLAS), else the per-slice coefficients laid out slice-innermost
+(structure of arrays), never batched products of tiny matrices.  A dt more than
 dt_tolerance (10 %) away from the nominal selects (and caches, up to 8) the model and steady
 state for that dt, quantised to 2 % steps.  A slice off the steady state costs more per step
 than one on it.  A model error is not covered by the std (T1 is inferred from C2 dT2/dt):
@@ -61,6 +64,7 @@ _MODELS = ("heat_random_walk", "random_walk", "integrated_random_walk")
 _CACHE = 8
 _DT_GRID = math.log(1.02)  # off-nominal dt quantised to 2 % steps (model dt within 1 %)
 _SNAP = 1e-6  # relative distance of P from the steady state at which a slice snaps to it
+_SOA_MIN = 64  # slices from which per-slice models step as structure of arrays (below: batched)
 
 
 def _per_slice(value, n: int, name: str, positive: bool = False) -> np.ndarray:
@@ -88,6 +92,10 @@ class _Model:
         "q_std",
         "c_q",
         "c_prev",
+        "shared",
+        "f_t",
+        "g_t",
+        "k_t",
     )
 
     def __init__(self, owner: SliceKalman, dt: float) -> None:
@@ -107,6 +115,16 @@ class _Model:
         self.c_q, self.c_prev = owner._q_rows(dt)
         self.t1_std = np.sqrt(self.p_filt[:, 0, 0])
         self.q_std = owner._q_std(self.c_q, self.c_prev, self.p_filt, self.p_filt, self.cross)
+        # The steady-state step's coefficients (SliceKalman._step_steady): one set for all
+        # slices when they share the model, else per slice with the slice index innermost.
+        same = all(np.all(a == a[:1]) for a in (f, self.g0, self.g1, self.k, self.c_q, self.c_prev))
+        self.shared = None
+        if same:  # x F^T, (u[k-1], u[k]) G^T, (innovation) K^T, x c_q, x_prev c_prev
+            g = np.stack([self.g0[0], self.g1[0]])
+            self.shared = (f[0].T.copy(), g, self.k[0].T.copy(), self.c_q[0].copy(), self.c_prev[0].copy())
+        self.f_t = np.ascontiguousarray(f.transpose(1, 2, 0))  # (nx, nx, N)
+        self.g_t = np.ascontiguousarray(np.stack([self.g0.T, self.g1.T]))  # (2, nx, N)
+        self.k_t = np.ascontiguousarray(self.k.transpose(2, 1, 0))  # (2, nx, N)
 
 
 class SliceKalman:
@@ -196,6 +214,8 @@ class SliceKalman:
         self._innov = np.zeros((n, 2, 1))
         self._corr = np.zeros((n, nx, 1))
         self._tmp = np.zeros((n, nx))
+        self._u2 = np.zeros((n, 2))  # (u[k-1], u[k]) and the innovation, for the steady step
+        self._e2 = np.zeros((n, 2))
         self._valid = np.ones(n, dtype=bool)
         self.at_steady_state = np.ones(n, dtype=bool)
         self.t1_hat = np.zeros(n)
@@ -342,16 +362,21 @@ class SliceKalman:
         if m is not self._cur:
             self._cur = m
             self.at_steady_state[:] = False  # converge to this dt's steady state
-        y = self._y
-        y[:, 0] = t2
-        y[:, 1] = t3
+        t2 = np.asarray(t2, dtype=float)
+        t3 = np.asarray(t3, dtype=float)
         u = np.asarray(t4, dtype=float)
         ok = self._valid
-        np.isfinite(y).all(axis=1, out=ok)
+        np.isfinite(t2, out=ok)
+        ok &= np.isfinite(t3)
         ok &= np.isfinite(u)
         if valid is not None:
             ok &= valid
         all_ok = bool(ok.all())
+        if all_ok and self.at_steady_state.all():
+            return self._step_steady(m, t2, t3, u)
+        y = self._y
+        y[:, 0] = t2
+        y[:, 1] = t3
         if not all_ok:
             u = np.where(ok, u, self._u_prev)
             y[~ok] = 0.0
@@ -369,11 +394,7 @@ class SliceKalman:
         inn = self._innov
         inn[:, 0, 0] = y[:, 0] - xp[:, i2]
         inn[:, 1, 0] = y[:, 1] - xp[:, i3]
-        if all_ok and self.at_steady_state.all():
-            np.matmul(m.k, inn, out=self._corr)
-            np.add(xp, self._corr[:, :, 0], out=x)
-        else:
-            self._step_covariance(m, ok)
+        self._step_covariance(m, ok)
         self.t1_hat[:] = x[:, 0]
         self.t2_hat[:] = x[:, i2]
         self.t3_hat[:] = x[:, i3]
@@ -382,6 +403,58 @@ class SliceKalman:
             self.q_hat += np.einsum("ni,ni->n", m.c_prev, self._x_prev)
         else:
             np.einsum("ni,ni->n", m.c_q, x, out=self.q_hat)
+        return self.t1_hat, self.q_hat
+
+    def _step_steady(self, m: _Model, t2: np.ndarray, t3: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Every slice valid and on the steady-state gain: x = x- + K (y - H x-), with
+        x- = F x + G0 u[k-1] + G1 u[k], as matrix products over all slices at once."""
+        x, xp, up, tmp, u2, e2 = self._x, self._xp, self._u_prev, self._tmp, self._u2, self._e2
+        i2, i3 = self._i2, self._i3
+        if self.model == "random_walk":
+            self._x_prev[:] = x
+        u2[:, 0] = up
+        u2[:, 1] = u
+        if m.shared is not None:
+            f_t, g, k_t, c_q, c_prev = m.shared
+            np.matmul(x, f_t, out=xp)
+            np.matmul(u2, g, out=tmp)
+            xp += tmp
+            np.subtract(t2, xp[:, i2], out=e2[:, 0])
+            np.subtract(t3, xp[:, i3], out=e2[:, 1])
+            np.matmul(e2, k_t, out=tmp)
+            np.add(xp, tmp, out=x)
+        elif self.n < _SOA_MIN:  # few slices: batched products of their own matrices
+            np.matmul(m.f, x[:, :, None], out=self._corr)
+            np.multiply(m.g0, up[:, None], out=xp)
+            xp += self._corr[:, :, 0]
+            np.multiply(m.g1, u[:, None], out=tmp)
+            xp += tmp
+            inn = self._innov
+            np.subtract(t2, xp[:, i2], out=inn[:, 0, 0])
+            np.subtract(t3, xp[:, i3], out=inn[:, 1, 0])
+            np.matmul(m.k, inn, out=self._corr)
+            np.add(xp, self._corr[:, :, 0], out=x)
+        else:
+            xs = np.einsum("ijn,nj->in", m.f_t, x)  # (nx, N)
+            xs += m.g_t[0] * up
+            xs += m.g_t[1] * u
+            e_2 = t2 - xs[i2]
+            e_3 = t3 - xs[i3]
+            xs += m.k_t[0] * e_2
+            xs += m.k_t[1] * e_3
+            x[:] = xs.T
+        up[:] = u
+        self.t1_hat[:] = x[:, 0]
+        self.t2_hat[:] = x[:, i2]
+        self.t3_hat[:] = x[:, i3]
+        if m.shared is not None:
+            np.matmul(x, m.shared[3], out=self.q_hat)
+            if self.model == "random_walk":
+                self.q_hat += self._x_prev @ m.shared[4]
+        else:
+            np.einsum("ni,ni->n", m.c_q, x, out=self.q_hat)
+            if self.model == "random_walk":
+                self.q_hat += np.einsum("ni,ni->n", m.c_prev, self._x_prev)
         return self.t1_hat, self.q_hat
 
     def _step_covariance(self, m: _Model, ok: np.ndarray) -> None:

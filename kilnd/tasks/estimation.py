@@ -50,19 +50,31 @@ class OnlineEstimation:
         return total * self.share
 
     def step(self, t: float, t1: np.ndarray, t2: np.ndarray, t3: np.ndarray, fuel_flow: float, dt: float) -> None:
-        t1, t2, t3 = t1[self.idx], t2[self.idx], t3[self.idx]
+        """A step from every slice's T1, T2, T3 (N,): the estimated slices' are taken."""
+        self.step_estimated(t, t1[self.idx], t2[self.idx], t3[self.idx], fuel_flow, dt)
+
+    def step_estimated(
+        self, t: float, t1: np.ndarray, t2: np.ndarray, t3: np.ndarray, fuel_flow: float, dt: float
+    ) -> None:
+        """A step from the estimated slices' T1, T2, T3 only (in the order of ``idx``)."""
         if not self._started:
             self.ls1.reset(t1)
             self.ls2.reset(t2)
             self._t0, self._started = t, True
             return
-        self.ls1.step(t1, t2, self.heat(t, fuel_flow), dt)
-        ok1 = self.ls1.identified(self.threshold)
-        self.ls2.r1 = np.where(ok1[:, 1], self.ls1.r1_hat, self.r1_cfg)
-        self.ls2.step(t1, t2, t3, dt)
+        ls1, ls2, values, info = self.ls1, self.ls2, self.values, self.info
+        ls1.step(t1, t2, self.heat(t, fuel_flow), dt)
+        e1 = ls1.excitation()
+        ok1 = e1 > self.threshold
+        ls2.r1 = np.where(ok1[:, 1], ls1.r1_hat, self.r1_cfg)
+        ls2.step(t1, t2, t3, dt)
+        e2 = ls2.excitation()
         # C2 and R2 follow from R1: published only once R1 is identified too.
-        ok2 = self.ls2.identified(self.threshold) & ok1[:, 1:2]
-        est = np.stack([self.ls1.c1_hat, self.ls1.r1_hat, self.ls2.c2_hat, self.ls2.r2_hat], axis=1)
-        ok = np.concatenate([ok1, ok2], axis=1)
-        self.values = np.where(ok, est, np.nan)
-        self.info = np.concatenate([self.ls1.excitation(), self.ls2.excitation()], axis=1)
+        ok2 = (e2 > self.threshold) & ok1[:, 1:2]
+        nan = np.nan
+        np.copyto(values[:, 0], np.where(ok1[:, 0], ls1.c1_hat, nan))
+        np.copyto(values[:, 1], np.where(ok1[:, 1], ls1.r1_hat, nan))
+        np.copyto(values[:, 2], np.where(ok2[:, 0], ls2.c2_hat, nan))
+        np.copyto(values[:, 3], np.where(ok2[:, 1], ls2.r2_hat, nan))
+        info[:, :2] = e1
+        info[:, 2:] = e2

@@ -74,6 +74,7 @@ class ThermalTask:
         self._sensor_alarms = [a for a, _ in pairs]
         self._sensor_idx = np.array([i for _, i in pairs], dtype=np.intp)
         self._sensor_watching = np.zeros(len(pairs), dtype=bool)
+        self._sensor_all = np.array_equal(self._sensor_idx, np.arange(len(self.image.inputs)))
         self._shell_idx = np.array(
             [idx(slice_key(i + 1, "t4")) for i, sl in enumerate(th.slices) if sl.t4 is not None], dtype=int
         )
@@ -81,6 +82,10 @@ class ThermalTask:
             [i for i, p in enumerate(self.image.inputs) if p.kind == "thermocouple" and not p.signal.endswith("/t1")],
             dtype=int,
         )
+        self._tc_mask = np.zeros(len(self.image.inputs), dtype=bool)  # the same as masks
+        self._tc_mask[self._tc_idx] = True
+        self._shell_mask = np.zeros(len(self.image.inputs), dtype=bool)
+        self._shell_mask[self._shell_idx] = True
         self.hottest_c = math.nan
         self.commands = commands
         self.command_log = command_log
@@ -107,6 +112,7 @@ class ThermalTask:
                 node: np.array([idx(slice_key(i + 1, node)) for i in with_t1]) for node in ("t1", "t2", "t3")
             }
             self._fuel_idx = idx(BURNER_FUEL)
+            self._est_all = np.concatenate(list(self._est_idx.values()))
         self._cycle = 0
 
     def start(self, t: float) -> None:
@@ -209,15 +215,17 @@ class ThermalTask:
             self._estimate(t, dt, value, quality)
 
     def _measured_alarms(self, t: float, value: np.ndarray, quality: np.ndarray) -> None:
-        bad = quality[self._sensor_idx] == BAD
+        bad = quality == BAD
+        if not self._sensor_all:
+            bad = bad[self._sensor_idx]
         for k in np.flatnonzero(bad | self._sensor_watching).tolist():
             alarm = self._sensor_alarms[k]  # an idle alarm with a good input would not change
             alarm.update_condition(bool(bad[k]), t)
             self._sensor_watching[k] = alarm.watching
         if self._shell is not None and self._shell_idx.size:
-            good = quality[self._shell_idx] != BAD
-            if good.any():
-                self._shell.update_value(float(np.max(value[self._shell_idx][good])), t)
+            good = self._shell_mask & (quality != BAD)
+            if good.any():  # (np.where, then max: a max with where= is slower by far)
+                self._shell.update_value(float(np.where(good, value, -math.inf).max()), t)
 
     def _hottest(self, value: np.ndarray, quality: np.ndarray) -> None:
         """The hottest good reading or estimate; NaN (unknown, which the drive takes as hot)
@@ -225,13 +233,13 @@ class ThermalTask:
         if (self._running & (self.q_virtual == BAD)).any():
             self.hottest_c = math.nan
             return
-        tc = self._tc_idx
-        cands = [value[tc][quality[tc] != BAD]]
+        good = self._tc_mask & (quality != BAD)
+        good &= np.isfinite(value)
+        hot = float(np.where(good, value, -math.inf).max())
         if self._running.any():
-            cands.append(self.t1_hat[self.q_virtual != BAD])
-        both = np.concatenate(cands)
-        both = both[np.isfinite(both)]
-        self.hottest_c = float(both.max()) if both.size else math.nan
+            ok = (self.q_virtual != BAD) & np.isfinite(self.t1_hat)
+            hot = max(hot, float(np.where(ok, self.t1_hat, -math.inf).max()))
+        self.hottest_c = hot if hot > -math.inf else math.nan
 
     def _apply(self, cmd: object) -> None:
         why = None
@@ -264,14 +272,12 @@ class ThermalTask:
     def _estimate(self, t: float, dt: float, value: np.ndarray, quality: np.ndarray) -> None:
         """Least squares needs every input good in a step: a held value would be read as data."""
         idx = self._est_idx
-        if quality[self._fuel_idx] == BAD or any((quality[idx[k]] == BAD).any() for k in idx):
+        if quality[self._fuel_idx] == BAD or (quality[self._est_all] == BAD).any():
             return
         estimation = self.estimation
         assert estimation is not None
-        full = {k: np.zeros(self.n) for k in idx}
-        for k in idx:
-            full[k][estimation.idx] = value[idx[k]]
-        estimation.step(t, full["t1"], full["t2"], full["t3"], float(value[self._fuel_idx]), dt)
+        fuel = float(value[self._fuel_idx])
+        estimation.step_estimated(t, value[idx["t1"]], value[idx["t2"]], value[idx["t3"]], fuel, dt)
 
     def write(self, t: float, dt: float) -> None:
         pass  # the thermal task has no outputs yet (burner control is the DCS's)

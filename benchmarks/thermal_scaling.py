@@ -1,0 +1,150 @@
+"""Benchmark (not a test): the thermal task's cycle against the number of slices.
+
+A config with N copies of the lab kiln's slice 1 on channels of their own; the task's image is
+filled each cycle with the slices' steady temperatures plus 0.5 degC of noise, every input good
+(a hardware object that only fills the image: the simulated plant is not what is measured).
+For RISE, the Kalman filter (on its steady-state gain, and `kalman(P)`: while its covariance is
+still converging, the first cycles after a start) and each with the least-squares estimator,
+prints per cycle the median of: the validator (in read), compute, the algorithm steps alone
+(`obs.step`, `estimation.step`, inside compute) and publish into a MemoryPublisher.
+
+    python benchmarks/thermal_scaling.py                 # N = 1, 10, 100, 1000, 10000
+    python benchmarks/thermal_scaling.py 10 10000
+"""
+
+from __future__ import annotations
+
+import copy
+import statistics
+import sys
+import time
+
+import numpy as np
+
+from kilnd.bus.memory import MemoryPublisher
+from kilnd.config import load_config, parse_config
+from kilnd.tasks.thermal import ThermalTask
+
+
+def make_cfg(n: int, method: str, estimator: bool):
+    raw = load_config(None).model_dump()
+    tmpl = raw["thermal"]["slices"][0]
+    slices = []
+    for k in range(n):
+        s = copy.deepcopy(tmpl)
+        for j, node in enumerate(("t1", "t2", "t3", "t4")):
+            s[node] = dict(s[node], channel=f"AIN{1000 + 4 * k + j}")
+        s["heat_share"] = 1.0 / n
+        slices.append(s)
+    raw["thermal"]["slices"] = slices
+    for p in raw["pyrometers"]:
+        p["slice"] = min(p["slice"], n)
+    if method == "kalman":
+        raw["thermal"]["method"] = "kalman"
+        raw["thermal"]["kalman"] = {"q_heat": 3.0}
+    raw["thermal"]["estimator"]["enabled"] = estimator
+    raw["sim"]["faults"] = []
+    return parse_config(raw)
+
+
+class FilledImage:
+    """Hardware that fills the image with steady temperatures + noise (all good)."""
+
+    truth: list = []
+
+    def __init__(self, task: ThermalTask, cfg) -> None:
+        rc = cfg.slice_rc()
+        t1, t2, t3, t4 = rc.steady_state(np.full(rc.n, 500.0), 25.0)
+        nodes = {"t1": t1, "t2": t2, "t3": t3, "t4": t4}
+        base = []
+        for p in task.image.inputs:
+            if p.signal.startswith("thermal/slice/"):
+                k, node = p.signal.split("/")[2:4]
+                base.append(nodes[node][int(k) - 1])
+            else:
+                base.append({"burner/fuel_flow": 18.0, "burner/air_flow": 180.0}.get(p.signal, 1000.0))
+        self.base = np.array(base)
+        self.rng = np.random.default_rng(0)
+
+    def open(self) -> None: ...
+    def close(self) -> None: ...
+    def write(self, t, dt, image) -> None: ...
+    def health(self) -> dict:
+        return {}
+
+    def read(self, t, dt, image) -> None:
+        image.value[:] = self.base + 0.5 * self.rng.standard_normal(self.base.shape)
+        image.quality[:] = 0
+
+
+def bench(n: int, method: str, estimator: bool, cycles: int, steady: bool) -> dict[str, float]:
+    cfg = make_cfg(n, method, estimator)
+    part = cfg.thermal_part()
+    task = ThermalTask(part, None, MemoryPublisher())  # type: ignore[arg-type]
+    task.hw = FilledImage(task, cfg)
+    task.start(0.0)
+    acc = {"obs": 0.0, "est": 0.0}
+
+    def timed(obj, name, key):
+        f = getattr(obj, name)
+
+        def w(*a, **k):
+            t0 = time.perf_counter()
+            r = f(*a, **k)
+            acc[key] += time.perf_counter() - t0
+            return r
+
+        setattr(obj, name, w)
+
+    timed(task.obs, "step", "obs")
+    if task.estimation is not None:
+        timed(task.estimation, "step_estimated", "est")
+    rows: dict[str, list[float]] = {"validator": [], "compute": [], "obs.step": [], "estimator": [], "publish": []}
+    for c in range(cycles):
+        t = float(c)
+        task.hw.read(t, 1.0, task.image)
+        t0 = time.perf_counter()
+        task.validator.apply(t)
+        t1 = time.perf_counter()
+        acc["obs"] = acc["est"] = 0.0
+        task.compute(t, 1.0)
+        t2 = time.perf_counter()
+        task.publish(t, 1.7e9 + t)
+        t3 = time.perf_counter()
+        if c == 3 and steady and hasattr(task.obs, "kf"):
+            kf = task.obs.kf  # straight to the steady state (it takes minutes of cycles to get there)
+            kf._p[:] = kf._cur.p_filt
+            kf.at_steady_state[:] = True
+        if c < 5:
+            continue
+        rows["validator"].append(t1 - t0)
+        rows["compute"].append(t2 - t1)
+        rows["obs.step"].append(acc["obs"])
+        rows["estimator"].append(acc["est"])
+        rows["publish"].append(t3 - t2)
+    return {k: statistics.median(v) * 1e3 for k, v in rows.items()}
+
+
+def main() -> int:
+    ns = [int(a) for a in sys.argv[1:]] or [1, 10, 100, 1000, 10000]
+    cols = ("validator", "compute", "obs.step", "estimator", "publish")
+    print(f"{'method':14s} {'N':>6s} " + " ".join(f"{c:>10s}" for c in cols) + "   (ms per cycle, median)")
+    for method, est, steady in (
+        ("rise", False, False),
+        ("kalman", False, True),
+        ("kalman", False, False),
+        ("rise", True, False),
+        ("kalman", True, True),
+    ):
+        for n in ns:
+            cycles = 40 if n <= 1000 else 20
+            if method == "kalman" and not steady:
+                cycles = 12  # the covariance phase: the first cycles after a start
+            r = bench(n, method, est, cycles, steady)
+            name = method + ("(ss)" if steady else ("(P)" if method == "kalman" else "")) + ("+LS" if est else "")
+            print(f"{name:14s} {n:6d} " + " ".join(f"{r[c]:10.3f}" for c in cols), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
