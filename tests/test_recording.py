@@ -322,3 +322,75 @@ def test_a_given_prefix_is_used_as_is(tmp_path):
     assert not sink.handle("plant/other/thermal/slice/1/t2", payload(5.0))
     w.close()
     assert read_recording(tmp_path / "p.csv").signals == ["thermal/slice/1/t2"]
+
+
+# ---------------------------------------------------------------------------------------------
+# the column-wise reader gives what the careful one gives
+# ---------------------------------------------------------------------------------------------
+def _same(a: Recording, b: Recording) -> None:
+    np.testing.assert_array_equal(a.t, b.t)
+    np.testing.assert_array_equal(a.lines, b.lines)
+    assert a.signals == b.signals and a.notices == b.notices
+    for name in a.signals:
+        np.testing.assert_array_equal(a.values[name], b.values[name])  # NaN where NaN
+        np.testing.assert_array_equal(a.quality[name], b.quality[name])
+        assert a.quality[name].dtype == b.quality[name].dtype == np.int8
+
+
+FAST_CASES = {
+    # kilnd's own: qualities, empty cells (another task's row), a sample without a value, std
+    "own": "t,a,a#quality,b,b#quality,a#std\n"
+    "1765555200.5,812.25,good,,,0.5\n1765555201.0,,,7.0,uncertain,\n1765555201.5,,bad,8.5,,\n"
+    "1765555202.0,-1e-300,bad,inf,good,0.25\n",
+    # labels as an export spells them, numbers with spaces around
+    "labels": "t,a,a#quality\n0, 1.5 ,Good\n1,2.5, BAD\n2,3.5,uncertain\n3,4,\n",
+    # no quality columns at all, ints and exponents
+    "plain": "t,x,y\n0,1,2e3\n10,-4,5.5E-2\n20,,7\n",
+    "iso": "Timestamp,Slice1_TC_N\n2025-03-01T12:00:00,1\n2025-03-01 12:00:10.5,2\n"
+    "2025-03-01T13:00:20+01:00,3\n2025-03-01T12:00:30Z,4\n",
+    "minutes": "\ufeffTime (min), Slice1_TC_N ,Slice1_TC_N_status\n0,812.5,good\n0.5,813.0,Uncertain\n",
+}
+FAST_MAPS = {
+    "iso": {"Timestamp": "t", "Slice1_TC_N": "thermal/slice/1/t2"},
+    "minutes": {"Time (min)": "t[min]", "Slice1_TC_N": "s", "Slice1_TC_N_status": "s#quality", "gone": "g"},
+}
+
+
+@pytest.mark.parametrize("case", sorted(FAST_CASES))
+def test_the_column_reader_equals_the_careful_reader(tmp_path, monkeypatch, case):
+    from kilnd.tools import csv_fast
+
+    path = tmp_path / f"{case}.csv"
+    path.write_text(FAST_CASES[case], encoding="utf-8")
+    cmap = FAST_MAPS.get(case, {})
+    assert csv_fast.read_fast(str(path), cmap, None) is not None  # this reader takes the file
+    _same(read_recording(path, cmap), read_recording(path, cmap, careful=True))
+    if case == "own":
+        _same(read_recording(path, columns={"b"}), read_recording(path, columns={"b"}, careful=True))
+    monkeypatch.setattr(csv_fast, "BLOCK_CHARS", 24)  # a block of a line or two: many blocks
+    _same(read_recording(path, cmap), read_recording(path, cmap, careful=True))
+
+
+@pytest.mark.parametrize(
+    "body",
+    [
+        'a,b\n"0",1\n',  # quotes
+        "t,a\r\n0,1\r\n1,2\r\n",  # CRLF
+        "t,a\n0,1\n\n1,2\n",  # a blank line
+        "t,a\n0,1\n1,2",  # the last line cut off
+        "t,a\n0,1\n1, \n",  # a blank but not empty cell
+    ],
+)
+def test_files_out_of_the_ordinary_go_to_the_careful_reader(tmp_path, body):
+    from kilnd.tools import csv_fast
+
+    path = tmp_path / "odd.csv"
+    path.write_text(body, encoding="utf-8", newline="")
+    assert csv_fast.read_fast(str(path), {}, None) is None
+    try:
+        careful = read_recording(path, careful=True)
+    except RecordingError as exc:
+        with pytest.raises(RecordingError, match=str(exc).split(": ", 1)[1][:20]):
+            read_recording(path)
+    else:
+        _same(read_recording(path), careful)

@@ -35,13 +35,17 @@ class _HeldInputs:
         self.primed = np.zeros((count, n), dtype=bool)
 
     def set(self, i: int, value, sel=slice(None)) -> None:
-        self.prev[i, sel] = np.broadcast_to(np.asarray(value, dtype=float), self.prev[i].shape)[sel]
+        if sel.__class__ is slice and sel == slice(None) and value.__class__ is np.ndarray:
+            np.copyto(self.prev[i], value)  # every step's call: a plain copy
+        else:
+            self.prev[i, sel] = np.broadcast_to(np.asarray(value, dtype=float), self.prev[i].shape)[sel]
         self.primed[i, sel] = True
 
     def average(self, i: int, value: np.ndarray) -> np.ndarray:
-        if not self.primed[i].all():  # no earlier sample: hold the first one
-            np.copyto(self.prev[i], value, where=~self.primed[i])
-            self.primed[i] = True
+        primed = self.primed[i]
+        if not primed.all():  # no earlier sample: hold the first one
+            np.copyto(self.prev[i], value, where=~primed)
+            primed[:] = True
         np.add(self.prev[i], value, out=self.avg[i])
         self.avg[i] *= 0.5
         return self.avg[i]

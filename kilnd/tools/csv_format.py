@@ -26,7 +26,9 @@ One header line, then one row per sample time::
   has.
 
 Reading: :func:`read_recording` gives numpy arrays per column (:class:`Recording`), with errors
-that name the line (:class:`RecordingError`). A column map renames a vendor's columns
+that name the line (:class:`RecordingError`). A plain file (kilnd's own, most exports) is read a
+column at a time (:mod:`kilnd.tools.csv_fast`); anything out of the ordinary, line by line with
+the csv module (the careful reader here), which names the line of a problem. A column map renames a vendor's columns
 (``{"Slice1_TC_N": "thermal/slice/1/t2", "Time": "t"}``; ``"t[min]"``, ``"t[h]"``, ``"t[ms]"``
 scale a time column given in those units to seconds; quality columns map like any other, e.g.
 ``"Slice1_TC_N_status": "thermal/slice/1/t2#quality"``).
@@ -325,15 +327,38 @@ def _convert_quality(path: str, col: _Column, cells: list[str], lines: list[int]
     return out
 
 
+def _column_quality(v: np.ndarray, has: np.ndarray, q: np.ndarray | None) -> np.ndarray:
+    """A value column's quality codes from its values, which cells had one, and its quality
+    column's codes (None: no quality column)."""
+    if q is not None:
+        labelled = q >= 0
+        q = np.where(has & ~labelled, GOOD, q)  # a value with an empty quality cell: good
+        q = np.where(~has & labelled, BAD, q)  # a quality without a value: a sample with no value
+    else:
+        q = np.where(has, GOOD, NO_SAMPLE)
+    return np.where((q >= 0) & ~np.isfinite(v), BAD, q).astype(np.int8)
+
+
 def read_recording(
-    path: str | Path, column_map: Mapping[str, str] | None = None, *, columns: Iterable[str] | None = None
+    path: str | Path,
+    column_map: Mapping[str, str] | None = None,
+    *,
+    columns: Iterable[str] | None = None,
+    careful: bool = False,
 ) -> Recording:
     """Read a recording. ``column_map`` renames the file's columns first (vendor name -> kilnd
     name, the time column -> ``t``); ``columns`` (kilnd names) reads only those signals, which
-    is faster on a large file. Raises :class:`RecordingError` naming the line of the problem."""
+    is faster on a large file. Raises :class:`RecordingError` naming the line of the problem.
+    ``careful``: always the line-by-line reader (the same result; for tests and comparisons)."""
     path = str(path)
     column_map = dict(column_map or {})
     wanted = None if columns is None else set(columns)
+    if not careful:
+        from kilnd.tools.csv_fast import read_fast  # it imports this module
+
+        fast = read_fast(path, column_map, wanted)
+        if fast is not None:
+            return fast
     try:
         f = open(path, newline="", encoding="utf-8-sig")
     except OSError as exc:
@@ -419,15 +444,8 @@ def read_recording(
     for c in vcols:
         v = np.concatenate(val_parts[c.name])
         has = np.concatenate(has_parts[c.name])
-        if c.name in q_parts:
-            q = np.concatenate(q_parts[c.name])
-            labelled = q >= 0
-            q = np.where(has & ~labelled, GOOD, q)  # a value with an empty quality cell: good
-            q = np.where(~has & labelled, BAD, q)  # a quality without a value: a sample with no value
-        else:
-            q = np.where(has, GOOD, NO_SAMPLE)
-        q = np.where((q >= 0) & ~np.isfinite(v), BAD, q).astype(np.int8)
-        values[c.name], quality[c.name] = v, q
+        q = np.concatenate(q_parts[c.name]) if c.name in q_parts else None
+        values[c.name], quality[c.name] = v, _column_quality(v, has, q)
     return Recording(t, values, quality, path, notices, lines)
 
 
@@ -615,6 +633,71 @@ class RecordingWriter:
             del self._arrival[ts]
             buf.append(",".join(cells) + "\n")
         if stamps:
+            self._last_written = stamps[-1]
+            self.rows += len(stamps)
+
+    def add_rows(self, series: Mapping[str, Iterable[tuple[float, object, str]]], before: float | None = None) -> None:
+        """`add` of every sample of ``series`` (name -> its samples (ts, value, quality)), then
+        `emit` (before=``before``): the same rows, built a column at a time instead of a dict
+        per sample. Samples at or after ``before`` wait in the pending rows as add() leaves them;
+        anything add() would refuse or note (a column not in the header, a late sample, no
+        header yet) goes through add() itself."""
+        if self.closed:
+            raise ValueError("the recording is closed")
+        items = [(name, list(samples)) for name, samples in series.items()]
+        last = self._last_written
+        simple = self.columns is not None
+        for name, samples in items:
+            if not simple:
+                break
+            if samples:
+                stamps = [s[0] for s in samples]
+                lo, hi = min(stamps), max(stamps)
+                simple = name in self._index and lo > last and math.isfinite(lo) and math.isfinite(hi)
+        if not simple:
+            batch = sorted(((ts, name, v, q) for name, samples in items for ts, v, q in samples), key=lambda s: s[0])
+            for ts, name, v, q in batch:
+                self.add(name, ts, v, q)
+            self.emit(before=before)
+            return
+        index, width, single, codes = self._index, self._width, self._single, _QUALITY_CODE
+        rows: dict[float, list[str]] = {}
+
+        def row(ts: float) -> list[str]:
+            cells = rows.get(ts)
+            if cells is None:
+                cells = rows[ts] = [""] * width
+                cells[0] = repr(ts)
+            return cells
+
+        for ts in [ts for ts in self._pending if before is None or ts < before]:  # rows now complete
+            cells = row(ts)
+            for name, (text, q) in self._pending.pop(ts).items():
+                j = index[name]
+                cells[j] = text
+                if name not in single:
+                    cells[j + 1] = q
+            del self._arrival[ts]
+        for name, samples in items:
+            j = index[name]
+            with_quality = name not in single
+            for ts, value, quality in samples:
+                ts = float(ts)
+                if before is not None and ts >= before:
+                    self.add(name, ts, value, quality)  # its row may still get samples
+                    continue
+                got = rows.get(ts)
+                cells = row(ts) if got is None else got
+                if value.__class__ is float and value - value == 0.0:  # _value_text's usual case
+                    cells[j] = repr(value)
+                    finite = True
+                else:
+                    cells[j], finite = _value_text(value)
+                if with_quality:
+                    cells[j + 1] = quality if finite and quality in codes and quality != "" else "bad"
+        if rows:
+            stamps = sorted(rows)
+            self._buf.extend(",".join(rows[ts]) + "\n" for ts in stamps)
             self._last_written = stamps[-1]
             self.rows += len(stamps)
 

@@ -87,6 +87,7 @@ __all__ = [
 GOOD, UNCERTAIN, BAD = int(Quality.GOOD), int(Quality.UNCERTAIN), int(Quality.BAD)
 DRIVE_OUTPUTS = ("drive/speed", "drive/motor_speed", "drive/torque_hat", "drive/kiln_torque_hat")
 _DRAIN_EVERY = 2048  # cycles between moves of the publisher's history into RESULT.csv
+_BLOCK_ROWS = 4096  # rows of a recording made Python lists at a time (RecordedHardware)
 
 
 class ReplayError(ToolError):
@@ -132,6 +133,12 @@ class RecordedHardware:
         self._row_t = self.row_t.tolist()  # Python floats: the cursor loop runs per cycle
         self._bad_values = [math.nan] * n
         self._bad_quality = [BAD] * n
+        # A list image (the drive's few inputs) is filled from rows made Python lists a block at
+        # a time, so a cycle allocates nothing; an array image by copies.
+        self._block = -1
+        self._rows: list[list[float]] = []
+        self._rows_q: list[list[int]] = []
+        self._rows_hq: list[list[int]] = []
         self.grace = 0.5 * self.period
         self.max_hold = 1.5 * self.period
         self._cursor = -1
@@ -151,18 +158,42 @@ class RecordedHardware:
             c += 1
         self._cursor = c
         if c < 0 or (c == self._last and rec_t - rows[c] > self.max_hold):
-            values, quality = self._bad_values, self._bad_quality
+            state = 0
             self.empty += 1
         elif c == self._last:
-            values, quality = self._values[c].tolist(), self._held_quality[c].tolist()
+            state = 1
             self.held += 1
         else:
-            values, quality = self._values[c].tolist(), self._quality[c].tolist()
+            state = 2
             self.fresh += 1
         self._last = c
-        image.value[:] = values
-        image.quality[:] = quality
-        image.stamp[:] = [t] * len(values)
+        value, quality, stamp = image.value, image.quality, image.stamp
+        if isinstance(value, np.ndarray):
+            assert isinstance(quality, np.ndarray) and isinstance(stamp, np.ndarray)
+            if state == 0:
+                value.fill(math.nan)
+                quality.fill(BAD)
+            else:
+                np.copyto(value, self._values[c])
+                np.copyto(quality, self._held_quality[c] if state == 1 else self._quality[c])
+            stamp.fill(t)
+            return
+        if state == 0:
+            image.value[:] = self._bad_values
+            image.quality[:] = self._bad_quality
+        else:
+            b, k = divmod(c, _BLOCK_ROWS)
+            if b != self._block:
+                rows_ = slice(b * _BLOCK_ROWS, (b + 1) * _BLOCK_ROWS)
+                self._block = b
+                self._rows = self._values[rows_].tolist()
+                self._rows_q = self._quality[rows_].tolist()
+                self._rows_hq = self._held_quality[rows_].tolist()
+            image.value[:] = self._rows[k]
+            image.quality[:] = self._rows_hq[k] if state == 1 else self._rows_q[k]
+        stamp = image.stamp
+        for j in range(len(stamp)):
+            stamp[j] = t
 
     def write(self, t: float, dt: float, image: IOImage) -> None:
         pass  # the recorded plant never sees a replay's commands
@@ -196,6 +227,28 @@ class _ReplayPublisher(MemoryPublisher):
 
     def put_json(self, handle: int, obj: dict) -> bool:
         return True  # status and alarm objects are no part of RESULT.csv
+
+    def put_many(self, handles, values, qualities, ts, extras=None) -> int:
+        """A cycle's outputs straight into their histories (what put() does per sample)."""
+        hist, kept, last = self._hist, self._kept, self._last
+        std = extras.get("std") if extras else None
+        for k, h in enumerate(handles):
+            if not kept[h]:
+                continue
+            v = values[k]
+            q = label = qualities[k]
+            if v.__class__ is float and v - v != 0.0:
+                v, q = None, "bad"
+            last[h] = (v, q, ts, {})
+            self._n[h] += 1
+            hist[h].append((ts, v, q))
+            if std is not None and std[k] is not None:
+                self._std_history(h).append((ts, std[k], label))
+        return len(handles)
+
+    def _std_history(self, handle: int) -> list:
+        assert self.history is not None
+        return self.history.setdefault(self.suffixes[handle] + STD_SUFFIX, [])
 
     def put(self, handle: int, value, quality: str = "good", ts: float | None = None, **extra) -> bool:
         if not self._kept[handle]:
@@ -478,17 +531,14 @@ def replay(
     assert history is not None
 
     def drain(before: float | None) -> None:
-        batch: list[tuple[float, str, Any, str]] = []
+        series: dict[str, list[tuple[float, Any, str]]] = {}
         for key, hist in history.items():
             if hist:
                 lim = until.get(key)
                 if lim is not None:
-                    batch.extend((ts, key, v, q) for ts, v, q in hist if ts is not None and ts <= lim)
+                    series[key] = [(ts, v, q) for ts, v, q in hist if ts is not None and ts <= lim]
                 hist.clear()
-        batch.sort(key=lambda s: s[0])
-        for ts, key, v, q in batch:
-            writer.add(key, ts, v, q)
-        writer.emit(before=before)  # a row at the current time may still get samples
+        writer.add_rows(series, before=before)  # a row at the current time may still get samples
 
     def on_read(rec_t: float) -> None:
         cycles[0] += 1
@@ -514,7 +564,7 @@ def replay(
         )
     wall0 = time.monotonic()
     try:
-        VirtualScheduler(runners, clock).run(t_end - t_start + 0.5 * min(p.period_s for p in plans))
+        VirtualScheduler(runners, clock, still_clock=True).run(t_end - t_start + 0.5 * min(p.period_s for p in plans))
         drain(before=None)
     finally:
         writer.close()
