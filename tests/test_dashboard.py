@@ -403,6 +403,9 @@ def test_dashboard_in_a_browser(alarm_daemon, tmp_path):
             for task in ("drive", "thermal"):
                 cycles = text(f'td[data-task="{task}"][data-metric="cycles"]')
                 assert cycles.isdigit() and int(cycles) > 0, (task, cycles)
+            # mean / p99 / max, the p99 from the loop statistics' histograms
+            lat = text('td[data-task="drive"][data-metric="latency"]')
+            assert lat.count(" / ") == 2 and "—" not in lat and "µs" in lat, lat
 
             # trends: five uPlot charts; the preloaded hour-old samples are served as well
             assert wait_until(lambda: page.locator(".chart .uplot").count() == 5, 20.0)

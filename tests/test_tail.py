@@ -187,6 +187,12 @@ def test_format_helpers() -> None:
         "ts": 1.0,
     }
     assert tail.status_summary(report) == "cycles=500 overruns=1 lat_max=85.2us compute_mean=120.4us"
+    # today's report has percentiles too (an older daemon's, above, has not): shown when there
+    report["latency_us"].update(p50=20.0, p99=61.0, p99_9=80.0)
+    report["busy_us"] = {"min": 9.0, "mean": 30.0, "max": 410.0, "p50": 28.0, "p99": 250.0, "p99_9": 400.0}
+    assert tail.status_summary(report) == (
+        "cycles=500 overruns=1 lat_max=85.2us compute_mean=120.4us lat_p99=61.0us busy_p99=250.0us"
+    )
     assert (
         tail.status_summary({"cycles": 1, "overruns": 0, "latency_us": {"max": None}})
         == "cycles=1 overruns=0 lat_max=? compute_mean=?"

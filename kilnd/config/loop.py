@@ -1,8 +1,8 @@
-"""Loop rates."""
+"""Loop rates and the loop threads' real-time options."""
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, Literal
 
 from pydantic import Field, model_validator
 
@@ -14,6 +14,9 @@ class TaskRate(Strict):
     publish_hz: Annotated[float, Field(gt=0)] | None = None  # default: every cycle
     fifo_priority: Annotated[int, Field(ge=1, le=99)] | None = None  # SCHED_FIFO for this thread
     cpu: Annotated[int, Field(ge=0)] | None = None  # pin this task's thread to a CPU
+    # Sleep until this long before each deadline, then busy-wait to it (real time only): the
+    # wake-up's latency without the sleep's. It holds the GIL and a CPU while it spins.
+    spin_us: Annotated[float, Field(ge=0, le=500)] = 0.0
 
     @model_validator(mode="after")
     def _publish_not_faster(self) -> TaskRate:
@@ -36,3 +39,10 @@ class Loop(Strict):
     warn_interval_s: PositiveFloat = 10.0
     # Longest time one thread holds the GIL while another waits (CPython's default is 5 ms).
     gil_switch_interval_s: Annotated[float, Field(ge=1e-5, le=0.1)] = 2e-4
+    # Lock the process's memory (mlockall): no page fault in a loop from swapped or not yet
+    # touched pages. Needs CAP_IPC_LOCK or a large enough RLIMIT_MEMLOCK; reported either way.
+    mlockall: bool = False
+    # "slack": the cyclic garbage collector runs only from the thermal task's thread, after its
+    # cycle and just after a drive cycle (the heap is frozen at start-up, automatic collections
+    # are off); "automatic": CPython's own thresholds, in whichever thread allocates.
+    gc: Literal["slack", "automatic"] = "slack"

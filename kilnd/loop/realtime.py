@@ -1,7 +1,9 @@
-"""Real-time settings of a loop thread, each checked after it is applied and reported.
+"""Real-time settings of a loop thread, and the process's locked memory, each checked after it
+is applied and reported.
 
 Nothing here fails the daemon: a setting that does not take (no CAP_SYS_NICE for SCHED_FIFO,
-a CPU that does not exist) is reported as degraded, so an operator sees it on the bus.
+a CPU that does not exist, no CAP_IPC_LOCK for mlockall) is reported as degraded, so an
+operator sees it on the bus.
 """
 
 from __future__ import annotations
@@ -45,6 +47,46 @@ def freeze_heap() -> None:
     gc.freeze()
 
 
+MCL_CURRENT, MCL_FUTURE = 1, 2
+
+
+def lock_memory() -> dict[str, object]:
+    """mlockall(MCL_CURRENT | MCL_FUTURE) for the whole process, checked (VmLck in
+    /proc/self/status): ``{"mlockall": True}``, or ``"failed: <why>"`` (degraded)."""
+    if not sys.platform.startswith("linux"):
+        return {"mlockall": "failed: not Linux"}
+    if _libc.mlockall(MCL_CURRENT | MCL_FUTURE) != 0:
+        err = ctypes.get_errno()
+        log.warning("mlockall failed: %s (needs CAP_IPC_LOCK or RLIMIT_MEMLOCK)", os.strerror(err))
+        return {"mlockall": f"failed: {os.strerror(err)}"}
+    locked = locked_kb()
+    return {"mlockall": True if locked else "failed: nothing locked"}
+
+
+def locked_kb() -> int:
+    """The process's locked memory (VmLck), kB; 0 when unknown."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmLck:"):
+                    return int(line.split()[1])
+    except (OSError, ValueError, IndexError):
+        pass
+    return 0
+
+
+def unlock_memory() -> None:
+    if sys.platform.startswith("linux"):
+        _libc.munlockall()
+
+
+def is_degraded(report: dict[str, object]) -> bool:
+    """Whether any setting in a report did not take (False, or a "failed: ..." text)."""
+    return any(
+        v is False or (isinstance(v, str) and v.startswith("failed")) for k, v in report.items() if k != "degraded"
+    )
+
+
 def apply_thread_settings(name: str, fifo_priority: int | None, cpu: int | None) -> dict[str, object]:
     """Apply to the calling thread: 1 ns timer slack, optional SCHED_FIFO, optional CPU pin."""
     report: dict[str, object] = {}
@@ -67,7 +109,7 @@ def apply_thread_settings(name: str, fifo_priority: int | None, cpu: int | None)
             report["sched_fifo"] = fifo_priority if ok else "failed"
         except (OSError, AttributeError) as exc:
             report["sched_fifo"] = f"failed: {getattr(exc, 'strerror', exc)}"
-    degraded = [k for k, v in report.items() if v is False or (isinstance(v, str) and v.startswith("failed"))]
+    degraded = [k for k, v in report.items() if is_degraded({k: v})]
     report["degraded"] = bool(degraded)
     if degraded:
         log.warning("%s: real-time settings not in effect: %s", name, ", ".join(degraded))

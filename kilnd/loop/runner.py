@@ -52,11 +52,13 @@ class TaskRunner:
         fifo_priority: int | None = None,
         cpu: int | None = None,
         spin_s: float = 0.0,
+        phase_s: float = 0.0,
     ) -> None:
         self.task = task
         self.clock = clock
         self.grid: Grid | None = None
         self.stats = LoopStats(task.name, task.period, record=record)
+        self._recording = record > 0
         self.stats_interval = stats_interval
         self.stats_sink = stats_sink
         self._overrun_log = RateLimitedLog(warn_interval)
@@ -67,6 +69,7 @@ class TaskRunner:
         self.fifo_priority = fifo_priority
         self.cpu = cpu
         self.spin_s = float(spin_s)
+        self.phase_s = float(phase_s)  # this task's grid starts so long after the common t0
         self._zero_cycles = 0  # cycle_virtual's, not yet in the statistics
         self._last_report: float | None = None
         self.rt: dict[str, object] = {}  # what the scheduler's thread settings achieved
@@ -81,7 +84,9 @@ class TaskRunner:
 
     def begin(self, t0: float) -> None:
         """Put the task on the grid t0 + k*period (after start-up, so that opening devices
-        does not count as an overrun; schedulers give all tasks one t0)."""
+        does not count as an overrun; schedulers give all tasks one t0, and a task its own
+        ``phase_s`` after it)."""
+        t0 = t0 + self.phase_s
         self.grid = Grid(self.task.period, t0)
         self._next_stats = t0 + self.stats_interval
 
@@ -114,6 +119,8 @@ class TaskRunner:
         t2 = t4 if t2 is None else t2
         t3 = t4 if t3 is None else t3
         self.stats.add_cycle(latency, t1 - t0, t2 - t1, t3 - t2, t4 - t3, t4 - t0)
+        if self._recording:
+            self.stats.record_wake(t0)
         grid.advance(t4)
         if grid.overruns > self._overruns_logged and self._overrun_log.ready(t4):
             log.warning(

@@ -26,15 +26,18 @@ class ThreadedScheduler:
     every task goes on one grid from a common t0. A task thread that dies or fails to start sets
     `stop_event` and records why in `failures`, so the daemon stops instead of running half.
     ``after_cycle``: per task name, called in that task's thread after each of its cycles, outside
-    its timed phases (the daemon's garbage collections in the thermal task's slack)."""
+    its timed phases (the daemon's garbage collections in the thermal task's slack);
+    ``on_thread_start(task name)`` is called in each task's thread first."""
 
     def __init__(
         self,
         runners: list[TaskRunner],
         before_run: Callable[[], None] = lambda: None,
         after_cycle: dict[str, Callable[[], None]] | None = None,
+        on_thread_start: Callable[[str], None] = lambda name: None,
     ) -> None:
         self.runners = runners
+        self._on_thread_start = on_thread_start
         self._after_cycle = dict(after_cycle or {})  # by task name: run in its thread after each cycle
         self.stop_event = threading.Event()
         self.failures: list[BaseException] = []
@@ -51,6 +54,7 @@ class ThreadedScheduler:
         self._go.set()
 
     def _run(self, runner: TaskRunner) -> None:
+        self._on_thread_start(runner.task.name)
         runner.rt = apply_thread_settings(runner.task.name, runner.fifo_priority, runner.cpu)
         try:
             runner.task.start(runner.clock.now())

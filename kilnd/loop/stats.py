@@ -88,7 +88,8 @@ def _summary(n: int, total: float, lo: float, hi: float) -> dict[str, float | No
 
 
 class LoopStats:
-    """Counters for one task. `record(n)` keeps the first n samples of latency/compute/busy.
+    """Counters for one task. ``record=n`` keeps the first n cycles' latency, compute, busy and
+    wake time (`samples`, columns in that order; the wake time from `record_wake`).
 
     ``add_cycle`` takes the phases of one cycle; ``add_zero_cycles(k)`` adds k cycles whose every
     phase took no time (a virtual clock's), in one go; ``add_spin`` the time a cycle spun before
@@ -135,7 +136,7 @@ class LoopStats:
         self.lat_hist = Histogram()
         self.busy_hist = Histogram()
         self._reset()
-        self.samples = np.zeros((record, 3)) if record else None
+        self.samples = np.zeros((record, 4)) if record else None
         self.n_samples = 0
 
     def _reset(self) -> None:
@@ -201,6 +202,11 @@ class LoopStats:
             row[1] = compute
             row[2] = busy
             self.n_samples += 1
+
+    def record_wake(self, t: float) -> None:
+        """The wake time (clock seconds) of the cycle just added, into the record."""
+        if self.samples is not None and 0 < self.n_samples <= self.samples.shape[0]:
+            self.samples[self.n_samples - 1, 3] = t
 
     def add_zero_cycles(self, k: int) -> None:
         if k <= 0:

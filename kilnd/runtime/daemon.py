@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import logging
 import threading
 import time
@@ -9,8 +10,9 @@ from typing import TYPE_CHECKING
 
 from kilnd.config.root import KilndConfig
 from kilnd.loop.clock import Clock, MonotonicClock, VirtualClock
+from kilnd.loop.gc_policy import GcMonitor, SlackCollector
 from kilnd.loop.notify import Notifier
-from kilnd.loop.realtime import freeze_heap, set_gil_switch_interval
+from kilnd.loop.realtime import freeze_heap, is_degraded, lock_memory, set_gil_switch_interval, unlock_memory
 from kilnd.loop.runner import TaskRunner
 from kilnd.loop.scheduler import ThreadedScheduler, VirtualScheduler
 from kilnd.operator.alarm_sets import alarm_names
@@ -25,6 +27,7 @@ from kilnd.operator.commands import (
 )
 from kilnd.operator.tunables import tunables
 from kilnd.runtime.backends import load_backend
+from kilnd.runtime.outbox import Outbox
 from kilnd.signals.publisher import Publisher
 from kilnd.tasks.drive import DriveTask
 from kilnd.tasks.thermal import ThermalTask
@@ -33,6 +36,9 @@ if TYPE_CHECKING:
     from zenoh import Session
 
 log = logging.getLogger("kilnd")
+
+
+THERMAL_PHASE = 0.15  # of a drive period: the thermal grid's offset from the drive's
 
 
 class DaemonError(Exception):
@@ -99,9 +105,14 @@ class Daemon:
                 record=record,
                 fifo_priority=rate.fifo_priority,
                 cpu=rate.cpu,
+                spin_s=rate.spin_us * 1e-6,
             )
             for t, rate in ((self.drive, loop.drive), (self.thermal, loop.thermal))
         ]
+        # Real time only: the collector's timing, the status objects' own thread, locked memory.
+        self.gc_monitor: GcMonitor | None = None
+        self._outbox: Outbox | None = None
+        self._memory: dict[str, object] = {}
         drive_runner = self.runners[0]
         self.drive.consecutive_overruns = lambda: 0 if drive_runner.grid is None else drive_runner.grid.consecutive
         self._scheduler: ThreadedScheduler | VirtualScheduler | None = None
@@ -152,20 +163,31 @@ class Daemon:
             self._pending_mode = (cmd.mode, time.monotonic())
 
     def _publish_stats(self, task: str, report: dict) -> None:
-        """Loop statistics and device health, from the task's own thread at the stats interval."""
+        """Loop statistics and device health, from the task's own thread at the stats interval:
+        made there, sent from the outbox's thread in real time."""
         errors = getattr(self.publisher, "total_errors", None)  # puts the bus refused, all tasks
         if isinstance(errors, int):
             report["publish_errors"] = errors
-        self.publisher.put_json(self._status[task], report)
+        if self._memory:
+            rt = {**report["rt"], **self._memory}
+            rt["degraded"] = is_degraded(rt)
+            report["rt"] = rt
+        if self.gc_monitor is not None:
+            report["gc"] = self.gc_monitor.take(task)
         handle, hw = self._health[task]
         devices = hw.health()
-        self.publisher.put_json(
-            handle,
-            {"task": task, "ok": all(v == "ok" for v in devices.values()), "devices": devices, "ts": report["ts"]},
-        )
+        out = [
+            (self._status[task], report),
+            (
+                handle,
+                {"task": task, "ok": all(v == "ok" for v in devices.values()), "devices": devices, "ts": report["ts"]},
+            ),
+        ]
         if task == "drive":
-            self.drive.publish_command_status(report["ts"])
-            self.drive.publish_drive_status(report["ts"])
+            out += self.drive.status_objects(report["ts"])
+        put = self._outbox.put_json if self._outbox is not None else self.publisher.put_json
+        for h, obj in out:
+            put(h, obj)
 
     def run(self, duration: float | None = None) -> None:
         """Run until `duration` seconds have passed (of virtual time on a VirtualClock) or stop()."""
@@ -177,10 +199,48 @@ class Daemon:
                 self._scheduler.request_stop()
             self._scheduler.run(duration)
             return
-        set_gil_switch_interval(self.cfg.loop.gil_switch_interval_s)
-        # The heap is frozen after every task has started and before any loop runs, so the
-        # collection it takes holds the GIL against nobody.
-        sched = self._scheduler = ThreadedScheduler(self.runners, before_run=freeze_heap)
+        loop = self.cfg.loop
+        set_gil_switch_interval(loop.gil_switch_interval_s)
+        # The thermal task's grid starts a little after the drive's: its cycle then begins when
+        # a drive cycle has just ended instead of competing with it for the GIL.
+        self.runners[1].phase_s = THERMAL_PHASE * self.drive.period
+        if loop.mlockall:
+            self._memory = lock_memory()
+        self.gc_monitor = monitor = GcMonitor()
+        monitor.install()
+        self._outbox = Outbox(self.publisher)
+        self._outbox.start()
+        drive_runner = self.runners[0]
+        slack = None
+        if loop.gc == "slack":
+            slack = SlackCollector(lambda: None if drive_runner.grid is None else drive_runner.grid.deadline)
+        gc_was_enabled = gc.isenabled()
+
+        def before_run() -> None:
+            # The heap is frozen after every task has started and before any loop runs, so the
+            # collection it takes holds the GIL against nobody.
+            freeze_heap()
+            if slack is not None:
+                gc.disable()  # from now on only the slack collector collects
+            monitor.reset_totals()  # what the loops see, not start-up's collections
+
+        sched = self._scheduler = ThreadedScheduler(
+            self.runners,
+            before_run=before_run,
+            after_cycle={} if slack is None else {self.thermal.name: slack.after_cycle},
+            on_thread_start=self.gc_monitor.watch,
+        )
+        try:
+            self._run_threads(sched, duration)
+        finally:
+            if gc_was_enabled:
+                gc.enable()
+            self.gc_monitor.uninstall()
+            self._outbox.close()
+            if self._memory.get("mlockall") is True:
+                unlock_memory()
+
+    def _run_threads(self, sched: ThreadedScheduler, duration: float | None) -> None:
         sched.start()
         if not sched.failures:
             log.info(

@@ -418,3 +418,14 @@ class DriveTask:
         if self._cmd_handle is not None and self.command_log is not None:
             self._cmd_published = self.command_log.count
             self.pub.put_json(self._cmd_handle, self.command_log.status(wall))
+
+    def status_objects(self, wall: float) -> list[tuple[int, dict]]:
+        """(handle, object) of status/commands and status/drive as of now, for a publisher
+        other than the task's own (the daemon's outbox, at the stats interval)."""
+        out = []
+        if self._cmd_handle is not None and self.command_log is not None:
+            self._cmd_published = self.command_log.count
+            out.append((self._cmd_handle, self.command_log.status(wall)))
+        self.modes.changed = False
+        out.append((self._drive_status, self.drive_status(wall)))
+        return out

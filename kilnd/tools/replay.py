@@ -274,18 +274,6 @@ class _NoHardware:
         return {}
 
 
-class _PhasedRunner(TaskRunner):
-    """A runner whose grid starts ``phase`` seconds after the scheduler's common t0, so that
-    each task's first cycle falls on its own first recorded row."""
-
-    def __init__(self, task, clock, phase: float, **kwargs) -> None:
-        super().__init__(task, clock, **kwargs)
-        self.phase = phase
-
-    def begin(self, t0: float) -> None:
-        super().begin(t0 + self.phase)
-
-
 # ---------------------------------------------------------------------------------------------
 # planning: which tasks can run, at which interval
 # ---------------------------------------------------------------------------------------------
@@ -560,7 +548,8 @@ def replay(
             task = DriveTask(run_cfg.drive_part(), hw, pub)
         hardware[plan.name] = hw
         runners.append(
-            _PhasedRunner(task, clock, plan.first_t - t_start, stats_interval=math.inf, warn_interval=math.inf)
+            # each task's grid starts at its own first recorded row
+            TaskRunner(task, clock, phase_s=plan.first_t - t_start, stats_interval=math.inf, warn_interval=math.inf)
         )
     wall0 = time.monotonic()
     try:

@@ -193,6 +193,11 @@ def status_summary(obj: dict[str, Any]) -> str:
         f"lat_max={_fmt_duration(lat)}",
         f"compute_mean={_fmt_duration(comp)}",
     ]
+    # Percentiles where the report has them (kilnd's since its loop statistics kept histograms).
+    for group, name in (("latency", "lat"), ("busy", "busy")):
+        p99 = _lookup(obj, group, "p99")
+        if p99 is not None:
+            parts.append(f"{name}_p99={_fmt_duration(p99)}")
     return " ".join(parts)
 
 

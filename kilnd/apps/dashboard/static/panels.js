@@ -65,15 +65,15 @@ export function renderHealth() {
       overruns: [`${st.overruns ?? "—"} (${pct.toFixed(pct < 1 ? 2 : 1)} %)`, dOver ? "warn" : ""],
       last: [dCyc ? `+${dOver} in ${dCyc}` : "—", dOver ? "warn" : ""],
       consec: [`${st.consecutive_overruns ?? "—"} / ${st.missed_slots ?? "—"}`, st.consecutive_overruns >= 10 ? "bad" : ""],
-      latency: [`${fmtUs(lat.mean)} / ${fmtUs(lat.max)}`],
-      busy: [`${fmtUs(busy.mean)} / ${fmtUs(busy.max)}`],
+      latency: [`${fmtUs(lat.mean)} / ${fmtUs(lat.p99)} / ${fmtUs(lat.max)}`],
+      busy: [`${fmtUs(busy.mean)} / ${fmtUs(busy.p99)} / ${fmtUs(busy.max)}`],
       errors: [String(st.errors ?? 0), st.errors ? "bad" : ""],
       devices: [dev && dev.devices ? Object.entries(dev.devices).map(([n, s]) => `${n} ${s}`).join(", ") : "—", devBad ? "bad" : ""],
       age: [fmtAge(age), age > 5 ? "bad" : ""],
     } };
   });
   const ROWS = [["cycles", "Cycles"], ["overruns", "Overruns"], ["last", "  last report"],
-    ["consec", "Consecutive / missed"], ["latency", "Latency mean / max"], ["busy", "Busy mean / max"],
+    ["consec", "Consecutive / missed"], ["latency", "Latency mean / p99 / max"], ["busy", "Busy mean / p99 / max"],
     ["errors", "Errors"], ["devices", "Devices"], ["age", "Report age"]];
   const table = el("table", "htable");
   const cg = el("colgroup");
