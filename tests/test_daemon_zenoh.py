@@ -71,7 +71,11 @@ def test_a_separate_subscriber_sees_every_documented_signal(daemon):
         assert 0.6 < got.rate(f"{prefix}/thermal/slice/5/t1_hat", 2.5) < 1.5
         status = got.last(f"{prefix}/status/loop/drive")
         assert status["cycles"] > 1000 and {"overruns", "latency_us", "compute_us"} <= set(status)
-        assert set(status["latency_us"]) == {"min", "mean", "max"}
+        # min/mean/max as ever, and the histograms' percentiles; the thread settings, the
+        # collections of the interval (none in the drive's own thread: loop.gc = "slack")
+        assert set(status["latency_us"]) == set(status["busy_us"]) == {"min", "mean", "max", "p50", "p99", "p99_9"}
+        assert status["latency_us"]["p99"] <= status["latency_us"]["max"]
+        assert status["rt"]["degraded"] is False and status["gc"]["in_task"] == 0
 
         # The daemon is alive on the liveliness key, and the token goes away when it stops.
         alive = f"{prefix}/status/alive"
