@@ -206,6 +206,11 @@ class SimDriveHardware:
                 self._direct.append((i, _LEM, src.raw, p.params["scale"], p.params["offset_v"]))
             else:
                 self._direct.append((i, _OTHER, src.raw, 0.0, 0.0))
+        kinds = [k for _, k, _, _, _ in self._direct]
+        self._pair = None
+        if sorted(kinds) == [_ENCODER, _LEM]:
+            (ie, _, _, cpr, _), (il, _, _, a, b) = sorted(self._direct, key=lambda d: d[1])
+            self._pair = (ie, cpr, il, a, b)
         self._sinks = []
         for p in outputs:
             sink = wiring.sink(p.device, p.channel)
@@ -214,6 +219,7 @@ class SimDriveHardware:
             self._sinks.append((sink, p.params["full_scale"], p.params["full_scale_v"], p.params["zero_v"]))
         plant = self.sim.plant
         rpm = RPM_PER_RAD_S / gear
+        self._rpm, self._gear = rpm, gear
         self.truth = [
             TruthSignal("drive/speed", "rpm", lambda: plant.omega_m * rpm),
             TruthSignal("drive/motor_speed", "rad/s", lambda: plant.omega_m),
@@ -221,6 +227,12 @@ class SimDriveHardware:
             TruthSignal("drive/torque", "N*m", lambda: plant.load_torque),
             TruthSignal("drive/kiln_torque", "N*m", lambda: plant.load_torque * gear),
         ]
+
+    def truth_values(self) -> list[float]:
+        """Every truth signal's value now, in the order of `truth`."""
+        plant = self.sim.plant
+        w, torque = plant.omega_m, plant.load_torque
+        return [w * self._rpm, w, plant.i_a, torque, torque * self._gear]
 
     def open(self) -> None:
         pass
@@ -231,13 +243,28 @@ class SimDriveHardware:
             sim = self.sim
             sim.plant.step(t - last, sim.command)
         value, quality, stamp = image.value, image.quality, image.stamp
-        if self._faults.any_set():
+        if not self._faults.none_set:
             for i, src in enumerate(self._sources):
                 value[i], quality[i] = to_engineering(src)
                 stamp[i] = t
             return
         sim = self.sim
         plant = sim.plant
+        pair = self._pair
+        if pair is not None:  # the usual two: the encoder, the LEM sensor (the loop below, unrolled)
+            ie, cpr, il, a, b = pair
+            c = math.floor(plant.theta_m * cpr / _TWO_PI)
+            value[ie] = float(((c + 0x8000_0000) & 0xFFFF_FFFF) - 0x8000_0000)
+            quality[ie] = GOOD
+            stamp[ie] = t
+            x = sim.current_sensor.read(plant.i_a) / a + b
+            if x - x == 0.0:
+                value[il] = (x - b) * a
+                quality[il] = GOOD
+            else:
+                value[il], quality[il] = math.nan, scaling.BAD
+            stamp[il] = t
+            return
         for i, kind, raw, a, b in self._direct:
             if kind == _ENCODER:  # DrivePlant.encoder_count: floor, wrapped to signed 32 bit
                 c = math.floor(plant.theta_m * a / _TWO_PI)

@@ -76,6 +76,7 @@ class SensorFaults:
         self._channels: dict[Key, Channel] = {}
         self._by_signal: dict[str, Key] = {}
         self._faults: dict[Key, tuple[Fault, ...]] = {}  # replaced whole on every change
+        self.none_set = True  # no fault set or scheduled: a reader may skip the table
         self._excluded: dict[str, str] = {}  # device -> why its channels take no sensor fault
         self._lock = threading.Lock()
 
@@ -134,6 +135,7 @@ class SensorFaults:
         fault = self._fault(key, mode, value, float(at_s), end)
         with self._lock:
             self._faults = {**self._faults, key: self._faults.get(key, ()) + (fault,)}
+            self.none_set = False
         return fault
 
     def schedule_config(self, entries) -> None:
@@ -153,11 +155,12 @@ class SensorFaults:
 
     def any_set(self) -> bool:
         """Whether any fault is set or scheduled: a reader may skip the table while there is none."""
-        return bool(self._faults)
+        return not self.none_set
 
     def clear_all(self) -> None:
         with self._lock:
             self._faults = {}
+            self.none_set = True
 
     def active(self) -> dict[Key, tuple[Fault, ...]]:
         """Every channel with a fault set or scheduled (snapshot)."""
@@ -228,6 +231,7 @@ class SensorFaults:
             else:
                 table.pop(key, None)
             self._faults = table
+            self.none_set = not table
 
 
 def _active(entries: tuple[Fault, ...], clock: Callable[[], float]) -> Fault | None:

@@ -83,3 +83,32 @@ def test_truth_values_are_the_truth_reads():
     hw.open()
     hw.read(5.0, 5.0, image)
     assert hw.truth_values() == [float(ts.read()) for ts in hw.truth]
+
+
+def test_drive_truth_values_are_the_truth_reads():
+    cfg = load_config(None)
+    backend = load_backend(cfg)
+    d_in, d_out = cfg.drive_points()
+    hw = backend.hardware("drive", d_in, d_out)
+    backend.drive.plant.reset(omega0=1.7)
+    backend.drive.plant.step(1e-3, 0.1)
+    assert hw.truth_values() == [ts.read() for ts in hw.truth]
+
+
+def test_a_virtual_run_is_the_same_with_the_drive_cycle_in_one_call():
+    # TaskRunner.cycle_virtual uses DriveTask.cycle (read, compute, write, publish in one call)
+    # where the task has it: the same samples as the four phases called one by one.
+    from kilnd.bus.memory import MemoryPublisher
+    from kilnd.loop.clock import VirtualClock
+    from kilnd.runtime.daemon import Daemon
+
+    runs = []
+    for fused in (True, False):
+        pub = MemoryPublisher(keep_history=True)
+        daemon = Daemon(load_config(None), pub, clock=VirtualClock(wall_offset=1.7e9))
+        if not fused:
+            for r in daemon.runners:
+                r._fused = None
+        daemon.run(3.0)
+        runs.append({k: v for k, v in pub.history.items() if k.startswith(("drive/", "sim/drive/"))})
+    assert runs[0] == runs[1] and len(runs[0]["drive/torque_hat"]) > 100

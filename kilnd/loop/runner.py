@@ -71,6 +71,7 @@ class TaskRunner:
         self.spin_s = float(spin_s)
         self.phase_s = float(phase_s)  # this task's grid starts so long after the common t0
         self._zero_cycles = 0  # cycle_virtual's, not yet in the statistics
+        self._fused = getattr(task, "cycle", None)  # all four phases in one call (CyclicTask)
         self._last_report: float | None = None
         self.rt: dict[str, object] = {}  # what the scheduler's thread settings achieved
         # Clock time at the end of the last healthy cycle (no exception, not in a run of
@@ -163,10 +164,14 @@ class TaskRunner:
         dt = task.period if last is None else t0 - last
         self._last_wake = t0
         try:
-            task.read(t0, dt)
-            task.compute(t0, dt)
-            task.write(t0, dt)
-            task.publish(t0, wall)
+            fused = self._fused
+            if fused is not None:
+                fused(t0, dt, wall)
+            else:
+                task.read(t0, dt)
+                task.compute(t0, dt)
+                task.write(t0, dt)
+                task.publish(t0, wall)
             self.last_healthy = t0
         except Exception:
             self.stats.errors += 1

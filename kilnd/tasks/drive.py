@@ -97,6 +97,8 @@ class DriveTask:
             if f"sensor/{p.signal}" in self.alarms.alarms
         ]
         self.speed_profile = Profile(d.speed_ref_profile) if d.speed_ref_profile else None
+        self._target_held = (math.inf, -math.inf)  # the profile's value holds over this
+        self._target_rpm = math.nan
         self._t0: float | None = None
         i_max = d.current_limit_a
         kp, ki = speed_pi_gains(d.j_eq, d.motor.k_t, d.speed_crossover_hz)
@@ -148,6 +150,8 @@ class DriveTask:
         self._handles = [self.pub.declare(s, u) for s, u in DRIVE_SIGNALS]
         truth: list[TruthSignal] = self.hw.truth if self.publish_truth else []
         self._truth = [(self.pub.declare(truth_key(ts.signal), ts.unit), ts.read) for ts in truth]
+        # A sim backend gives every truth value at once, in the order of hw.truth.
+        self._truth_values = getattr(self.hw, "truth_values", None) if truth else None
         if self.commands is not None:
             self._cmd_handle = self.pub.declare(COMMAND_STATUS, "")
         self._drive_status = self.pub.declare(DRIVE_STATUS, "")
@@ -243,7 +247,15 @@ class DriveTask:
         mode = self.modes.mode
         if mode == AUTO:
             profile, t0 = self.speed_profile, self._t0
-            rpm = profile.value(t - t0) if profile is not None and t0 is not None else self.program_rpm
+            if profile is not None and t0 is not None:
+                # the profile's value is looked up only where it may have changed
+                lo, hi = self._target_held
+                if not lo <= t - t0 < hi:
+                    self._target_rpm = profile.value(t - t0)
+                    self._target_held = profile.held_over(t - t0)
+                rpm = self._target_rpm
+            else:
+                rpm = self.program_rpm
         elif mode == MANUAL:
             rpm = self.setpoint_rpm
         elif mode == CREEP:
@@ -318,10 +330,26 @@ class DriveTask:
         self.image.out[self._o_command] = self.command
         self.hw.write(t, dt, self.image)
 
+    def cycle(self, t: float, dt: float, wall: float) -> None:
+        """read, compute, write and publish in one call, for a runner that times no phase (on a
+        clock that stands still within a cycle: TaskRunner.cycle_virtual)."""
+        self.hw.read(t, dt, self.image)
+        self.validator.apply(t)
+        self.compute(t, dt)
+        self._t_last = t
+        self.image.out[self._o_command] = self.command
+        self.hw.write(t, dt, self.image)
+        self._cycle = c = self._cycle + 1
+        if not c % self.publish_every:
+            self._publish(t, wall)
+
     def publish(self, t: float, wall: float) -> None:
         self._cycle += 1
         if self._cycle % self.publish_every:
             return
+        self._publish(t, wall)
+
+    def _publish(self, t: float, wall: float) -> None:
         put, h = self.pub.put, self._handles
         q_speed, q_torque = LABELS[self.q_speed], LABELS[self.q_torque]
         rpm = RPM_PER_RAD_S / self.gear
@@ -344,8 +372,9 @@ class DriveTask:
         else:
             put(h[6], self.torque_hat, q_torque, wall)
             put(h[7], self.torque_hat * self.gear, q_torque, wall)
-        for handle, read in self._truth:
-            put(handle, read(), "good", wall)
+        if self._truth:
+            values = self._truth_values() if self._truth_values is not None else [read() for _, read in self._truth]
+            self.pub.put_many([handle for handle, _ in self._truth], values, ["good"] * len(values), wall)
         self._alarm_out.publish(t, wall)
         if self.modes.changed:
             self.publish_drive_status(wall)

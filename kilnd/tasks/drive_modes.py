@@ -45,6 +45,7 @@ class DriveModes:
         self._encoder_seen = False
         self._current_seen = False
         self._quiet = False  # the last observe found nothing to watch (see observe)
+        self._hot_for = math.nan  # the temperature `hot` was last decided for
 
     # -- per cycle ------------------------------------------------------------------------
     def observe(
@@ -66,13 +67,17 @@ class DriveModes:
             and self._t_first is not None
         ):
             # The usual cycle (both inputs good and seen, nothing pending, no safe state): what the
-            # general path below would do comes down to this.
-            self.hot = kiln_is_hot(temperature_c, s.hot_above_c, self.hot)
+            # general path below would do comes down to this (and the temperature, which comes
+            # once a second, changes it only when it changes).
+            if temperature_c != self._hot_for:
+                self.hot = kiln_is_hot(temperature_c, s.hot_above_c, self.hot)
+                self._hot_for = temperature_c
             self._cause = None
             return
         if self._t_first is None:
             self._t_first = t
         self.hot = kiln_is_hot(temperature_c, s.hot_above_c, self.hot)
+        self._hot_for = temperature_c
         # An input counts as lost only once it has been good, or after the start-up grace: a
         # device still connecting at start-up is not a failure of a running drive.
         grace_over = t - self._t_first >= self.startup_grace_s

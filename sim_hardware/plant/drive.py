@@ -235,6 +235,15 @@ class DrivePlant:
     steps are checked against).
     """
 
+    __slots__ = (
+        "motor", "kiln", "amplifier", "rng", "j_eq", "current_mode", "current_pi", "enabled", "command",
+        "omega_m", "theta_m", "i_a", "v_a", "time_s", "load_noise_nm", "burden_kg", "w_lin",
+        "max_exact_step_s", "exact_steps", "substepped_steps",
+        "_max_substep_s", "_discretisation", "_exact_ok", "_w_eps", "_w_s", "_unb", "_inv_n", "_coef",
+        "_noise_buf", "_noise_i", "_maps", "_grid_map", "_imax", "_vmax", "_ke", "_unb_phase", "_carry",
+        "_burden_from", "_burden_until", "_tc",
+    )  # fmt: skip
+
     def __init__(
         self,
         motor: MotorParams,
@@ -408,9 +417,9 @@ class DrivePlant:
 
     def _exact_map(self, k: int) -> tuple[float, ...]:
         """The step of k grid steps: rows i, I, w, delta theta over columns i, I, w, i_ref,
-        T_load, flat, then the burden noise's coefficients. The map of one grid step raised to
-        the k-th power (the ZOH map of k*dt with the inputs held is the k-th power of that of
-        dt)."""
+        T_load, flat, then the burden noise's coefficients, the step and its half. The map of one
+        grid step raised to the k-th power (the ZOH map of k*dt with the inputs held is the k-th
+        power of that of dt)."""
         c = self._maps.get(k)
         if c is None:
             if self._grid_map is None:
@@ -422,7 +431,7 @@ class DrivePlant:
             kiln, h = self.kiln, k / _GRID_PER_S
             a = math.exp(-h / kiln.load_noise_tau_s)  # the burden noise over the step: a x + b N(0, 1)
             b = kiln.load_noise_std_nm * math.sqrt(1.0 - a * a)
-            c = (*e[:4][:, [0, 1, 2, 4, 5]].ravel().tolist(), a, b)
+            c = (*e[:4][:, [0, 1, 2, 4, 5]].ravel().tolist(), a, b, h, 0.5 * h)
             self._maps[k] = c  # at most max_exact_step_s * 1e6 of them
         return c
 
@@ -447,8 +456,11 @@ class DrivePlant:
                 t = self.time_s
                 if not self._burden_from <= t < self._burden_until:
                     self._update_burden(t)
-                (f00, f01, f02, f03, f04, f10, f11, f12, f13, f14) = c[:10]
-                (f20, f21, f22, f23, f24, f30, f31, f32, f33, f34, na, nb) = c[10:]
+                (
+                    f00, f01, f02, f03, f04, f10, f11, f12, f13, f14,
+                    f20, f21, f22, f23, f24, f30, f31, f32, f33, f34,
+                    na, nb, h, half,
+                ) = c  # fmt: skip
                 tn = self.load_noise_nm
                 noise_i = self._noise_i
                 if nb:  # burden avalanche noise: one draw per step
@@ -461,7 +473,7 @@ class DrivePlant:
                 tl = (self._tc if w > 0.0 else -self._tc) + tn
                 th = self.theta_m
                 if self._unb:
-                    tl += self._unb * math.sin((th + (0.5 / _GRID_PER_S) * k * w) * self._inv_n + self._unb_phase)
+                    tl += self._unb * math.sin((th + half * w) * self._inv_n + self._unb_phase)
                 pi = self.current_pi
                 kp, ke, vmax = pi.kp, self._ke, self._vmax
                 i, ii = self.i_a, pi.integral
@@ -477,12 +489,10 @@ class DrivePlant:
                         self.omega_m = w1
                         self.i_a = i1
                         self.v_a = v1
-                        pi.integral = ii1
-                        pi.output = v1
-                        pi.saturated = False
+                        pi.integral = ii1  # (its output and saturated flag are the substeps' business)
                         self.load_noise_nm = tn
                         self._noise_i = noise_i
-                        self._carry = carry - k / _GRID_PER_S
+                        self._carry = carry - h
                         self.time_s = t + dt
                         self.command = command
                         self.exact_steps += 1
