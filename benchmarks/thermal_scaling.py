@@ -73,8 +73,13 @@ class FilledImage:
         return {}
 
     def read(self, t, dt, image) -> None:
-        image.value[:] = self.base + 0.5 * self.rng.standard_normal(self.base.shape)
-        image.quality[:] = 0
+        v = self.base + 0.5 * self.rng.standard_normal(self.base.shape)
+        if isinstance(image.value, list):  # (a list image: how the thermal task's was before)
+            image.value[:] = v.tolist()
+            image.quality[:] = [0] * len(v)
+        else:
+            image.value[:] = v
+            image.quality[:] = 0
 
 
 def bench(n: int, method: str, estimator: bool, cycles: int, steady: bool) -> dict[str, float]:
@@ -98,7 +103,7 @@ def bench(n: int, method: str, estimator: bool, cycles: int, steady: bool) -> di
 
     timed(task.obs, "step", "obs")
     if task.estimation is not None:
-        timed(task.estimation, "step_estimated", "est")
+        timed(task.estimation, "step_estimated" if hasattr(task.estimation, "step_estimated") else "step", "est")
     rows: dict[str, list[float]] = {"validator": [], "compute": [], "obs.step": [], "estimator": [], "publish": []}
     for c in range(cycles):
         t = float(c)

@@ -101,3 +101,17 @@ def test_the_array_image_gets_the_same_checks_as_the_list_image():
         assert a.fault == b.fault
         seen |= set(a.fault)
     assert seen == {None, "device", OUT_OF_RANGE, FROZEN}  # every path was taken
+
+
+def test_an_input_without_checks_is_still_bad_for_nan():
+    img, v = make()
+    read(img, 0.0, 800.0, enc=math.nan)  # the encoder has no range and no frozen check
+    v.apply(0.0)
+    assert img.quality[1] == BAD and v.fault[1] == OUT_OF_RANGE
+    read(img, 1.0, 800.5, enc=3.0)
+    img.quality[1] = BAD
+    v.apply(1.0)
+    assert v.fault[1] == "device"
+    read(img, 2.0, 801.0, enc=4.0)
+    v.apply(2.0)
+    assert img.quality[1] == GOOD and v.fault[1] is None
