@@ -11,7 +11,7 @@ garbage collections (how many, how many in the drive's thread, the longest); the
 busy time; and the same latency figures for cyclictest.
 
 The daemon's real-time options: --fifo (drive thread and cyclictest at SCHED_FIFO 80),
---mlockall (loop.mlockall; cyclictest -m), --gc slack|automatic (loop.gc), --spin-us N
+--thermal-fifo PRIO (the thermal task's thread too), --mlockall (loop.mlockall; cyclictest -m), --gc slack|automatic (loop.gc), --spin-us N
 (loop.drive.spin_us), --gil-us N (loop.gil_switch_interval_s).
 
     python benchmarks/drive_loop.py --duration 20
@@ -87,6 +87,8 @@ def attribute_late(daemon: Daemon, late_us: float = 300.0) -> None:
     machine: cyclictest sees those too)."""
     d, th = daemon.runners[0].stats, daemon.runners[1].stats
     ds, ts = d.samples[: d.n_samples], th.samples[: th.n_samples]
+    if ds.shape[1] < 4:
+        return  # a daemon that records no wake times (before kilnd's loop statistics had them)
     late = ds[ds[:, 0] * 1e6 > late_us]
     if not late.size:
         print(f"\nlate wake-ups (> {late_us:g} us): none")
@@ -97,7 +99,7 @@ def attribute_late(daemon: Daemon, late_us: float = 300.0) -> None:
     for t0, busy in zip(ts[:, 3], ts[:, 2]):
         thermal |= (wake >= t0 - period) & (wake <= t0 + busy + period)
     collecting = np.zeros(len(wake), dtype=bool)
-    mon = daemon.gc_monitor
+    mon = getattr(daemon, "gc_monitor", None)
     for t0, took, _ in mon.events if mon is not None else ():
         collecting |= (wake >= t0 - period) & (wake <= t0 + took + period)
     n = len(wake)
@@ -114,6 +116,9 @@ def main() -> int:
     ap.add_argument("config", nargs="?", default=None)
     ap.add_argument("--duration", type=float, default=20.0)
     ap.add_argument("--fifo", action="store_true", help="drive task and cyclictest at SCHED_FIFO 80 (CAP_SYS_NICE)")
+    ap.add_argument(
+        "--thermal-fifo", type=int, default=None, metavar="PRIO", help="the thermal task at SCHED_FIFO PRIO too"
+    )
     ap.add_argument("--mlockall", action="store_true", help="loop.mlockall (cyclictest -m)")
     ap.add_argument("--gc", choices=("slack", "automatic"), default=None, help="loop.gc (default: the config's)")
     ap.add_argument("--spin-us", type=float, default=None, help="loop.drive.spin_us")
@@ -125,6 +130,8 @@ def main() -> int:
     loop = data["loop"]
     if args.fifo:
         loop["drive"]["fifo_priority"] = 80
+    if args.thermal_fifo is not None:
+        loop["thermal"]["fifo_priority"] = args.thermal_fifo
     if args.mlockall:
         loop["mlockall"] = True
     if args.gc is not None:
@@ -147,7 +154,8 @@ def main() -> int:
         f"running {args.duration:g} s: drive {rate:g} Hz (publish {lp.drive.publish_hz} Hz), thermal "
         f"{lp.thermal.rate_hz:g} Hz, {len(cfg.thermal.slices)} slices; "
         f"{'SCHED_FIFO 80' if args.fifo else 'SCHED_OTHER'}, "
-        f"mlockall {lp.mlockall}, gc {lp.gc}, spin {lp.drive.spin_us:g} us, GIL switch "
+        f"mlockall {getattr(lp, 'mlockall', False)}, gc {getattr(lp, 'gc', 'automatic')}, "
+        f"spin {getattr(lp.drive, 'spin_us', 0.0):g} us, GIL switch "
         f"{lp.gil_switch_interval_s * 1e6:g} us; python {sys.version.split()[0]}, {os.cpu_count()} cpus",
         flush=True,
     )
@@ -171,14 +179,14 @@ def main() -> int:
             f"cycle errors {st.errors}"
         )
     attribute_late(daemon)
-    mon = daemon.gc_monitor
+    mon = getattr(daemon, "gc_monitor", None)
     if mon is not None:
         t = mon.totals
         print(
             f"\ngarbage collections: {sum(t.counts)} (gen 0/1/2: {t.counts}), by thread {mon.by_task}, "
             f"longest {t.longest * 1e6:.0f} us, total {t.total * 1e3:.1f} ms"
         )
-    spin = daemon.runners[0].spin_s
+    spin = getattr(daemon.runners[0], "spin_s", 0.0)
     if spin:
         print(f"spin {spin * 1e6:g} us per drive cycle: ~{spin * rate * 100:.1f} % of a CPU by its budget")
     rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0

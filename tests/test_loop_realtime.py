@@ -13,6 +13,7 @@ from kilnd.bus.memory import MemoryPublisher
 from kilnd.config import load_config, parse_config
 from kilnd.loop.gc_policy import GcMonitor, SlackCollector
 from kilnd.loop.realtime import is_degraded, locked_kb
+from kilnd.loop.slack import Slack
 from kilnd.runtime.daemon import Daemon
 
 
@@ -42,10 +43,11 @@ def test_locked_memory_collections_and_spin_are_reported():
     assert drive["gc"]["in_task"] == 0 and len(drive["gc"]["collections"]) == 3
     assert thermal["gc"]["in_task"] >= 1 and thermal["gc"]["max_us"] > 0
     assert gc.isenabled() == was
-    # the spin: at most its budget per cycle, its share of a CPU about budget x rate
+    # the spin: at most its budget per cycle (less when the sleep itself woke late), its share
+    # of a CPU at most budget x rate
     spin = drive["spin_us"]
     assert 0.0 < spin["mean"] <= 45.0 and spin["max"] <= 2000.0
-    assert 0.005 < spin["cpu_share"] < 0.06
+    assert 0.0 < spin["cpu_share"] < 0.06
     assert "spin_us" not in thermal
 
 
@@ -60,7 +62,7 @@ def test_automatic_collection_is_left_to_python():
 def test_the_slack_collector_waits_for_the_drive_cycle_then_collects():
     clock = [100.0]
     collected = []
-    slack = SlackCollector(lambda: clock[0] + 0.0004, now=lambda: clock[0], margin_s=150e-6)
+    slack = SlackCollector(Slack(lambda: clock[0] + 0.0004, 1e-3, now=lambda: clock[0], margin_s=150e-6))
     real = gc.collect
     try:
         gc.collect = lambda gen=2: collected.append(gen) or 0  # type: ignore[assignment]
@@ -72,6 +74,18 @@ def test_the_slack_collector_waits_for_the_drive_cycle_then_collects():
         gc.collect = real
     assert collected.count(2) == 1 and collected.count(1) == 9 and collected.count(0) == 90
     assert waited >= 100 * 550e-6 * 0.9  # slept to 0.4 ms + 0.15 ms past "now" each time
+
+
+def test_the_slow_task_steps_aside_around_the_fast_cycle():
+    now = [10.0]
+    s = Slack(lambda: 10.001, 1e-3, now=lambda: now[0], guard_s=300e-6, margin_s=150e-6)
+    now[0] = 10.0005  # the fast cycle is 0.5 ms away: go on
+    assert s.wait() == 0.0
+    now[0] = 10.0008  # 0.2 ms away: sleep past it, to 0.15 ms after its deadline
+    assert abs(s.wait() - 0.00035) < 1e-12
+    now[0] = 10.00005  # 50 us into the cycle that began at 10.0: wait for it to end
+    assert abs(s.wait() - 0.0001) < 1e-12
+    assert Slack(lambda: None, 1e-3).wait() == 0.0  # before the fast task runs
 
 
 def test_the_monitor_times_collections_by_window_and_thread():

@@ -37,8 +37,9 @@ class Loop(Strict):
     thermal: TaskRate = TaskRate(rate_hz=1.0)
     stats_interval_s: PositiveFloat = 1.0
     warn_interval_s: PositiveFloat = 10.0
-    # Longest time one thread holds the GIL while another waits (CPython's default is 5 ms).
-    gil_switch_interval_s: Annotated[float, Field(ge=1e-5, le=0.1)] = 2e-4
+    # Longest time one thread holds the GIL while another waits (CPython's default is 5 ms): a
+    # drive cycle that wakes while the thermal task runs waits this long (docs/benchmarks.md).
+    gil_switch_interval_s: Annotated[float, Field(ge=1e-5, le=0.1)] = 5e-5
     # Lock the process's memory (mlockall): no page fault in a loop from swapped or not yet
     # touched pages. Needs CAP_IPC_LOCK or a large enough RLIMIT_MEMLOCK; reported either way.
     mlockall: bool = False

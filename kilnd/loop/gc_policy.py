@@ -19,7 +19,8 @@ from __future__ import annotations
 import gc
 import threading
 import time
-from collections.abc import Callable
+
+from kilnd.loop.slack import Slack
 
 __all__ = ["GcMonitor", "SlackCollector"]
 
@@ -114,21 +115,12 @@ class GcMonitor:
 
 class SlackCollector:
     """`after_cycle`, run in the thermal task's thread after each of its cycles: wait for the
-    moment after the fastest task's next cycle (its next deadline plus ``margin_s``, the time
-    that cycle takes), then collect one generation (0; 1 every ``middle_every``-th; 2 every
-    ``full_every``-th call)."""
+    fastest task's slack (`kilnd.loop.slack.Slack`: just after its next cycle, or the one it is
+    in), then collect one generation (0; 1 every ``middle_every``-th; 2 every ``full_every``-th
+    call)."""
 
-    def __init__(
-        self,
-        next_deadline: Callable[[], float | None],
-        now: Callable[[], float] = time.monotonic,
-        margin_s: float = 150e-6,
-        middle_every: int = 10,
-        full_every: int = 100,
-    ) -> None:
-        self.next_deadline = next_deadline
-        self.now = now
-        self.margin_s = margin_s
+    def __init__(self, slack: Slack, middle_every: int = 10, full_every: int = 100) -> None:
+        self.slack = slack
         self.middle_every = middle_every
         self.full_every = full_every
         self.calls = 0
@@ -140,9 +132,5 @@ class SlackCollector:
     def after_cycle(self) -> None:
         self.calls += 1
         gen = self.generation()
-        deadline = self.next_deadline()
-        if deadline is not None:
-            wait = deadline + self.margin_s - self.now()
-            if 0.0 < wait < 0.1:
-                time.sleep(wait)  # (releases the GIL: the drive cycle runs meanwhile)
+        self.slack.wait(guard_s=self.slack.period)  # a whole fast period: it starts right after one
         gc.collect(gen)

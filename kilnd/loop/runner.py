@@ -72,6 +72,9 @@ class TaskRunner:
         self.phase_s = float(phase_s)  # this task's grid starts so long after the common t0
         self._zero_cycles = 0  # cycle_virtual's, not yet in the statistics
         self._fused = getattr(task, "cycle", None)  # all four phases in one call (CyclicTask)
+        # Real time: called between phases to step aside for a faster task (kilnd.loop.slack);
+        # returns the seconds it slept.
+        self.yield_between: Callable[[], float] | None = None
         self._last_report: float | None = None
         self.rt: dict[str, object] = {}  # what the scheduler's thread settings achieved
         # Clock time at the end of the last healthy cycle (no exception, not in a run of
@@ -100,13 +103,21 @@ class TaskRunner:
         dt = task.period if self._last_wake is None else t0 - self._last_wake
         self._last_wake = t0
         t1 = t2 = t3 = None
+        y = self.yield_between
+        y1 = y2 = y3 = 0.0  # stepping aside before compute, write, publish: no phase's time
         try:
             task.read(t0, dt)
             t1 = clock.now()
+            if y is not None:
+                y1 = y()
             task.compute(t0, dt)
             t2 = clock.now()
+            if y is not None:
+                y2 = y()
             task.write(t0, dt)
             t3 = clock.now()
+            if y is not None:
+                y3 = y()
             task.publish(t0, clock.wall())
         except Exception:
             self.stats.errors += 1
@@ -119,7 +130,7 @@ class TaskRunner:
         t1 = t4 if t1 is None else t1
         t2 = t4 if t2 is None else t2
         t3 = t4 if t3 is None else t3
-        self.stats.add_cycle(latency, t1 - t0, t2 - t1, t3 - t2, t4 - t3, t4 - t0)
+        self.stats.add_cycle(latency, t1 - t0, t2 - t1 - y1, t3 - t2 - y2, t4 - t3 - y3, t4 - t0 - (y1 + y2 + y3))
         if self._recording:
             self.stats.record_wake(t0)
         grid.advance(t4)

@@ -15,6 +15,7 @@ from kilnd.loop.notify import Notifier
 from kilnd.loop.realtime import freeze_heap, is_degraded, lock_memory, set_gil_switch_interval, unlock_memory
 from kilnd.loop.runner import TaskRunner
 from kilnd.loop.scheduler import ThreadedScheduler, VirtualScheduler
+from kilnd.loop.slack import Slack
 from kilnd.operator.alarm_sets import alarm_names
 from kilnd.operator.commands import (
     AlarmAck,
@@ -211,9 +212,15 @@ class Daemon:
         self._outbox = Outbox(self.publisher)
         self._outbox.start()
         drive_runner = self.runners[0]
+        # The thermal task steps aside for the drive between its phases, and collects garbage
+        # in the drive's slack.
+        drive_slack = Slack(
+            lambda: None if drive_runner.grid is None else drive_runner.grid.deadline, self.drive.period
+        )
+        self.runners[1].yield_between = drive_slack.wait
         slack = None
         if loop.gc == "slack":
-            slack = SlackCollector(lambda: None if drive_runner.grid is None else drive_runner.grid.deadline)
+            slack = SlackCollector(drive_slack)
         gc_was_enabled = gc.isenabled()
 
         def before_run() -> None:
