@@ -11,11 +11,12 @@ garbage collections (how many, how many in the drive's thread, the longest); the
 busy time; and the same latency figures for cyclictest.
 
 The daemon's real-time options: --fifo (drive thread and cyclictest at SCHED_FIFO 80),
---thermal-fifo PRIO (the thermal task's thread too), --mlockall (loop.mlockall; cyclictest -m), --gc slack|automatic (loop.gc), --spin-us N
-(loop.drive.spin_us), --gil-us N (loop.gil_switch_interval_s).
+--thermal-fifo PRIO (the thermal task's thread too), --mlockall (loop.mlockall; cyclictest -m),
+--gc slack|automatic (loop.gc), --spin-us N (loop.drive.spin_us), --gil-us N
+(loop.gil_switch_interval_s).
 
     python benchmarks/drive_loop.py --duration 20
-    python benchmarks/drive_loop.py --duration 20 --fifo --mlockall --spin-us 30
+    python benchmarks/drive_loop.py --duration 20 --fifo --thermal-fifo 70 --mlockall --spin-us 30
 """
 
 from __future__ import annotations
