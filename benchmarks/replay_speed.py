@@ -111,6 +111,24 @@ def main() -> int:
     if not drive.exists():
         make_drive(drive, args.drive_s)
     timed_replay(thermal, d / "warm-up.csv")  # imports, caches
+    from kilnd.tools.csv_format import read_recording
+
+    for path in (thermal, drive):
+        try:
+            t0 = time.perf_counter()
+            rec = read_recording(path, careful=True)
+            careful = time.perf_counter() - t0
+        except TypeError:
+            continue  # a reader without the careful switch (before the column-wise reader)
+        t0 = time.perf_counter()
+        read_recording(path)
+        fast = time.perf_counter() - t0
+        cells = len(rec) * (1 + 2 * len(rec.signals))
+        print(
+            f"reader: {path.name}: careful {careful:.3f} s, column-wise {fast:.3f} s "
+            f"({len(rec) / fast:,.0f} rows/s, {cells / fast / 1e6:.2f} M cells/s)",
+            flush=True,
+        )
     for name, path in (("thermal", thermal), ("drive", drive)):
         for _ in range(args.repeat):
             read_s, replay_s, rows, span = timed_replay(path, d / f"result-{name}.csv")

@@ -127,13 +127,15 @@ def bench(n: int, method: str, estimator: bool, cycles: int, steady: bool) -> di
         rows["obs.step"].append(acc["obs"])
         rows["estimator"].append(acc["est"])
         rows["publish"].append(t3 - t2)
-    return {k: statistics.median(v) * 1e3 for k, v in rows.items()}
+    out = {k: statistics.median(v) * 1e3 for k, v in rows.items()}
+    out["compute min"] = min(rows["compute"]) * 1e3
+    return out
 
 
 def main() -> int:
     ns = [int(a) for a in sys.argv[1:]] or [1, 10, 100, 1000, 10000]
-    cols = ("validator", "compute", "obs.step", "estimator", "publish")
-    print(f"{'method':14s} {'N':>6s} " + " ".join(f"{c:>10s}" for c in cols) + "   (ms per cycle, median)")
+    cols = ("validator", "compute", "compute min", "obs.step", "estimator", "publish")
+    print(f"{'method':14s} {'N':>6s} " + " ".join(f"{c:>11s}" for c in cols) + "   (ms per cycle, median but min)")
     for method, est, steady in (
         ("rise", False, False),
         ("kalman", False, True),
@@ -147,7 +149,7 @@ def main() -> int:
                 cycles = 12  # the covariance phase: the first cycles after a start
             r = bench(n, method, est, cycles, steady)
             name = method + ("(ss)" if steady else ("(P)" if method == "kalman" else "")) + ("+LS" if est else "")
-            print(f"{name:14s} {n:6d} " + " ".join(f"{r[c]:10.3f}" for c in cols), flush=True)
+            print(f"{name:14s} {n:6d} " + " ".join(f"{r[c]:11.3f}" for c in cols), flush=True)
     return 0
 
 

@@ -65,6 +65,16 @@ class MemoryPublisher:
         ts: float,
         extras: dict[str, list[Any]] | None = None,
     ) -> int:
+        if not extras and self.history is None and type(self).put is MemoryPublisher.put:
+            # put() of each, inline (a virtual-time run's thermal task puts ~150 a cycle)
+            last, counts, empty = self._last, self._n, {}
+            for h, v, q in zip(handles, values, qualities):
+                if v.__class__ is float and v - v != 0.0:
+                    last[h] = (None, "bad", ts, empty)
+                else:
+                    last[h] = (v, q, ts, empty)
+                counts[h] += 1
+            return len(handles)
         put = self.put
         if not extras:
             for h, v, q in zip(handles, values, qualities):
@@ -85,9 +95,11 @@ class MemoryPublisher:
 
     def republish(self, handle: int, ts: float) -> bool:
         last = self._last[handle]
+        if last.__class__ is tuple and len(last) == 2:
+            last = last[0]
         if not isinstance(last, dict) or "ts" not in last:
             return False
-        self._last[handle] = {**last, "ts": ts}
+        self._last[handle] = (last, ts)  # the object is copied with its new ts when read
         self._n[handle] += 1
         return True
 
@@ -95,6 +107,8 @@ class MemoryPublisher:
         s = self._last[handle]
         if isinstance(s, dict):
             return s
+        if len(s) == 2:  # republished: the object and its new time
+            return {**s[0], "ts": s[1]}
         value, quality, ts, extra = s
         return {"value": value, "unit": self.units[handle], "quality": quality, "ts": ts, **extra}
 
