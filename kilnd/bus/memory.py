@@ -67,7 +67,8 @@ class MemoryPublisher:
     ) -> int:
         if not extras and self.history is None and type(self).put is MemoryPublisher.put:
             # put() of each, inline (a virtual-time run's thermal task puts ~150 a cycle)
-            last, counts, empty = self._last, self._n, {}
+            last, counts = self._last, self._n
+            empty: dict[str, Any] = {}
             for h, v, q in zip(handles, values, qualities):
                 if v.__class__ is float and v - v != 0.0:
                     last[h] = (None, "bad", ts, empty)
