@@ -35,7 +35,10 @@ class _HeldInputs:
         self.primed = np.zeros((count, n), dtype=bool)
 
     def set(self, i: int, value, sel=slice(None)) -> None:
-        self.prev[i, sel] = np.broadcast_to(np.asarray(value, dtype=float), self.prev[i].shape)[sel]
+        if sel.__class__ is slice and sel == slice(None) and value.__class__ is np.ndarray:
+            np.copyto(self.prev[i], value)  # every step's call: a plain copy
+        else:
+            self.prev[i, sel] = np.broadcast_to(np.asarray(value, dtype=float), self.prev[i].shape)[sel]
         self.primed[i, sel] = True
 
     def advance(self, i: int, value: np.ndarray, mask: np.ndarray | None) -> None:

@@ -55,11 +55,10 @@ class OnlineEstimation:
         return self.profile is None
 
     def step(self, t: float, t1: np.ndarray, t2: np.ndarray, t3: np.ndarray, fuel_flow: float, ok3, ok4) -> None:
-        """Samples of all slices (N_all,) at time t; ok3 / ok4 (N_all,) bool: the slice's inputs
-        of eq 3 (T1, T2 and the heat rate) / of eq 4 (T1, T2, T3) are usable."""
+        """Samples of the estimated slices (in the order of ``idx``) at time t; ok3 / ok4 bool:
+        the slice's inputs of eq 3 (T1, T2 and the heat rate) / of eq 4 (T1, T2, T3) are usable."""
         if self._t0 is None:
             self._t0 = t
-        i = self.idx
-        self.ls.step(t, t1[i], t2[i], t3[i], self.heat(t, fuel_flow), ok3[i], ok4[i])
+        self.ls.step(t, t1, t2, t3, self.heat(t, fuel_flow), ok3, ok4)
         self.values = np.where(self.ls.identified(self.threshold), self.ls.parameters(), np.nan)
         self.info = self.ls.excitation()

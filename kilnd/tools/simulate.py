@@ -49,6 +49,7 @@ from kilnd.loop.scheduler import VirtualScheduler
 from kilnd.runtime.backends import BackendError
 from kilnd.runtime.daemon import Daemon
 from kilnd.signals.names import DRIVE_ENCODER
+from kilnd.signals.publisher import put_each
 from kilnd.signals.quality import LABELS
 from kilnd.tools.common import EXIT_FAILED, Tool, ToolError, non_negative_float, positive_float, run
 from kilnd.tools.csv_format import QUALITY_SUFFIX, STD_SUFFIX, TIME, _value_text, natural_key
@@ -137,6 +138,25 @@ class RecordingPublisher:
 
     def put_json(self, handle: int, obj: dict) -> bool:
         return True  # states (status/**, alarms/**), not signals
+
+    def put_many(
+        self,
+        handles: list[int],
+        values: list[float],
+        qualities: list[str],
+        ts: float,
+        extras: dict[str, list[Any]] | None = None,
+    ) -> int:
+        return put_each(self.put, handles, values, qualities, ts, extras)
+
+    def republish(self, handle: int, ts: float) -> bool:
+        return True  # a state again: not recorded either
+
+    def republish_many(self, handles: list[int], ts: float) -> list[int]:
+        return []
+
+    def wants(self, handle: int) -> bool:
+        return True
 
     def put(self, handle: int, value: Any, quality: str = "good", ts: float | None = None, **extra: Any) -> bool:
         if ts is not None and ts != self._ts:
