@@ -20,9 +20,12 @@ import threading
 from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Annotated, ClassVar, Literal
+from typing import TYPE_CHECKING, Annotated, ClassVar, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+if TYPE_CHECKING:
+    from kilnd.operator.alarms import AlarmBoard
 
 __all__ = [
     "CommandLimits",
@@ -287,3 +290,25 @@ class CommandLog:
     def status(self, wall: float) -> dict:
         with self._lock:
             return {"last": self.last, "applied": self.count - self.refused, "refused": self.refused, "ts": wall}
+
+
+def apply_ack_or_tune(
+    cmd: object,
+    alarms: AlarmBoard,
+    tune: Callable[[str, float], str | None],
+    command_log: CommandLog | None,
+) -> None:
+    """A thermal-side task's share of the operator's commands: an alarm acknowledgement and a
+    tunable (``tune`` returns why it refused, None when it took it), each logged; an ack of
+    all is logged by the drive task, which gets it too; any other command is not its."""
+    why = None
+    if isinstance(cmd, AlarmAck):
+        alarms.ack(cmd.alarm)
+        if cmd.alarm == "all":
+            return
+    elif isinstance(cmd, TuneCommand):
+        why = tune(cmd.name, cmd.value)
+    else:
+        return
+    if command_log is not None:
+        command_log.record(cmd, why)

@@ -32,7 +32,7 @@ from kilnd.io.image import IOImage
 from kilnd.io.validity import FAULTS, InputValidator
 from kilnd.operator.alarm_sets import AlarmOutput, thermal_alarms
 from kilnd.operator.alarms import AlarmBoard
-from kilnd.operator.commands import AlarmAck, CommandLog, CommandQueue, TuneCommand
+from kilnd.operator.commands import CommandLog, CommandQueue, apply_ack_or_tune
 from kilnd.signals.names import BURNER_FUEL, BURNER_HEAT, slice_key
 from kilnd.signals.names import truth as truth_key
 from kilnd.signals.publisher import Publisher
@@ -287,17 +287,7 @@ class ThermalTask:
         self.hottest_c = hot if hot > -math.inf else math.nan
 
     def _apply(self, cmd: object) -> None:
-        why = None
-        if isinstance(cmd, AlarmAck):
-            self.alarms.ack(cmd.alarm)
-            if cmd.alarm == "all":
-                return  # the drive task logs an ack of all
-        elif isinstance(cmd, TuneCommand):
-            why = self._tune(cmd.name, cmd.value)
-        else:
-            return
-        if self.command_log is not None:
-            self.command_log.record(cmd, why)
+        apply_ack_or_tune(cmd, self.alarms, self._tune, self.command_log)
 
     def _tune(self, name: str, value: float) -> str | None:
         if name == "thermal.max_hold_s":
