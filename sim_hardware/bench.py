@@ -19,10 +19,14 @@ V, counts), freeze or clear; e.g. `sensor t7 AIN50 open`, `sensor ni ai0 current
 `sensor thermal/slice/3/t2 freeze`, `sensor t7 AIN50 clear`. The config's [[sim.faults]] are
 scheduled at start, in seconds since the bench started.
 
-A shell scanner (model scanner-opcua, transport opcua) is served as an OPC UA server at its
-configured endpoint; its sector outputs (scanner-sectors) are loop currents on the analog inputs
-the config names. Both show one revolution source (sim_hardware.scanner_wiring): `lap` sets its
-revolution period (30 s at start), `fault SCANNER stuck|skip|dust|silent` its faults.
+The plant is the config's kiln: the lab kiln, or for a config with [sections] the production
+kiln (sim_hardware/production.py), whose NI cDAQ channels (flows, inlet and outlet temperatures,
+the drive's current, encoder and command) the DAQmx emulators serve. A shell scanner (model
+scanner-opcua, transport opcua) is served as an OPC UA server at its configured endpoint; its
+sector outputs (scanner-sectors) are loop currents on the analog inputs the config names. Both
+show one revolution source (sim_hardware.scanner_wiring): the production kiln's own scanner,
+whose revolutions follow the kiln's rotation, or for the lab kiln a stand-in whose period `lap`
+sets (30 s at start); `fault SCANNER stuck|skip|dust|silent` sets its faults.
 """
 
 from __future__ import annotations
@@ -87,13 +91,13 @@ class Bench:
         if cfg.sim is None:
             raise ValueError("the bench needs the config's [sim] table to build the simulated kiln")
         self.cfg = cfg
-        self.kiln = WallClockKiln.from_config(cfg)
+        self.kiln = WallClockKiln.from_config(cfg)  # the lab kiln, or the production kiln ([sections])
         self.sensors = self.kiln.faults
         from sim_hardware.scanner_wiring import scanner_source, wire_sectors
 
-        self.scanner = scanner_source(cfg)  # one shell scanner's revolutions, for every view of it
+        self.scanner = scanner_source(cfg, self.kiln)  # one shell scanner's revolutions, for every view of it
         if self.scanner is not None:
-            wire_sectors(self.kiln, self.scanner)
+            wire_sectors(self.kiln.wiring, self.scanner)
         self.faults: dict[str, Faults] = {}
         self.emulators: dict[str, object] = {}
         for name, dev in cfg.devices.items():
@@ -181,6 +185,8 @@ class Bench:
         if cmd == "start" and len(args) == 1:
             ep = self.start(args[0])[args[0]]
             return f"ok {args[0]} {ep}"
+        if cmd == "lap" and self.cfg.sections is not None:
+            return "error: the production kiln's scanner turns with the kiln: set the drive's speed reference"
         if cmd == "lap" and len(args) == 2 and hasattr(self.scanner, "set_lap"):
             try:
                 seconds = float(args[1])

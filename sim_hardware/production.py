@@ -3,39 +3,63 @@
 numbers), with the in-process hardware the tasks of such a config get.
 
 The thermal hardware advances the kiln by the time since its last read (lockstep with the task's
-clock, real or virtual) and, when the scanner has a new revolution, writes it into the image's
-preallocated AxialProfile; the scalar inputs (flows, inlet, outlet) go through the wiring. The
-scanner counts the kiln's revolutions from the drive plant's angle (a float written by the drive
-task's thread), so its revolution period follows the kiln speed. Faults on the scanner's channel
-([[sim.faults]] or ``backend.faults``): ``freeze`` makes it stuck (the same image again),
-``open`` stops it.
+clock, real or virtual); the scalar inputs (flows, inlet, outlet, a sector scanner's loops) go
+through the wiring. The scanner is the config's scanner device (kilnd.config.scanner), and the
+task's profile point gets what that device's driver would hand it, by the driver's own rules:
+
+- ``scanner-opcua``: each image the simulated scanner takes, its positions in the scanner's own
+  coordinate (the inverse of the device's calibration, as the OPC UA emulator serves them),
+  through the driver's checks and calibration (drivers.scanner.quality: blocked bands, hot
+  spots, dropouts, missed revolutions, a stuck image); the point's value is the revolution
+  counter, BAD once no revolution came for ``checks.max_lap_s`` of plant time.
+- ``scanner-sectors``: its loops are the sector means (min, max) of the scanner's latest image
+  as currents (sim_hardware.scanner_wiring), and the coarse profile is the sector driver's
+  (drivers.scanner.sectors) on plant time.
+
+The transport is ignored. The scanner counts the kiln's revolutions from the drive plant's angle
+(a float written by the drive task's thread), so its revolution period follows the kiln speed.
+Faults on the profile point's channel ([[sim.faults]] or ``backend.faults``): ``freeze`` makes
+the scanner stuck (the same image again), ``open`` stops it.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
+from drivers.scanner.quality import RevolutionChecks, describe
+from drivers.scanner.sectors import ScannerSectorsDriver
 from kilnd.config.root import KilndConfig
+from kilnd.config.scanner import ScannerOpcua, ScannerSectors
 from kilnd.io import scaling
 from kilnd.io.hardware import TruthSignal
-from kilnd.io.image import IOImage
+from kilnd.io.image import PROFILE_KIND, IOImage
 from kilnd.runtime.backends import BackendError
 from kilnd.signals.names import (
     BURNER_AIR,
     BURNER_FUEL,
     INLET_TEMPERATURE,
     OUTLET_TEMPERATURE,
-    SHELL_PROFILE,
     section_key,
 )
 from kilnd.signals.points import Point
+from kilnd.signals.profiles import AxialProfile
 from kilnd.signals.quality import Quality
 from sim_hardware.kiln import SimDrive
-from sim_hardware.production_kiln import DriveRotation, ProductionKiln, SpeedProfileRotation
+from sim_hardware.plant.scanner import ScanImage
+from sim_hardware.production_kiln import (
+    DriveRotation,
+    KilnScannerSource,
+    ProductionKiln,
+    SpeedProfileRotation,
+    no_advance,
+)
+from sim_hardware.scanner_wiring import sector_loops
 from sim_hardware.sensor_faults import SensorFaultError
 from sim_hardware.wiring import Source, Wiring
 
-__all__ = ["ProductionBackend", "ProductionThermalHardware", "ProductionWiring"]
+__all__ = ["ProductionBackend", "ProductionThermalHardware", "ProductionWiring", "production_wiring"]
 
 GOOD, BAD = int(Quality.GOOD), int(Quality.BAD)
 
@@ -45,6 +69,9 @@ class ProductionWiring(Wiring):
 
     def __init__(self, cfg: KilndConfig, kiln: ProductionKiln, drive: SimDrive) -> None:
         self.kiln = kiln
+        # A sector scanner's loops, from the scanner's latest image (the kiln is advanced by
+        # whoever reads the wiring: the task in-process, the emulators on the bench).
+        self._sector_loops = sector_loops(cfg, KilnScannerSource(kiln, now=0.0, advance=no_advance))
         super().__init__(cfg, kiln, drive)  # type: ignore[arg-type]  # a production kiln for SimThermal
 
     def snapshot_thermal(self) -> None:
@@ -52,8 +79,11 @@ class ProductionWiring(Wiring):
 
     def _thermal_source(self, p: Point):
         k = self.kiln
-        if p.signal == SHELL_PROFILE:
+        if p.kind == PROFILE_KIND:
             return "profile", lambda: float(k.scanner.counter)
+        loop_ma = self._sector_loops.get((p.device, p.channel))
+        if loop_ma is not None:
+            return "current", loop_ma
         if p.signal in (BURNER_FUEL, BURNER_AIR):
             loop, mfc = (k.fuel_loop, k.fuel) if p.signal == BURNER_FUEL else (k.air_loop, k.air)
             return "current", lambda: loop.current_ma(mfc.flow)
@@ -66,9 +96,38 @@ class ProductionWiring(Wiring):
         raise ValueError(f"the simulated production kiln has no sensor for '{p.signal}'")
 
 
+def production_wiring(cfg: KilndConfig, drive: SimDrive, rng: np.random.Generator) -> ProductionWiring:
+    """The production kiln of ``cfg``, turned by ``drive``'s plant, and its wiring."""
+    kiln = ProductionKiln(cfg, DriveRotation(drive, cfg.drive.gear_ratio), rng)
+    return ProductionWiring(cfg, kiln, drive)
+
+
+class _OpcuaScanner:
+    """A scanner-opcua device on the simulated kiln (see the module docstring)."""
+
+    def __init__(self, kiln: ProductionKiln, dev: ScannerOpcua) -> None:
+        c = dev.calibration
+        self.own_positions = (kiln.scanner.positions_m - c.offset_m) / (c.direction * c.scale)
+        self.checks = RevolutionChecks(dev.checks, c, dev.capacity)
+        self.max_lap_s = dev.checks.max_lap_s
+        self.revolution: int | None = None
+        self.quality = BAD
+        self.arrival = -math.inf
+        self.status = "no revolution yet"
+
+    def take(self, img: ScanImage, profile: AxialProfile) -> None:
+        a = self.checks.assess(self.own_positions, img.mean, img.valid, img.counter, img.time_s, profile)
+        self.revolution, self.quality, self.arrival, self.status = img.counter, a.quality, img.time_s, describe(a)
+
+    def point(self, t_plant: float) -> tuple[float, int]:
+        if self.revolution is None:
+            return math.nan, BAD
+        return float(self.revolution), self.quality if t_plant - self.arrival <= self.max_lap_s else BAD
+
+
 class ProductionThermalHardware:
     """The thermal task's hardware on the simulated production kiln: the scalar inputs through
-    the wiring, the scanner's profile into the image's preallocated AxialProfile."""
+    the wiring, the scanner device's profile into the image's preallocated AxialProfile."""
 
     def __init__(self, wiring: ProductionWiring, inputs: list[Point]) -> None:
         self.wiring = wiring
@@ -77,16 +136,29 @@ class ProductionThermalHardware:
         self._sources: list[tuple[int, Source]] = []
         self._profile: tuple[int, Point] | None = None
         for i, p in enumerate(inputs):
-            if p.kind == "shell_profile":
+            if p.kind == PROFILE_KIND:
                 self._profile = (i, p)
                 continue
             src = wiring.source(p.device, p.channel)
             if src is None:
                 raise ValueError(f"the simulated kiln has nothing on {p.device}:{p.channel} ({p.signal})")
             self._sources.append((i, src))
+        self._opcua: _OpcuaScanner | None = None
+        self._sectors: ScannerSectorsDriver | None = None
+        self._bound: IOImage | None = None
+        self._buf_v, self._buf_q = [math.nan], [BAD]
+        if self._profile is not None:
+            p = self._profile[1]
+            dev = wiring.cfg.devices.get(p.device)
+            if isinstance(dev, ScannerOpcua):
+                self._opcua = _OpcuaScanner(self.kiln, dev)
+            elif isinstance(dev, ScannerSectors):
+                k = self.kiln
+                self._sectors = ScannerSectorsDriver(p.device, dev, [p], [], clock=lambda: k.t, wall=lambda: k.t)
+            else:
+                raise ValueError(f"'{p.device}' is not a scanner device the simulated kiln can serve")
         self.truth = self._truth_signals()
         self._status = "ok"
-        self._order = np.argsort(self.kiln.scanner.positions_m, kind="stable")
 
     def _truth_signals(self) -> list[TruthSignal]:
         k, out = self.kiln, []
@@ -130,18 +202,25 @@ class ProductionThermalHardware:
             value[i], quality[i] = _engineering(src)
             stamp[i] = t
         if self._profile is not None:
-            i, p = self._profile
-            if img is not None:  # in kiln metres, increasing (as a scanner driver hands it over)
-                prof = image.profiles[p.signal]
-                o = self._order
-                q = np.where(img.valid[o], GOOD, BAD).astype(np.int8)
-                prof.set(k.scanner.positions_m[o], img.mean[o], q, img.counter, img.time_s)
-                stamp[i] = t - (k.t - img.time_s)  # when the revolution ended, on the task's clock
-            # The point's value is the revolution counter; a stopped scanner reports a fault (a
-            # stuck one does not know it is stuck: the task's gate finds out).
-            value[i] = float(k.scanner.counter)
-            quality[i] = BAD if k.scanner.fault == "stopped" else GOOD
+            self._read_profile(t, image, img)
             self._status = "ok" if k.scanner.fault is None else f"scanner {k.scanner.fault}"
+
+    def _read_profile(self, t: float, image: IOImage, img: ScanImage | None) -> None:
+        assert self._profile is not None
+        i, p = self._profile
+        k = self.kiln
+        if self._opcua is not None:
+            if img is not None:
+                self._opcua.take(img, image.profiles[p.signal])
+                image.stamp[i] = t - (k.t - img.time_s)  # when the revolution ended, on the task's clock
+            image.value[i], image.quality[i] = self._opcua.point(k.t)
+            return
+        assert self._sectors is not None
+        if image is not self._bound:  # after the loops: it reads them from the image
+            self._sectors.bind_image(image)
+            self._bound = image
+        self._sectors.read(self._buf_v, self._buf_q)
+        image.value[i], image.quality[i], image.stamp[i] = self._buf_v[0], self._buf_q[0], t
 
     def write(self, t: float, dt: float, image: IOImage) -> None:
         pass
@@ -150,7 +229,8 @@ class ProductionThermalHardware:
         pass
 
     def health(self) -> dict[str, str]:
-        return {"sim": "ok", "scanner": self._status}
+        scanner = self._opcua.status if self._opcua is not None else self._sectors.status if self._sectors else "-"
+        return {"sim": "ok" if self._status == "ok" else self._status, "scanner": scanner}
 
 
 def _engineering(src: Source) -> tuple[float, int]:

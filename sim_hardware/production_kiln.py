@@ -6,8 +6,9 @@ outlet temperatures; the kiln's rotation from the drive train or a speed profile
 `ProductionKiln.advance(dt)` steps the wall, the zone and the coating (substeps of at most
 ``sim.kiln.step_s``) and returns the scanner's image when a revolution ended; the truth per
 section is `section_ti`, `section_q`, `section_ts` (and `section_ts_seen`, what the scanner can
-see of it). A server of the scanner (in-process: sim_hardware/production.py; over OPC UA)
-advances the kiln to its clock and serves `kiln.scanner.latest`.
+see of it). The in-process backend (sim_hardware/production.py) and the bench's wall-clock kiln
+(sim_hardware.wiring.WallClockKiln) advance it; `KilnScannerSource` serves `kiln.scanner.latest`
+to the scanner's emulators.
 """
 
 from __future__ import annotations
@@ -16,7 +17,6 @@ import math
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -31,14 +31,15 @@ from sim_hardware.plant.burning_zone import BurningZone, ZoneParams
 from sim_hardware.plant.kiln_shell import ShellCells, ShellPlant
 from sim_hardware.plant.scanner import ScanImage, ScannerParams, ShellScanner
 from sim_hardware.plant.sensors import CurrentLoop4_20
+from sim_hardware.scanner_source import Revolution
 
 __all__ = [
     "DriveRotation",
     "KilnScannerSource",
     "ProductionKiln",
-    "SourceRevolution",
     "SpeedProfileRotation",
     "build_cells",
+    "no_advance",
 ]
 
 
@@ -311,24 +312,19 @@ class ProductionKiln:
             return np.where(wsum > 0, total / np.maximum(wsum, 1e-300), np.nan)
 
 
-@dataclass(frozen=True)
-class SourceRevolution:
-    """One revolution for a scanner server: kiln positions (m, increasing), mean temperatures
-    (degC, NaN where the scanner cannot see), its counter, its end (Unix s), its lap (s)."""
-
-    positions_m: np.ndarray
-    temperatures: np.ndarray
-    counter: int
-    end_time: float
-    lap_s: float
-
-
 class KilnScannerSource:
-    """The production kiln's scanner as a time-driven source, for a server of it (OPC UA, the
-    4-20 mA sector outputs): ``positions_m`` (kiln metres, increasing) and ``revolution(now)``,
-    the latest revolution completed by monotonic time ``now`` (None before the first). Each call
-    advances the kiln to ``now`` (one lock: several server threads may ask). The kiln turns by
-    its rotation: a SpeedProfileRotation, or a drive plant that something else advances."""
+    """The production kiln's scanner as a time-driven source for a server of it (the OPC UA
+    emulator, the 4-20 mA sector outputs: sim_hardware.scanner_source.ScannerSource):
+    ``positions_m`` (kiln metres, increasing) and ``revolution(now)``, the latest revolution
+    completed by monotonic time ``now`` (None before the first). Plant time 0 is monotonic time
+    ``now`` given here (default: now).
+
+    Who moves the kiln's clock: by default each call advances the kiln to ``now`` (one lock:
+    several server threads may ask); with ``advance`` that function does (a wall-clock kiln that
+    the other emulators advance too: sim_hardware.wiring.WallClockKiln.sync), and with
+    ``advance=no_advance`` nothing does (the in-process backend, whose task advances it); give
+    such a kiln's ``lock`` too, so that the source and the kiln's other users take one lock. The kiln
+    turns by its rotation: a SpeedProfileRotation, or a drive plant that something else advances."""
 
     def __init__(
         self,
@@ -336,6 +332,8 @@ class KilnScannerSource:
         now: float | None = None,
         wall: Callable[[], float] = time.time,
         mono: Callable[[], float] = time.monotonic,
+        advance: Callable[[float], None] | None = None,
+        lock: threading.Lock | threading.RLock | None = None,
     ) -> None:
         self.kiln = kiln
         self._order = np.argsort(kiln.scanner.positions_m, kind="stable")
@@ -343,21 +341,24 @@ class KilnScannerSource:
         self._t0 = mono() if now is None else float(now)
         self._wall0 = wall() - (mono() - self._t0)
         self._last = self._t0
-        self._lock = threading.Lock()
-        self._latest: SourceRevolution | None = None
+        self._advance = advance
+        self._lock = lock if lock is not None else threading.Lock()  # the kiln's own, with advance
+        self._latest: Revolution | None = None
 
-    def revolution(self, now: float) -> SourceRevolution | None:
+    def revolution(self, now: float) -> Revolution | None:
         with self._lock:
-            if now > self._last:
-                img = self.kiln.advance(now - self._last)
+            if self._advance is not None:
+                self._advance(now)
+            elif now > self._last:
+                self.kiln.advance(now - self._last)
                 self._last = now
-                if img is not None:
-                    o = self._order
-                    self._latest = SourceRevolution(
-                        self.positions_m,
-                        img.mean[o],
-                        img.counter,
-                        self._wall0 + img.time_s,
-                        img.lap_time_s,
-                    )
+            img = self.kiln.scanner.latest
+            if img is not None and (self._latest is None or img.counter != self._latest.counter):
+                self._latest = Revolution(
+                    self.positions_m, img.mean[self._order], img.counter, self._wall0 + img.time_s, img.lap_time_s
+                )
             return self._latest
+
+
+def no_advance(now: float) -> None:
+    """For a KilnScannerSource whose kiln is advanced by its owner only."""

@@ -131,12 +131,16 @@ class WallClockKiln:
 
     Emulators call `sync(now)` once per request, so the plant runs exactly as far as time has
     passed whether the daemon polls at 1 kHz or not at all (a long gap is just a long step).
+    The plant is the config's: the lab kiln, or for a config with [sections] the production kiln
+    (sim_hardware/production.py's wiring: its thermal part is the ProductionKiln, whose scanner
+    sim_hardware.scanner_wiring serves). Plant time 0 is monotonic time `t0`.
     """
 
-    def __init__(self, cfg: KilndConfig, thermal: SimThermal, drive: SimDrive, now: float) -> None:
-        self.wiring = Wiring(cfg, thermal, drive)
+    def __init__(self, wiring: Wiring, now: float) -> None:
+        self.wiring = wiring
         self.faults = self.wiring.faults  # per-channel sensor faults, seen by every emulator
         self.lock = threading.RLock()
+        self.t0 = now
         self._t_thermal = now
         self._t_drive = now
 
@@ -147,9 +151,13 @@ class WallClockKiln:
         if cfg.sim is None:
             raise ValueError("the simulated kiln needs the config's [sim] table")
         streams = np.random.SeedSequence(cfg.sim.seed if seed is None else seed).spawn(2)
-        thermal = SimThermal(cfg, np.random.default_rng(streams[0]))
         drive = SimDrive(cfg, np.random.default_rng(streams[1]))
-        return cls(cfg, thermal, drive, time.monotonic())
+        if cfg.sections is not None:
+            from sim_hardware.production import production_wiring
+
+            return cls(production_wiring(cfg, drive, np.random.default_rng(streams[0])), time.monotonic())
+        thermal = SimThermal(cfg, np.random.default_rng(streams[0]))
+        return cls(Wiring(cfg, thermal, drive), time.monotonic())
 
     def sync(self, now: float, parts: tuple[str, ...] = ("thermal", "drive")) -> None:
         with self.lock:

@@ -287,7 +287,8 @@ def test_driver_rejects_what_it_cannot_serve(cfg):
     )
     NiDaqmxDriver("ni_drive", s, [enc], [cmd])
     bad = [
-        ([Point("drive/armature_current", "analog", "ni_drive", "ai0", "A", {})], []),
+        ([Point("drive/armature_current", "analog", "ni_drive", "AIN0", "A", {"scale": 1.0, "offset_v": 0.0})], []),
+        ([Point("burner/fuel_flow", "current_4_20", "ni_drive", "ai0", "t/h", {"low": 0.0, "high": 1.0})], []),
         ([Point(enc.signal, enc.kind, enc.device, "DIO0", "count", enc.params)], []),
         ([Point(enc.signal, enc.kind, enc.device, "ctr0", "count", {"counts_per_rev": 8190})], []),
         ([], [Point(cmd.signal, cmd.kind, cmd.device, "DAC0", "A", cmd.params)]),
@@ -459,3 +460,46 @@ def test_daemon_closes_the_drive_loop_through_daqmx(tmp_path, key_prefix):
         if daemon is not None:
             daemon.stop()
         sim.stop()
+
+
+# -- (4) the production kiln's drive current on an NI 9215 ------------------------------------------
+def test_the_drive_current_on_an_ni_9215_voltage_input(tmp_path, free_tcp_port):
+    """config/production-kiln.toml has the drive's current sensor on cDAQ1Mod3/ai0 of its
+    ni-daqmx device: the real client reads the sensor's volts, the driver scales them to amps in
+    the same read as the encoder; a current input on that module is refused as DAQmx does."""
+    pcfg = load_config(ROOT / "config" / "production-kiln.toml")
+    plant = WallClockKiln.from_config(pcfg, seed=1)
+    plant.wiring.drive.command = 1500.0  # A: the drive's current loop follows it
+    with DaqmxGrpcEmulator(plant, "ni_drive", module="cDAQ1Mod2", port=free_tcp_port) as emu:
+        ch = grpc.insecure_channel(emu.endpoint)
+        task = nidaqmx.Task(grpc_options=nidaqmx.GrpcSessionOptions(ch, ""))
+        try:
+            c = task.ai_channels.add_ai_voltage_chan("cDAQ1Mod3/ai0", min_val=-10.0, max_val=10.0)
+            assert (c.ai_min, c.ai_max, c.ai_rng_low, c.ai_rng_high) == (-10.0, 10.0, -10.4, 10.4)
+            time.sleep(0.3)
+            volts = task.read()
+            amps = plant.wiring.drive.plant.i_a
+            assert volts * 1000.0 == pytest.approx(amps, abs=15.0)  # 1000 A/V, the sensor's noise
+            with pytest.raises(nidaqmx.DaqError) as err:
+                other = nidaqmx.Task(grpc_options=nidaqmx.GrpcSessionOptions(ch, ""))
+                try:
+                    other.ai_channels.add_ai_current_chan("cDAQ1Mod3/ai1")
+                finally:
+                    other.close()
+            assert err.value.error_code == -200077  # a 9215 measures volts
+        finally:
+            task.close()
+            ch.close()
+        settings = pcfg.devices["ni_drive"].model_copy(update={"grpc_address": emu.endpoint, "timeout_s": 0.5})
+        ins, outs = pcfg.drive_points()
+        drv = NiDaqmxDriver("ni_drive", settings, ins, outs)
+        drv.open()
+        try:
+            values, quality = [0.0, 0.0], [BAD, BAD]
+            emu.calls.clear()
+            drv.read(values, quality)
+            assert dict(emu.calls) == {"ReadCounterScalarU32": 1, "ReadAnalogF64": 1}
+            assert quality == [GOOD, GOOD]
+            assert values[1] == pytest.approx(plant.wiring.drive.plant.i_a, abs=15.0)
+        finally:
+            drv.close()

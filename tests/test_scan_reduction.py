@@ -1,4 +1,4 @@
-"""A shell scanner's profile reduced to sections: the axial calibration, coverage and quality,
+"""A shell scanner's profile reduced to sections: points placed in sections, coverage and quality,
 the dust gate and the stuck-image check."""
 
 from __future__ import annotations
@@ -13,11 +13,11 @@ GOOD, UNCERTAIN, BAD = int(Quality.GOOD), int(Quality.UNCERTAIN), int(Quality.BA
 EDGES = [0.0, 2.5, 5.0, 7.5]
 
 
-def test_the_calibration_places_points_on_the_kiln_and_outside_points_count_nowhere():
-    m = SectionMap(EDGES, offset_m=70.0, scale=-10.0)  # a scanner counting from the other end
-    pos = np.array([6.9, 6.5, 6.3, 6.0, 0.0])  # kiln z = 1, 5, 7, 10 (outside), 70 (outside)
+def test_points_fall_in_their_sections_and_outside_points_count_nowhere():
+    m = SectionMap(EDGES)
+    pos = np.array([-0.5, 1.0, 5.0, 7.0, 7.5, 70.0])  # kiln z: before the inlet, ..., past the end
     assert m.update(pos) and not m.update(pos.copy())  # mapped once, not again when unchanged
-    assert m.section.tolist() == [0, 2, 2, -1, -1]
+    assert m.section.tolist() == [-1, 0, 2, 2, -1, -1]
     assert m.expected.tolist() == [1.0, 0.0, 2.0]
 
 

@@ -228,7 +228,7 @@ def test_the_handover_gives_the_newest_whole_revolution_and_never_a_torn_one():
 
 
 # -- the sector driver -----------------------------------------------------------------------
-def _sector_image(hot_spot_c=400.0, max_lap_s=120.0):
+def _sector_image(hot_spot_c=400.0, max_lap_s=120.0, **clocks):
     dev = ScannerSectors.model_validate(
         {
             "model": "scanner-sectors",
@@ -242,7 +242,7 @@ def _sector_image(hot_spot_c=400.0, max_lap_s=120.0):
     )
     pts = scanner_points({"sc": dev})
     image = IOImage(pts, [])
-    drv = ScannerSectorsDriver("sc", dev, [p for p in pts if p.device == "sc"], [])
+    drv = ScannerSectorsDriver("sc", dev, [p for p in pts if p.device == "sc"], [], **clocks)
     drv.bind_image(image)
     return drv, image
 
@@ -284,12 +284,9 @@ def test_sector_means_become_a_profile_at_the_centres_on_each_change():
     assert quality == [BAD]
 
 
-def test_sector_outputs_that_stop_changing_are_bad(monkeypatch):
-    import drivers.scanner.sectors as sectors
-
+def test_sector_outputs_that_stop_changing_are_bad():
     now = [1000.0]
-    monkeypatch.setattr(sectors.time, "monotonic", lambda: now[0])
-    drv, image = _sector_image(max_lap_s=60.0)
+    drv, image = _sector_image(max_lap_s=60.0, clock=lambda: now[0], wall=lambda: 1.7e9 + now[0])
     values, quality = [0.0], [0]
     _loops(image, 210.0, 250.0, 300.0, 320.0)
     drv.read(values, quality)
@@ -299,6 +296,7 @@ def test_sector_outputs_that_stop_changing_are_bad(monkeypatch):
     now[0] += 2.0
     drv.read(values, quality)
     assert quality == [BAD] and values == [1.0]
+    assert image.profiles["shell/profile"].ts == 1.7e9 + 1000.0  # stamped when it changed
 
 
 def test_check_config_names_each_scanner(capsys):

@@ -95,3 +95,34 @@ def test_a_scanner_takes_only_stuck_and_stopped_faults():
 
     with pytest.raises(BackendError, match="a scanner takes 'freeze'"):
         load_backend(parse_config(data))
+
+
+def test_the_sections_read_the_scanner_device_of_devices():
+    from kilnd.config.scanner import scanner_points
+
+    cfg = parse_config(production())
+    assert cfg.devices["scanner"].model == "scanner-opcua"
+    (profile,) = [p for p in cfg.thermal_points() if p.kind == "shell_profile"]
+    assert profile == scanner_points({"scanner": cfg.devices["scanner"]})[0]
+    data = production()
+    data["sections"]["scanner"]["device"] = "ni"
+    assert any(e.startswith("sections.scanner.device: 'ni' is a ni-9203, not a shell scanner") for e in errors_of(data))
+    data["sections"]["scanner"]["device"] = "scanner2"
+    assert any("'scanner2' is not in [devices]" in e for e in errors_of(data))
+
+
+def test_the_old_scanner_model_and_the_sections_own_calibration_are_refused():
+    data = production()
+    data["devices"]["scanner"] = {"model": "shell-scanner"}
+    assert any("'shell-scanner' is not a known model" in e for e in errors_of(data))
+    data = production()
+    data["sections"]["scanner"]["offset_m"] = 70.0
+    (err,) = [e for e in errors_of(data) if e.startswith("sections.scanner")]
+    assert "'offset_m' is the scanner device's now" in err and "[devices.scanner]" in err
+
+
+def test_a_band_the_geometry_hides_must_be_blocked_for_the_scanner():
+    data = production()
+    data["devices"]["scanner"]["checks"]["blocked_m"] = [[8.1, 9.4], [29.7, 30.3], [60.6, 61.9]]
+    (err,) = errors_of(data)
+    assert err.startswith("devices.scanner.checks.blocked_m: no band covers 33.125-34.375 m")

@@ -167,9 +167,11 @@ def test_hundreds_of_sections():
         for node in ("ts", "ti_hat", "q_hat"):
             assert f"thermal/section/{n}/{node}" in latest
     quality = np.array([latest[f"thermal/section/{n}/ts"]["quality"] for n in range(1, 201)])
-    assert set(quality[hidden]) == {"bad"} and np.mean(quality[~hidden] == "good") > 0.9
+    assert set(quality[hidden]) == {"bad"}
     a = rec.arrays()
     late = a["t"] > 0.2 * H
+    # good but in the revolutions after a missed one (the scanner's rule: uncertain) and dust
+    assert np.mean(a["q_ts"][late][:, ~hidden] == GOOD) > 0.9
     err, std = (a["ti_hat"] - a["ti_true"])[late], a["ti_std"][late]
     usable = a["q_est"][late] != BAD
     assert np.all(np.isfinite(err)) and np.mean(np.abs(err[usable]) < 3.0 * std[usable]) > 0.95

@@ -1,6 +1,6 @@
 """NI-DAQmx devices through `nidaqmx`, on this machine or over NI gRPC Device Server: NI 9203
-current inputs (`Ni9203Driver`, model "ni-9203") and the drive's encoder and command on counters
-and analog outputs (`NiDaqmxDriver`, model "ni-daqmx").
+current inputs (`Ni9203Driver`, model "ni-9203") and the drive's encoder, current and command on
+counters, voltage inputs and analog outputs (`NiDaqmxDriver`, model "ni-daqmx").
 
 NI 9203: one task holds every point's channel ("cDAQ1Mod1/ai0", ...) on the 0-20 mA range (the
 module reads to about 21.5 mA on it, so NE 43 failure currents above 21 mA are still seen),
@@ -16,9 +16,12 @@ interceptor that gives every call `timeout_s` as its deadline; a silent server t
 asks the driver version and ignores a failure, then CreateTask fails, so open() against a silent
 server fails after about 2 * timeout_s.
 
-NI-DAQmx counters and analog outputs ("ni-daqmx", e.g. an NI 9263 and a 9401 on the cDAQ
-chassis counters): DAQmx keeps one channel type per task, so each encoder gets a counter task
-and all outputs share one AO task, all on-demand and started at open(). An encoder is an angular
+NI-DAQmx counters, voltage inputs and analog outputs ("ni-daqmx", e.g. an NI 9263, an NI 9215
+and a 9401 on the cDAQ chassis counters): DAQmx keeps one channel type per task, so each encoder
+gets a counter task, all voltage inputs share one AI task and all outputs one AO task, all
+on-demand and started at open(). A voltage input ("{module}/ai0", the drive's current sensor) is
+an AI voltage channel on the +-10 V range, read with `read_one_sample` into a preallocated buffer
+(one ReadAnalogF64 RPC for all of them) and scaled as `scaling.analog`. An encoder is an angular
 encoder channel ("{module}/ctr0") with X4 decoding in ticks, which is DAQmx's quadrature count:
 4 ticks per line, so pulses_per_rev = counts_per_rev / 4. The count starts from 0 when the task
 starts (every open()) and is read with `CounterReader.read_one_sample_uint32` (one
@@ -27,7 +30,7 @@ so it is taken back to signed 32 bit. An output is an AO voltage channel ("{modu
 module's +-10 V range, written as `scaling.analog_out` volts in one RPC for all outputs
 (WriteAnalogScalarF64 for one channel, WriteAnalogF64 for several). A channel may name its own
 module ("cDAQ1Mod3/ctr0") where the counter's DIO module is not the AO module. A cycle is one RPC
-per encoder in read() and one in write().
+per encoder and one for the voltage inputs in read(), one in write().
 """
 
 from __future__ import annotations
@@ -51,6 +54,8 @@ RANGE_A = (0.0, 0.020)  # 4-20 mA loops need no more (and no negative side)
 _CHANNEL = re.compile(r"^ai[0-7]$")  # the 9203 has ai0..ai7
 AO_RANGE_V = (-10.0, 10.0)  # the NI 9263's one range
 _AO = re.compile(r"^(?:[^/\s]+/)?ao\d+$")
+_AI = re.compile(r"^(?:[^/\s]+/)?ai\d+$")
+AI_RANGE_V = (-10.0, 10.0)  # the NI 9215's one range
 _CTR = re.compile(r"^(?:[^/\s]+/)?ctr\d+$")
 _TWO_31, _TWO_32 = 1 << 31, 1 << 32
 
@@ -207,16 +212,17 @@ class Ni9203Driver:
 
 
 class NiDaqmxDriver:
-    """Quadrature encoders on counters and voltage outputs of an NI-DAQmx device ("ni-daqmx")."""
+    """Quadrature encoders on counters, voltage inputs and voltage outputs of an NI-DAQmx device
+    ("ni-daqmx")."""
 
     def __init__(self, name: str, settings: Device, inputs: list[Point], outputs: list[Point]) -> None:
         for p in inputs:
-            if p.kind != "encoder" or not _CTR.match(p.channel):
+            if not ((p.kind == "encoder" and _CTR.match(p.channel)) or (p.kind == "analog" and _AI.match(p.channel))):
                 raise ValueError(
                     f"device '{name}': '{p.signal}' is a {p.kind} on '{p.channel}'; "
-                    f"an ni-daqmx device reads encoders on counters (ctr0, ...)"
+                    f"an ni-daqmx device reads encoders on counters (ctr0, ...) and voltages on ai0, ..."
                 )
-            if int(p.params["counts_per_rev"]) % 4:
+            if p.kind == "encoder" and int(p.params["counts_per_rev"]) % 4:
                 raise ValueError(
                     f"device '{name}': '{p.signal}' has counts_per_rev "
                     f"{p.params['counts_per_rev']}; X4 decoding counts 4 per encoder line"
@@ -242,9 +248,14 @@ class NiDaqmxDriver:
             (float(p.params["full_scale"]), float(p.params["full_scale_v"]), float(p.params["zero_v"])) for p in outputs
         ]
         self._volts = np.zeros(len(outputs), dtype=np.float64)
+        self._enc = [k for k, p in enumerate(inputs) if p.kind == "encoder"]
+        self._ai = [k for k, p in enumerate(inputs) if p.kind == "analog"]
+        self._ai_scales = [(float(inputs[k].params["scale"]), float(inputs[k].params["offset_v"])) for k in self._ai]
+        self._ai_buf = np.zeros(len(self._ai), dtype=np.float64)
         self._channel: grpc.Channel | None = None
         self._tasks: list = []
         self._counters: list[CounterReader] = []
+        self._ai_reader: AnalogMultiChannelReader | None = None
         self._writer: AnalogSingleChannelWriter | AnalogMultiChannelWriter | None = None
         self._open = False
 
@@ -257,7 +268,7 @@ class NiDaqmxDriver:
         s = self.settings
         try:
             self._channel = _grpc_channel(s)
-            for p in self.inputs:
+            for p in (self.inputs[k] for k in self._enc):
                 task = _new_task(self._channel)
                 self._tasks.append(task)
                 task.ci_channels.add_ci_ang_encoder_chan(
@@ -270,6 +281,23 @@ class NiDaqmxDriver:
                 )
                 task.start()  # the count starts from 0 here
                 self._counters.append(CounterReader(task.in_stream))
+            if self._ai:
+                task = _new_task(self._channel)
+                self._tasks.append(task)
+                for k in self._ai:
+                    task.ai_channels.add_ai_voltage_chan(
+                        self._physical(self.inputs[k].channel),
+                        min_val=AI_RANGE_V[0],
+                        max_val=AI_RANGE_V[1],
+                        units=VoltageUnits.VOLTS,
+                    )
+                reader = AnalogMultiChannelReader(task.in_stream)
+                n = task.in_stream.num_chans
+                if n != len(self._ai):
+                    raise DeviceError(f"{self.name}: the AI task has {n} channels, expected {len(self._ai)}")
+                reader.verify_array_shape = False  # checked just now; saves one RPC per read
+                task.start()
+                self._ai_reader = reader
             if self.outputs:
                 task = _new_task(self._channel)
                 self._tasks.append(task)
@@ -290,16 +318,24 @@ class NiDaqmxDriver:
         except _FAILURES as exc:
             self.close()
             raise DeviceError(f"{self.name}: open {_where(s)}: {_describe(exc)}") from exc
+        except DeviceError:
+            self.close()
+            raise
 
     def read(self, values: list[float], quality: list[int]) -> None:
         if not self._open:
             raise DeviceError(f"{self.name}: not open")
         timeout = self.settings.timeout_s
         try:
-            for k, reader in enumerate(self._counters):
+            for k, reader in zip(self._enc, self._counters):
                 raw = reader.read_one_sample_uint32(timeout=timeout)
                 values[k] = float(raw - _TWO_32 if raw >= _TWO_31 else raw)
                 quality[k] = scaling.GOOD
+            if self._ai_reader is not None:
+                buf = self._ai_buf
+                self._ai_reader.read_one_sample(buf, timeout=timeout)
+                for j, (k, (scale, offset)) in enumerate(zip(self._ai, self._ai_scales)):
+                    values[k], quality[k] = scaling.analog(float(buf[j]), scale, offset)
         except _FAILURES as exc:
             raise DeviceError(f"{self.name}: read: {_describe(exc)}") from exc
 
@@ -322,4 +358,5 @@ class NiDaqmxDriver:
     def close(self) -> None:
         tasks, channel = self._tasks, self._channel
         self._tasks, self._counters, self._writer, self._channel, self._open = [], [], None, None, False
+        self._ai_reader = None
         _release(tasks, channel)

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -34,7 +35,17 @@ from kilnd.signals.profiles import AxialProfile
 class ScannerSectorsDriver:
     derived = True  # reads other devices' points: after them, in the same cycle
 
-    def __init__(self, name: str, settings: ScannerSectors, inputs: list[Point], outputs: list[Point]) -> None:
+    def __init__(
+        self,
+        name: str,
+        settings: ScannerSectors,
+        inputs: list[Point],
+        outputs: list[Point],
+        clock: Callable[[], float] = time.monotonic,
+        wall: Callable[[], float] = time.time,
+    ) -> None:
+        """``clock`` times the revolutions (max_lap_s), ``wall`` stamps them (the profile's ts):
+        a simulation on virtual time gives its own."""
         if outputs:
             raise ValueError(f"device '{name}': a scanner has no outputs ({', '.join(p.signal for p in outputs)})")
         if len(inputs) != 1 or inputs[0].kind != PROFILE_KIND:
@@ -46,6 +57,7 @@ class ScannerSectorsDriver:
         self.settings = settings
         self.inputs = inputs
         self.outputs = outputs
+        self._clock, self._wall = clock, wall
         secs = settings.sectors
         n = len(secs)
         self._centres = np.array([s.centre_m for s in secs])
@@ -98,7 +110,7 @@ class ScannerSectorsDriver:
                 if iq[i] != BAD and iv[i] >= c.hot_spot_c and q[k] == GOOD:
                     q[k] = UNCERTAIN
         v[q == BAD] = np.nan
-        now = time.monotonic()
+        now = self._clock()
         with np.errstate(invalid="ignore"):
             moved = np.abs(v - self._last_v) > c.change_c
         changed = bool(np.any(moved | (np.isfinite(v) != np.isfinite(self._last_v)) | (q != self._last_q)))
@@ -107,7 +119,7 @@ class ScannerSectorsDriver:
             self._changed_at = now
             self._last_v[:] = v
             self._last_q[:] = q
-            self._profile.set(self._centres, v, q, self._revolution, time.time())
+            self._profile.set(self._centres, v, q, self._revolution, self._wall())
             bad = int(np.count_nonzero(q == BAD))
             if bad == len(q):
                 self._quality, self.status = BAD, "every sector loop is bad"

@@ -3,9 +3,9 @@ quality per section.
 
 Per revolution:
 
-- `SectionMap` places each point on the kiln: z = offset_m + scale * position (the scanner's
-  axial calibration), then in the section whose [edge_i, edge_i+1) holds z (or none). It is
-  rebuilt only when the scanner's positions change.
+- `SectionMap` places each point (kiln metres from the inlet: the scanner's driver has applied
+  its calibration) in the section whose [edge_i, edge_i+1) holds it (or none). It is rebuilt
+  only when the scanner's positions change.
 - `reduce_profile` (pure): the mean of the section's valid points (a point is valid when its
   quality is not bad and its value is finite: tyres, the girth gear and dust dropouts the
   scanner flags are bad points), and its coverage, valid / all the scanner's points in the
@@ -34,28 +34,22 @@ GOOD, UNCERTAIN, BAD = int(Quality.GOOD), int(Quality.UNCERTAIN), int(Quality.BA
 class SectionMap:
     """Which section each scanner point falls in (-1: none) and how many points each section has."""
 
-    def __init__(self, edges_m, offset_m: float = 0.0, scale: float = 1.0) -> None:
+    def __init__(self, edges_m) -> None:
         self.edges = np.asarray(edges_m, dtype=float)
         if self.edges.ndim != 1 or self.edges.size < 2 or not np.all(np.diff(self.edges) > 0):
             raise ValueError("section edges must be increasing")
-        if not (np.isfinite(scale) and scale != 0.0 and np.isfinite(offset_m)):
-            raise ValueError("the axial calibration needs a finite offset and a non-zero scale")
-        self.offset, self.scale = float(offset_m), float(scale)
         self.n = self.edges.size - 1
         self._positions = np.zeros(0)
         self.section = np.zeros(0, dtype=np.intp)
         self.expected = np.zeros(self.n)
         self.z = np.zeros(0)
 
-    def kiln_positions(self, positions: np.ndarray) -> np.ndarray:
-        return self.offset + self.scale * np.asarray(positions, dtype=float)
-
     def update(self, positions: np.ndarray) -> bool:
-        """Map the scanner's positions (its own coordinate); False (no work) when unchanged."""
+        """Map the profile's positions (kiln metres); False (no work) when unchanged."""
         if positions.shape == self._positions.shape and np.array_equal(positions, self._positions):
             return False
         self._positions = np.array(positions, dtype=float)
-        self.z = self.kiln_positions(self._positions)
+        self.z = self._positions
         sec = np.searchsorted(self.edges, self.z, side="right") - 1
         sec[(self.z < self.edges[0]) | (self.z >= self.edges[-1]) | ~np.isfinite(self.z)] = -1
         self.section = sec.astype(np.intp)

@@ -80,9 +80,8 @@ class Device(Strict):
 
     # ni-daqmx: any other DAQmx module, e.g. an NI 9263 (ao0-3, the drive command) and the cDAQ
     # chassis counters through an NI 9401 (ctr0-3, a quadrature encoder).
-    # shell-scanner: a kiln shell scanner's profile (one per revolution); the 'sim' backend
-    # simulates it (sim_hardware/plant/scanner.py).
-    model: Literal["labjack-t7", "ni-9203", "ni-daqmx", "mfc-serial", "shell-scanner"]
+    # A shell scanner is a device too, of its own models (kilnd.config.scanner).
+    model: Literal["labjack-t7", "ni-9203", "ni-daqmx", "mfc-serial"]
     description: str = ""
     transport: Literal["modbus-tcp", "ljm", "nidaqmx", "serial"] | None = None
     host: str | None = None  # modbus-tcp: the T7's address
@@ -118,7 +117,6 @@ class Device(Strict):
             "ni-9203": {"nidaqmx"},
             "ni-daqmx": {"nidaqmx"},
             "mfc-serial": {"serial"},
-            "shell-scanner": set(),
         }
         if self.transport is not None and self.transport not in fits[self.model]:
             raise ValueError(

@@ -109,7 +109,7 @@ class KilndConfig(Strict):
         """The thermal task's inputs (:func:`kilnd.config.points.thermal_points`, or for a
         production kiln :func:`kilnd.config.sections.section_points`)."""
         if self.sections is not None:
-            return section_points(self.sections, self.burner)
+            return section_points(self.sections, self.burner, self.devices)
         return thermal_points(self.thermal, self.pyrometers, self.burner)
 
     def drive_points(self) -> tuple[list[Point], list[Point]]:

@@ -8,7 +8,7 @@ A config has either ``[[thermal.slices]]`` (the lab kiln: thermocouples in each 
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
 from pydantic import Field, model_validator
@@ -18,8 +18,9 @@ from kilnd.algorithms.rc_model import Shell
 from kilnd.algorithms.rise import critically_damped_gains
 from kilnd.config.base import CurrentLoopInput, Finite, PositiveFloat, Strict
 from kilnd.config.process import Burner
+from kilnd.config.scanner import ScannerOpcua, ScannerSectors, scanner_points
 from kilnd.config.thermal import Material, RiseGains
-from kilnd.signals.names import BURNER_AIR, BURNER_FUEL, INLET_TEMPERATURE, OUTLET_TEMPERATURE, SHELL_PROFILE
+from kilnd.signals.names import BURNER_AIR, BURNER_FUEL, INLET_TEMPERATURE, OUTLET_TEMPERATURE
 from kilnd.signals.points import Point
 
 __all__ = ["KilnGeometry", "ScannerInput", "SectionKalman", "Sections", "section_points"]
@@ -92,16 +93,12 @@ class SectionValues(Strict):
 
 
 class ScannerInput(Strict):
-    """The shell scanner's profile (a ``shell_profile`` input) and how it is reduced. A profile
-    carries kiln metres from the inlet (the payload's convention: the scanner's driver applies
-    the scanner's calibration); offset_m + scale x position corrects them further (identity by
-    default; a recording or a source in the scanner's own coordinate)."""
+    """Which shell scanner of ``[devices]`` measures the sections (a ``scanner-opcua``, or the
+    coarse profile of a ``scanner-sectors``: kilnd.config.scanner, whose ``scanner_points``
+    give the task its profile point), and how its profile is reduced to sections. The profile
+    carries kiln metres from the inlet: the scanner's calibration is its device's."""
 
-    device: str
-    channel: str = "profile"
-    capacity: Annotated[int, Field(ge=1, le=100_000)] = 1024
-    offset_m: Finite = 0.0
-    scale: Finite = 1.0
+    device: str = "scanner"
     # below: the section is uncertain (a tyre hides half of a 2.5 m section: still good)
     min_coverage: Annotated[float, Field(gt=0, le=1)] = 0.4
     min_points: Annotated[int, Field(ge=1)] = 3  # below: no value (bad)
@@ -109,11 +106,17 @@ class ScannerInput(Strict):
     persist: Annotated[int, Field(ge=1)] = 10  # ... until the new level has lasted this many
     timeout_s: PositiveFloat = 180.0  # no revolution for this long: the scanner is lost
 
-    @model_validator(mode="after")
-    def _scale(self) -> ScannerInput:
-        if self.scale == 0.0:
-            raise ValueError("scale must not be 0")
-        return self
+    @model_validator(mode="before")
+    @classmethod
+    def _moved(cls, data: Any) -> Any:
+        if isinstance(data, dict):
+            for key in ("channel", "capacity", "offset_m", "scale"):
+                if key in data:
+                    raise ValueError(
+                        f"'{key}' is the scanner device's now: set it in [devices.{data.get('device', 'scanner')}] "
+                        "(its capacity, its calibration); see docs/scanner.md"
+                    )
+        return data
 
 
 class SectionKalman(Strict):
@@ -140,7 +143,7 @@ class Sections(Strict):
     max_hold_s: Annotated[float, Field(gt=0)] = 600.0  # a section without data longer: bad
     dt_max_s: PositiveFloat = 120.0  # the longest revolution the observers must take (1 rpm, one missed)
     revolution_s: PositiveFloat | None = None  # nominal; default 60 / drive.speed_ref_rpm
-    scanner: ScannerInput
+    scanner: ScannerInput = ScannerInput()
     inlet: CurrentLoopInput | None = None  # gas temperature at the feed end
     outlet: CurrentLoopInput | None = None  # hood / burner-end pyrometer
     method: Literal["rise", "kalman"] = "kalman"
@@ -286,8 +289,8 @@ class Sections(Strict):
         return out
 
     def inputs(self):
-        """(field path, channel reference) of every device channel [sections] uses."""
-        yield "sections.scanner", self.scanner
+        """(field path, channel reference) of every device channel [sections] uses (the scanner's
+        are its device's: kilnd.config.scanner.scanner_inputs)."""
         if self.inlet is not None:
             yield "sections.inlet", self.inlet
         if self.outlet is not None:
@@ -299,16 +302,40 @@ def _loop(key: str, ref: CurrentLoopInput) -> Point:
     return Point(key, "current_4_20", ref.device, ref.channel, ref.span.unit, params)
 
 
-def section_points(sections: Sections, burner: Burner) -> list[Point]:
-    """The section task's inputs: the scanner's profile, the burner's flows, inlet and outlet."""
-    sc = sections.scanner
-    pts = [Point(SHELL_PROFILE, "shell_profile", sc.device, sc.channel, "degC", {"capacity": sc.capacity})]
+def section_points(sections: Sections, burner: Burner, devices: dict[str, Any]) -> list[Point]:
+    """The section task's inputs: the scanner device's points (its profile, and a sector
+    scanner's loops: kilnd.config.scanner.scanner_points), the burner's flows, inlet and outlet."""
+    name = sections.scanner.device
+    pts = scanner_points({name: devices[name]}) if name in devices else []
     pts += [_loop(BURNER_FUEL, burner.fuel), _loop(BURNER_AIR, burner.air)]
     if sections.inlet is not None:
         pts.append(_loop(INLET_TEMPERATURE, sections.inlet))
     if sections.outlet is not None:
         pts.append(_loop(OUTLET_TEMPERATURE, sections.outlet))
     return pts
+
+
+def _scanner_problems(cfg) -> list[str]:
+    """[sections.scanner] names a scanner device; a scanner-opcua's blocked bands cover every
+    band the geometry hides (else the tyres' points count as dropouts)."""
+    s: Sections = cfg.sections
+    name = s.scanner.device
+    dev = cfg.devices.get(name)
+    if not isinstance(dev, (ScannerOpcua, ScannerSectors)):
+        what = "is not in [devices]" if dev is None else f"is a {dev.model}, not a shell scanner"
+        return [f"sections.scanner.device: '{name}' {what} (scanner-opcua or scanner-sectors)"]
+    if not isinstance(dev, ScannerOpcua) or s.geometry is None:
+        return []
+    out = []
+    blocked = dev.checks.blocked_m
+    for centre, width in s.hidden_bands():
+        lo, hi = centre - width / 2, centre + width / 2
+        if not any(b0 <= lo + 1e-3 and b1 >= hi - 1e-3 for b0, b1 in blocked):
+            out.append(
+                f"devices.{name}.checks.blocked_m: no band covers {lo:g}-{hi:g} m, which [sections.geometry] "
+                "hides from the scanner (a tyre, the girth gear): its points would count as dropouts"
+            )
+    return out
 
 
 def section_problems(cfg) -> list[str]:
@@ -345,4 +372,4 @@ def section_problems(cfg) -> list[str]:
             f"sections.dt_max_s: {s.dt_max_s:g} s is shorter than one revolution at the drive's "
             f"speed_ref_rpm ({60.0 / cfg.drive.speed_ref_rpm:g} s)"
         )
-    return out
+    return out + _scanner_problems(cfg)

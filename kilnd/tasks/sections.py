@@ -5,7 +5,7 @@ rate q hat out, by the network of RISE observers or the network Kalman filter
 
 It runs at ``loop.thermal.rate_hz`` and does the work when the scanner has a new revolution
 (the profile's counter moved): the profile is reduced to sections (kilnd.algorithms.
-scan_reduction: calibration, coverage, the dust and stuck-image gate), the observers step with
+scan_reduction: sections, coverage, the dust and stuck-image gate), the observers step with
 dt = the time between the revolutions (a missed revolution makes it longer), and everything is
 published once per revolution: per section ``thermal/section/{n}/ts``, ``ti_hat``, ``q_hat``
 (with ``std`` from the Kalman filter), ``thermal/bzt_hat`` (with ``position_m`` and
@@ -34,7 +34,7 @@ import numpy as np
 from kilnd.algorithms.scan_reduction import ScanGate, SectionMap, reduce_profile
 from kilnd.config.parts import SectionsPart
 from kilnd.io.hardware import Hardware, TruthSignal
-from kilnd.io.image import IOImage
+from kilnd.io.image import PROFILE_KIND, IOImage
 from kilnd.io.validity import InputValidator
 from kilnd.operator.alarm_sets import AlarmOutput, thermal_alarms
 from kilnd.operator.alarms import AlarmBoard
@@ -44,7 +44,6 @@ from kilnd.signals.names import (
     BURNER_HEAT,
     BZT_HAT,
     SCANNER_STATUS,
-    SHELL_PROFILE,
     TI_PROFILE,
     section_key,
 )
@@ -93,12 +92,15 @@ class SectionTask:
         self.timeout_s = s.scanner.timeout_s
         self.image = IOImage(part.inputs, [])
         self.validator = InputValidator(self.image, part.signals, self.period)
-        self._prof_i = self.image.index(SHELL_PROFILE)
-        self.profile = self.image.profiles[SHELL_PROFILE]
+        # The scanner device's profile point (kilnd.config.scanner.scanner_points): its signal is
+        # the device's (shell/profile by default), and the task republishes it on the kiln.
+        self._prof_i = next(i for i, p in enumerate(self.image.inputs) if p.kind == PROFILE_KIND)
+        self.profile_signal = self.image.inputs[self._prof_i].signal
+        self.profile = self.image.profiles[self.profile_signal]
         self._scalars = [i for i, p in enumerate(self.image.inputs) if i != self._prof_i]
         self.centres = s.centres()
         sc = s.scanner
-        self.smap = SectionMap(s.edges(), sc.offset_m, sc.scale)
+        self.smap = SectionMap(s.edges())
         self.gate = ScanGate(n, sc.max_jump_c, sc.persist)
         self.min_coverage, self.min_points = sc.min_coverage, sc.min_points
         # A section the scanner sees less of than min_coverage (under a tyre, the girth gear) is
@@ -170,7 +172,7 @@ class SectionTask:
         self._heat_handle = put(BURNER_HEAT, "W")
         self._bzt_handle = put(BZT_HAT, "degC")
         self._ti_profile_handle = put(TI_PROFILE, "degC")
-        self._shell_profile_handle = put(SHELL_PROFILE, "degC")
+        self._shell_profile_handle = put(self.profile_signal, self.image.inputs[self._prof_i].unit)
         self._status_handle = put(SCANNER_STATUS, "")
         truth: list[TruthSignal] = self.hw.truth if self.publish_truth else []
         self._truth = [(put(truth_key(ts.signal), ts.unit), ts.read) for ts in truth]
@@ -321,12 +323,10 @@ class SectionTask:
     def _shell(self, values: np.ndarray, pq: np.ndarray) -> None:
         """The scanner's own profile on the kiln (increasing positions) and the shell alarm on
         its hottest valid point: a hot spot narrower than a section must not be averaged away."""
-        z = self.smap.z
-        order = np.argsort(z, kind="stable") if self.smap.scale < 0 else slice(None)
-        # mm and 0.1 K (a scanner resolves neither finer): the payload's JSON takes half the time
-        self._shell_positions = np.round(z[order], 3)
-        self._shell_values = np.round(np.where(pq == BAD, np.nan, values)[order], 1)
-        self._shell_quality = np.asarray(pq)[order]
+        # mm and 0.1 K (a scanner resolves neither finer); positions increase (the payload's rule)
+        self._shell_positions = np.round(self.smap.z, 3)
+        self._shell_values = np.round(np.where(pq == BAD, np.nan, values), 1)
+        self._shell_quality = np.asarray(pq)
         good = np.isfinite(self._shell_values)
         self._shell_max = float(np.max(self._shell_values[good])) if good.any() else math.nan
         if self._shell_alarm is not None and good.any():

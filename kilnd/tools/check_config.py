@@ -59,10 +59,14 @@ def _main(args: argparse.Namespace, tool: Tool) -> int:
         f"  drive: J_eq={cfg.drive.j_eq:.4g} kg m2, current limit {cfg.drive.current_limit_a:.3g} A, "
         f"noise gain torque hat {noise.torque_hat:.3g} N m per rad/s\n"
     )
+    _scanners(cfg)
+    return 0
+
+
+def _scanners(cfg: KilndConfig) -> None:
     for name, dev in cfg.devices.items():
         if isinstance(dev, (ScannerOpcua, ScannerSectors)):
-            out.write(f"  {describe(name, dev)}\n")
-    return 0
+            sys.stdout.write(f"  {describe(name, dev)}\n")
 
 
 def _sections(args: argparse.Namespace, cfg: KilndConfig) -> int:
@@ -92,4 +96,5 @@ def _sections(args: argparse.Namespace, cfg: KilndConfig) -> int:
         f"  drive: J_eq={cfg.drive.j_eq:.4g} kg m2, current limit {cfg.drive.current_limit_a:.3g} A, "
         f"noise gain torque hat {cfg.drive.j_eq * (cfg.drive.torque_observer.k1 + 1.0):.3g} N m per rad/s\n"
     )
+    _scanners(cfg)
     return 0

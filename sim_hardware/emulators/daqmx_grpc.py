@@ -3,8 +3,9 @@ NI-DAQmx device in a cDAQ chassis, on the simulated kiln. The real `nidaqmx` cli
 unmodified over gRPC. What the device is follows its config model:
 
   ni-9203   an NI 9203: 8 current inputs ai0-7, 0-20 mA or +-20 mA, 16 bit, internal shunt
-  ni-daqmx  an NI 9263 (4 voltage outputs ao0-3, +-10 V, 16 bit) and the chassis counters
-            ctr0-3 through an NI 9401, as angular encoder channels (quadrature X1/X2/X4)
+  ni-daqmx  an NI 9263 (4 voltage outputs ao0-3, +-10 V, 16 bit), an NI 9215 (4 voltage inputs
+            ai0-3, +-10 V, 16 bit) and the chassis counters ctr0-3 through an NI 9401, as angular
+            encoder channels (quadrature X1/X2/X4)
 
 A wired channel may name its own module ("cDAQ1Mod3/ctr0"); a bare one is on `module`.
 
@@ -13,10 +14,11 @@ for the driver version, CreateTask, GetTaskAttributeString/UInt32, ClearTask), a
 channels (CreateAICurrentChan), start and stop (StartTask, StopTask, TaskControl), read on demand
 (GetReadAttributeUInt32/String, ReadAnalogF64, ReadAnalogScalarF64), the channel attribute
 getters `task.read()` walks (GetChanAttributeInt32/Double/String) and GetErrorString; for
-ni-daqmx also voltage outputs (CreateAOVoltageChan, WriteAnalogScalarF64, WriteAnalogF64) and
-encoders (CreateCIAngEncoderChan, ReadCounterScalarU32, ReadCounterScalarF64, ReadCounterF64Ex,
-GetChanAttributeUInt32/Bool). Any other RPC answers UNIMPLEMENTED, which `nidaqmx` reports as
-"not supported by the NI gRPC Device Server". nidaqmx makes no SessionUtilities calls, so that service is not served.
+ni-daqmx voltage inputs instead of current ones (CreateAIVoltageChan), voltage outputs
+(CreateAOVoltageChan, WriteAnalogScalarF64, WriteAnalogF64) and encoders (CreateCIAngEncoderChan,
+ReadCounterScalarU32, ReadCounterScalarF64, ReadCounterF64Ex, GetChanAttributeUInt32/Bool). Any
+other RPC answers UNIMPLEMENTED, which `nidaqmx` reports as "not supported by the NI gRPC Device
+Server". nidaqmx makes no SessionUtilities calls, so that service is not served.
 
 DAQmx errors are sent as the real server sends them: gRPC status UNKNOWN with the description,
 and the status code in the `ni-error` trailing metadata; nidaqmx raises DaqError(code).
@@ -115,6 +117,7 @@ MESSAGES = {
 # DAQmx constant values (nidaqmx.constants) the service answers with or accepts.
 CHAN_TYPE_AI, CHAN_TYPE_AO, CHAN_TYPE_CI = 10100, 10102, 10131
 MEAS_TYPE_CURRENT, OUTPUT_TYPE_VOLTAGE, CI_MEAS_ANGULAR_ENCODER = 10134, 10322, 10360
+MEAS_TYPE_VOLTAGE = 10322
 UNITS_AMPS, UNITS_VOLTS = 10342, 10348
 DECODING_X1, DECODING_X2, DECODING_X4 = 10090, 10091, 10092
 ANGLE_DEGREES, ANGLE_RADIANS, ANGLE_TICKS = 10146, 10273, 10304
@@ -125,7 +128,7 @@ TASK_NAME, TASK_CHANNELS, TASK_NUM_CHANS, TASK_DEVICES, TASK_NUM_DEVICES = (0x12
 READ_CHANNELS_TO_READ, READ_NUM_CHANS = 0x1823, 0x217B
 CHAN_TYPE, AI_MEAS_TYPE, AI_CURRENT_UNITS, AI_SHUNT_LOC, AI_RES_UNITS = (0x187F, 0x0695, 0x0701, 0x17F2, 0x1764)
 AI_MAX, AI_MIN, AI_RNG_HIGH, AI_RNG_LOW, AI_RESOLUTION, AI_SHUNT_R = (0x17DD, 0x17DE, 0x1815, 0x1816, 0x1765, 0x17F3)
-PHYSICAL_CHAN_NAME = 0x18F5
+PHYSICAL_CHAN_NAME, AI_VOLTAGE_UNITS = 0x18F5, 0x1094
 AO_MAX, AO_MIN, AO_OUTPUT_TYPE, AO_VOLTAGE_UNITS, AO_DAC_RNG_HIGH, AO_DAC_RNG_LOW = (
     0x1186,
     0x1187,
@@ -191,6 +194,35 @@ class Ni9203:
         return lo + code * lsb
 
 
+class Ni9215:
+    """The voltage inputs (the drive's current sensor): one +-10 V range, read to +-10.4 V, 16 bit."""
+
+    N_CHANNELS = 4
+    RANGE_V = (-10.0, 10.0)
+    FULL_SCALE_V = 10.4
+    CODES = 1 << 16
+
+    @classmethod
+    def check_range(cls, min_v: float, max_v: float) -> None:
+        if not min_v < max_v:
+            raise DaqmxStatus(MIN_NOT_LESS_THAN_MAX, f"Minimum: {min_v}\nMaximum: {max_v}")
+        lo, hi = cls.RANGE_V
+        if min_v < lo - 1e-9 or max_v > hi + 1e-9:
+            raise DaqmxStatus(
+                INVALID_ATTRIBUTE_VALUE,
+                f"Property: DAQmx_AI_Max/DAQmx_AI_Min\nRequested Value: [{min_v}, {max_v}] V\n"
+                f"Valid range: -10 to 10 V\nDevice: NI 9215",
+            )
+
+    @classmethod
+    def convert(cls, volts: float) -> float:
+        """Clip to the measuring span and quantise to one of 2^16 codes over it."""
+        lo, hi = -cls.FULL_SCALE_V, cls.FULL_SCALE_V
+        lsb = (hi - lo) / cls.CODES
+        code = min(max(round((volts - lo) / lsb), 0), cls.CODES - 1)
+        return lo + code * lsb
+
+
 class Ni9263:
     """The voltage outputs: one +-10 V range and a 16-bit DAC."""
 
@@ -221,7 +253,11 @@ class Ni9263:
 
 
 N_COUNTERS = 4  # a cDAQ chassis's counters, reached through a 9401's terminals
-TERMS = {"ni-9203": {"ai": Ni9203.N_CHANNELS}, "ni-daqmx": {"ao": Ni9263.N_CHANNELS, "ctr": N_COUNTERS}}
+TERMS = {
+    "ni-9203": {"ai": Ni9203.N_CHANNELS},
+    "ni-daqmx": {"ai": Ni9215.N_CHANNELS, "ao": Ni9263.N_CHANNELS, "ctr": N_COUNTERS},
+}
+AI_SOURCE = {"ni-9203": "current", "ni-daqmx": "voltage"}  # what an ai channel of the model reads
 TICKS_PER_LINE = {DECODING_X1: 1, DECODING_X2: 2, DECODING_X4: 4}
 _TWO_32 = 1 << 32
 
@@ -230,12 +266,12 @@ _TWO_32 = 1 << 32
 class _Chan:
     name: str  # the virtual channel name (the physical name unless one was assigned)
     physical: str  # "cDAQ1Mod1/ai0"
-    kind: str  # "ai" current input, "ao" voltage output, "ctr" angular encoder
+    kind: str  # "ai" input (a 9203's current, a 9215's voltage), "ao" voltage output, "ctr" angular encoder
     min_val: float
     max_val: float
     rng: tuple[float, float]
     wired: Source | Sink | None  # what the wiring puts on the channel
-    cfg: dict = field(default_factory=dict)  # ctr: decoding, units, pulses_per_rev, initial, zidx
+    cfg: dict = field(default_factory=dict)  # ctr: decoding, units, pulses_per_rev, initial, zidx; ai: volts
     zero: int | None = None  # ctr: the source's count when the task started
 
 
@@ -290,6 +326,7 @@ class DaqmxGrpcEmulator:
     DEVICE_RPCS = frozenset(
         {
             "CreateAICurrentChan",
+            "CreateAIVoltageChan",
             "CreateAOVoltageChan",
             "CreateCIAngEncoderChan",
             "StartTask",
@@ -325,7 +362,10 @@ class DaqmxGrpcEmulator:
         self.port = port
         self.faults = faults if faults is not None else Faults()
         # module (lower case) -> the channel kinds on it; physical name (lower) -> what is wired
-        self.modules: dict[str, set[str]] = {module.lower(): set(TERMS[self.model])}
+        # An ni-daqmx's voltage inputs are an NI 9215 of their own: only a module the wiring puts
+        # a voltage input on has them.
+        kinds = set(TERMS[self.model]) - ({"ai"} if self.model == "ni-daqmx" else set())
+        self.modules: dict[str, set[str]] = {module.lower(): kinds}
         self.wired = self._check_wiring()
         self.calls: Counter[str] = Counter()  # RPCs served, by name (for tests and benchmarks)
         self._lock = threading.Lock()  # guards tasks and calls (handlers run on a thread pool)
@@ -382,14 +422,15 @@ class DaqmxGrpcEmulator:
     # -- wiring and sampling ------------------------------------------------------------------
     def _check_wiring(self) -> dict[str, Source | Sink]:
         w = self.kiln.wiring
-        wants = {"ai": "a current source", "ao": "a voltage sink", "ctr": "a counter source"}
+        ai = AI_SOURCE[self.model]
+        wants = {"ai": f"a {ai} source", "ao": "a voltage sink", "ctr": "a counter source"}
         out: dict[str, Source | Sink] = {}
         for ch in w.channels(self.device):
             src, sink = w.source(self.device, ch), w.sink(self.device, ch)
             mod, sep, term = ch.rpartition("/")
             kind = _term(term, TERMS[self.model])
             fits = {
-                "ai": src is not None and src.kind == "current",
+                "ai": src is not None and src.kind == ai,
                 "ao": sink is not None,
                 "ctr": src is not None and src.kind == "counter",
             }
@@ -405,11 +446,15 @@ class DaqmxGrpcEmulator:
         return out
 
     def _sample(self, chans: list[_Chan]) -> list[float]:
-        """One on-demand conversion of `chans`, in A. An unwired input reads an open loop (0 A)."""
+        """One on-demand conversion of `chans`, in A (a 9203) or V (a 9215). An unwired input
+        reads an open loop (0 A) or 0 V. The plant is advanced for the parts the inputs belong to."""
+        parts = tuple({c.wired.part for c in chans if isinstance(c.wired, Source)}) or ("thermal",)
         with self.kiln.lock:
-            self.kiln.sync(time.monotonic(), ("thermal",))
-            ma = [c.wired.read() if c.wired is not None else 0.0 for c in chans]
-        return [Ni9203.convert(m / 1000.0, c.rng) for m, c in zip(ma, chans)]
+            self.kiln.sync(time.monotonic(), parts)
+            raw = [c.wired.read() if c.wired is not None else 0.0 for c in chans]
+        if AI_SOURCE[self.model] == "voltage":
+            return [Ni9215.convert(v) for v in raw]
+        return [Ni9203.convert(m / 1000.0, c.rng) for m, c in zip(raw, chans)]
 
     def _counts(self, chans: list[_Chan], running: bool) -> list[int]:
         """The ticks each encoder channel has counted since its task started (plus its initial
@@ -557,11 +602,34 @@ class DaqmxGrpcEmulator:
         resp.value = _attr({TASK_NUM_CHANS: len(task.chans), TASK_NUM_DEVICES: len(_devices(task))}, attr)
 
     # -- RPCs: channels -----------------------------------------------------------------------
+    def _measures(self, what: str) -> None:
+        """A 9203 measures current, a 9215 voltage: the other channel type is refused."""
+        if AI_SOURCE[self.model] != what:
+            module = "NI 9203" if self.model == "ni-9203" else "NI 9215"
+            raise DaqmxStatus(
+                INVALID_ATTRIBUTE_VALUE, f"Property: DAQmx_AI_MeasType\nRequested Value: {what}\nDevice: {module}"
+            )
+
+    def _rpc_CreateAIVoltageChan(self, req, resp) -> None:
+        task = self._task(req.task)
+        physical = [self._physical(p) for p in _unflatten(req.physical_channel)]
+        self._measures("voltage")
+        units = _enum(req, "units")
+        if units != UNITS_VOLTS:  # custom scales are not modelled
+            raise DaqmxStatus(
+                INVALID_ATTRIBUTE_VALUE,
+                f"Property: DAQmx_AI_Voltage_Units\nRequested Value: {units}\nValid: {UNITS_VOLTS}",
+            )
+        Ni9215.check_range(req.min_val, req.max_val)
+        rng = (-Ni9215.FULL_SCALE_V, Ni9215.FULL_SCALE_V)
+        self._add(task, "ai", physical, req.name_to_assign_to_channel, req.min_val, req.max_val, rng, {"volts": True})
+
     def _rpc_CreateAICurrentChan(self, req, resp) -> None:
         task = self._task(req.task)
         physical = [self._physical(p) for p in _unflatten(req.physical_channel)]
         if not physical:
             raise DaqmxStatus(PHYSICAL_CHAN_DOES_NOT_EXIST, "Physical Channel Name: ''")
+        self._measures("current")
         units = _enum(req, "units")
         if units != UNITS_AMPS:  # from-custom-scale needs scales, which are not modelled
             raise DaqmxStatus(
@@ -662,7 +730,7 @@ class DaqmxGrpcEmulator:
         """The attribute's value on each channel named in the request."""
         task, attr = self._task(req.task), _enum(req, "attribute")
         chans = task.find(req.channel)
-        if attr == AI_SHUNT_R and any(c.kind == "ai" for c in chans):  # no external shunt on a 9203
+        if attr == AI_SHUNT_R and any(c.kind == "ai" for c in chans):  # no external shunt (9203), no shunt (9215)
             raise DaqmxStatus(ATTRIBUTE_NOT_SUPPORTED_IN_TASK_CONTEXT, "Property: DAQmx_AI_CurrentShunt_Resistance")
         if attr == CI_COUNT:  # the live count register
             return [_U32(n % _TWO_32) for n in self._counts(chans, task.running)]
@@ -873,6 +941,19 @@ def _chan_attributes(c: _Chan) -> dict:
             CI_ZIDX_ENABLE: k["zidx"],
             PHYSICAL_CHAN_NAME: c.physical,
         }
+    if c.cfg.get("volts"):  # a 9215's voltage input
+        return {
+            CHAN_TYPE: CHAN_TYPE_AI,
+            AI_MEAS_TYPE: MEAS_TYPE_VOLTAGE,
+            AI_VOLTAGE_UNITS: UNITS_VOLTS,
+            AI_RES_UNITS: RESOLUTION_BITS,
+            AI_MAX: c.max_val,
+            AI_MIN: c.min_val,
+            AI_RNG_HIGH: hi,
+            AI_RNG_LOW: lo,
+            AI_RESOLUTION: 16.0,
+            PHYSICAL_CHAN_NAME: c.physical,
+        }
     return {
         CHAN_TYPE: CHAN_TYPE_AI,
         AI_MEAS_TYPE: MEAS_TYPE_CURRENT,
@@ -888,4 +969,4 @@ def _chan_attributes(c: _Chan) -> dict:
     }
 
 
-__all__ = ["DaqmxGrpcEmulator", "Ni9203", "Ni9263", "DaqmxStatus"]
+__all__ = ["DaqmxGrpcEmulator", "Ni9203", "Ni9215", "Ni9263", "DaqmxStatus"]
