@@ -196,8 +196,8 @@ def _stats(xs) -> str:
 def scale(args) -> None:
     from kilnd.algorithms.scan_reduction import ScanGate, reduce_profile
     from kilnd.bus.encoding import dumps
-    from kilnd.signals.profiles import profile_payload
-    from kilnd.tasks.sections import SectionTask
+    from kilnd.signals.profiles import ProfileEncoder, profile_payload
+    from kilnd.tasks.sections import SHELL_DECIMALS, SectionTask
     from sim_hardware.production import ProductionBackend
 
     n = args.sections
@@ -264,19 +264,29 @@ def scale(args) -> None:
         task._publish_revolution(time.time())
         t_pub.append(time.perf_counter() - a)
         a = time.perf_counter()
-        pub.put_json(
+        pub.put_profile(
             task._shell_profile_handle,
-            profile_payload(task._shell_positions, task._shell_values, "degC", task._shell_quality, time.time(), k),
+            task._shell_positions,
+            task._shell_values,
+            task._shell_quality,
+            time.time(),
+            k,
+            SHELL_DECIMALS,
         )
         t_prof.append(time.perf_counter() - a)
-    # the parts of a profile message: the payload (lists), its JSON, zenoh's put
+    # the parts of a profile message: the payload's JSON bytes (as put_profile makes them), and
+    # zenoh's put; and the same JSON by json.dumps of profile_payload, for comparison
     t_pay, t_json, t_put = [], [], []
     raw = pub._pubs[task._shell_profile_handle]
+    enc = ProfileEncoder("degC", SHELL_DECIMALS)
     for k in range(len(images)):
         a = time.perf_counter()
-        payload = profile_payload(task._shell_positions, task._shell_values, "degC", task._shell_quality, 0.0, k)
+        payload = profile_payload(
+            task._shell_positions, task._shell_values, "degC", task._shell_quality, 0.0, k, SHELL_DECIMALS
+        )
+        dumps(payload)
         b = time.perf_counter()
-        data = dumps(payload)
+        data = enc.encode(task._shell_positions, task._shell_values, task._shell_quality, 0.0, k)
         c = time.perf_counter()
         raw.put(data)
         t_pay.append(b - a)
@@ -311,9 +321,9 @@ def scale(args) -> None:
     )
     print(f"| publish a revolution: {3 * n + 1} signals, both profiles, status (zenoh) | {_stats(t_pub)} |")
     print(f"| publish shell/profile alone ({kiln.scanner.p.points} points, zenoh) | {_stats(t_prof)} |")
-    print(f"| ... of which the payload (profile_payload) | {_stats(t_pay)} |")
-    print(f"| ... of which its JSON ({len(data)} bytes) | {_stats(t_json)} |")
+    print(f"| ... of which its JSON ({len(data)} bytes, ProfileEncoder) | {_stats(t_json)} |")
     print(f"| ... of which zenoh's put | {_stats(t_put)} |")
+    print(f"| (the same JSON by json.dumps of profile_payload) | {_stats(t_pay)} |")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -308,6 +308,28 @@ def test_signals_arrive_with_documented_fields(zenoh_pair, key_prefix, wait_for)
         assert pub.key(spd) == k_spd and len(pub) == 3
 
 
+def test_a_profile_arrives_as_the_documented_payload(zenoh_pair, key_prefix, wait_for) -> None:
+    from kilnd.signals.profiles import parse_profile, profile_payload
+
+    server, client, _ = zenoh_pair
+    inbox = Inbox()
+    client.declare_subscriber(f"{key_prefix}/**", inbox)
+    pub = SignalPublisher(server, key_prefix)
+    h = pub.declare("shell/profile", "degC")
+    z, v, q = [0.0004, 0.5, 1.0], [231.46, math.nan, -0.04], [0, 1, 0]
+    assert wait_for(lambda: pub.put_profile(h, z, v, q, 1765555200.0, 12, (3, 1)) and inbox.samples, 5.0, poll=0.02)
+    payload = inbox.last(f"{key_prefix}/shell/profile")[1]
+    assert decode(payload) == profile_payload(z, v, "degC", q, 1765555200.0, 12, (3, 1))
+    pos, vals, codes, unit, ts, rev = parse_profile(decode(payload))
+    assert list(pos) == [0.0, 0.5, 1.0] and vals[0] == 231.5 and math.isnan(vals[1]) and str(vals[2]) == "-0.0"
+    assert list(codes) == [0, 2, 0] and (unit, ts, rev) == ("degC", 1765555200.0, 12)
+    # a malformed profile is counted against the signal, not sent and not raised
+    sent = pub.sent(h)
+    assert pub.put_profile(h, [1.0, 0.0], [1.0, 2.0], "good", 1.0, 13) is False
+    assert pub.put_profile(h, [0.0, 1.0], [1.0], "good", 1.0, 14) is False
+    assert pub.errors(h) == 2 and pub.sent(h) == sent and "not a profile" in (pub.last_error(h) or "")
+
+
 def test_put_without_ts_uses_wall_clock(zenoh_pair, key_prefix, wait_for) -> None:
     import time
 

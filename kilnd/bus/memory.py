@@ -1,7 +1,8 @@
 """A soft publisher: keeps the latest sample of every signal in memory instead of sending it.
 
 For runs with no bus (virtual-time simulations, tests of the tasks) and for reading the
-daemon's outputs in-process. It implements the same declare/put/put_json as SignalPublisher.
+daemon's outputs in-process. It implements the same declare/put/put_json/put_profile as
+SignalPublisher; a profile is kept as its payload (a dict).
 """
 
 from __future__ import annotations
@@ -9,6 +10,8 @@ from __future__ import annotations
 import math
 import threading
 from typing import Any
+
+from kilnd.signals.profiles import Decimals, profile_payload
 
 
 class MemoryPublisher:
@@ -47,6 +50,20 @@ class MemoryPublisher:
             self.latest[key] = dict(obj)
             self.counts[key] += 1
         return True
+
+    def put_profile(
+        self,
+        handle: int,
+        positions_m: Any,
+        values: Any,
+        quality: Any,
+        ts: float,
+        revolution: int,
+        decimals: Decimals = (None, None),
+    ) -> bool:
+        """Keep the profile as its payload (the dict the bus's JSON decodes to)."""
+        obj = profile_payload(positions_m, values, self.units[handle], quality, ts, revolution, decimals)
+        return self.put_json(handle, obj)
 
     def value(self, suffix: str) -> Any:
         return self.latest[suffix]["value"]

@@ -20,6 +20,7 @@ import zenoh
 from kilnd.bus.encoding import SignalEncoder, dumps
 from kilnd.bus.errors import BusError, zenoh_message
 from kilnd.signals.names import check_key
+from kilnd.signals.profiles import Decimals, ProfileEncoder
 
 __all__ = ["SignalPublisher"]
 
@@ -46,6 +47,7 @@ class SignalPublisher:
         self._errors: list[int] = []
         self._sent: list[int] = []
         self._last_error: list[str | None] = []
+        self._profiles: dict[int, ProfileEncoder] = {}  # by handle, made at a profile's first put
         self._closed = False
         self._lock = threading.Lock()  # declare/close only; never taken by put
 
@@ -103,6 +105,29 @@ class SignalPublisher:
             payload = dumps(obj)
         except (TypeError, ValueError) as exc:
             self._count(handle, f"not JSON serialisable: {exc}")
+            return False
+        return self._send(handle, payload)
+
+    def put_profile(
+        self,
+        handle: int,
+        positions_m: Any,
+        values: Any,
+        quality: Any,
+        ts: float,
+        revolution: int,
+        decimals: Decimals = (None, None),
+    ) -> bool:
+        """Publish an axial profile (the payload of kilnd.signals.profiles, in the declared unit),
+        encoded in bulk by the handle's ProfileEncoder (the positions' text kept while they do
+        not change); a malformed one is counted, not raised."""
+        enc = self._profiles.get(handle)
+        if enc is None or enc.decimals != decimals:
+            enc = self._profiles[handle] = ProfileEncoder(self._encoders[handle].unit, decimals)
+        try:
+            payload = enc.encode(positions_m, values, quality, ts, revolution)
+        except (TypeError, ValueError, IndexError) as exc:
+            self._count(handle, f"not a profile: {exc}")
             return False
         return self._send(handle, payload)
 

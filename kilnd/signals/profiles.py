@@ -14,11 +14,16 @@ The payload (JSON, ``application/json``), e.g. on ``{prefix}/shell/profile``::
 
 :class:`AxialProfile` is the preallocated in-memory form a reader fills in place (no
 allocation per revolution) and a task reads; :func:`profile_payload` and :func:`parse_profile`
-turn it into the payload and back.
+turn it into the payload and back. :class:`ProfileEncoder` writes the payload's JSON bytes for
+the bus, the same bytes as ``json.dumps`` of :func:`profile_payload` (compact separators) made
+in bulk: positions, which rarely change, are encoded once per change, and values rounded to a
+fixed number of decimals are formatted by numpy as one character matrix, not per value
+(``benchmarks/profile_encoding.py``).
 """
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Sequence
 from typing import Any
@@ -27,7 +32,19 @@ import numpy as np
 
 from kilnd.signals.quality import LABELS, Quality
 
-__all__ = ["PROFILE_FIELDS", "AxialProfile", "is_profile", "parse_profile", "profile_payload"]
+__all__ = [
+    "PROFILE_FIELDS",
+    "AxialProfile",
+    "Decimals",
+    "ProfileEncoder",
+    "is_profile",
+    "json_numbers",
+    "parse_profile",
+    "profile_payload",
+]
+
+# Decimals of (positions, values) a profile is published with: None keeps every digit (repr).
+Decimals = tuple[int | None, int | None]
 
 PROFILE_FIELDS = ("positions_m", "values", "unit", "quality", "ts", "revolution")
 _CODE = {label: i for i, label in enumerate(LABELS)}
@@ -80,6 +97,11 @@ class AxialProfile:
         return self.positions_m[:n], self.values[:n], self.quality[:n]
 
 
+def _rounded(x: Sequence[float] | np.ndarray, decimals: int | None) -> np.ndarray:
+    a = np.asarray(x, dtype=float)
+    return a if decimals is None else np.round(a, decimals)
+
+
 def profile_payload(
     positions_m: Sequence[float] | np.ndarray,
     values: Sequence[float] | np.ndarray,
@@ -87,9 +109,12 @@ def profile_payload(
     quality: Sequence[int] | np.ndarray | int | str,
     ts: float,
     revolution: int,
+    decimals: Decimals = (None, None),
 ) -> dict[str, Any]:
-    """The documented payload of one profile (values NaN -> null, bad)."""
-    vals = np.asarray(values, dtype=float)
+    """The documented payload of one profile (values NaN -> null, bad); ``decimals`` rounds the
+    positions and the values (None: as they are)."""
+    positions_m = _rounded(positions_m, decimals[0])
+    vals = _rounded(values, decimals[1])
     finite = np.isfinite(vals)
     out_values = [float(v) if ok else None for v, ok in zip(vals.tolist(), finite.tolist())]
     if isinstance(quality, str):
@@ -108,6 +133,174 @@ def profile_payload(
         "ts": float(ts),
         "revolution": int(revolution),
     }
+
+
+# ---------------------------------------------------------------------------------------------
+# the bus encoding, in bulk
+# ---------------------------------------------------------------------------------------------
+_MAX_DECIMALS = 4  # beyond, repr() of a small rounded value may use an exponent (1e-05)
+_BULK_MIN = 256  # fewer values: repr() of each is quicker than the matrix's fixed cost
+_LIMIT = 1e15 - 1  # |k| below: at most 15 digits, a decimal repr() gives back as it is
+_POW10 = 10 ** np.arange(16, dtype=np.int64)
+_ZERO, _MINUS, _DOT, _COMMA = b"0-.,"
+_NULL = np.frombuffer(b"null", dtype=np.uint8)
+
+
+def json_numbers(values: Sequence[float] | np.ndarray, decimals: int | None) -> bytes:
+    """``v1,v2,...``: the JSON numbers of ``values`` rounded as ``np.round(values, decimals)``
+    rounds them (None: as they are), each the text ``repr()`` gives (``231.5``, ``231.0``,
+    ``-0.0``), ``null`` where not finite. With 0-4 decimals, magnitudes below
+    ``1e15 / 10**decimals`` and 256 values or more, made for all values at once
+    (:func:`_fixed`), else per value."""
+    v = np.asarray(values, dtype=float).ravel()
+    if decimals is not None:
+        if 0 <= decimals <= _MAX_DECIMALS and v.size >= _BULK_MIN:
+            finite = np.isfinite(v)
+            x = np.where(finite, v, 0.0)
+            if np.abs(x).max() < _LIMIT / 10**decimals:
+                return _fixed(np.rint(x * float(10**decimals)), finite, decimals)  # np.round's k
+        with np.errstate(over="ignore"):  # 1e308 rounded overflows: inf, no value
+            v = np.round(v, decimals)
+    if np.isfinite(v).all():
+        return ",".join(map(repr, v.tolist())).encode()
+    return ",".join(repr(x) if x - x == 0.0 else "null" for x in v.tolist()).encode()
+
+
+def _fixed(k: np.ndarray, finite: np.ndarray, d: int) -> bytes:
+    """The text of ``k / 10**d`` (k integral, ``|k| < 1e15``) as repr() writes it, from one
+    character matrix: a row per number of sign, integer digits, dot, fraction (d = 0 writes
+    ".0") and comma, of which each row keeps its minus sign or first integer digit to its last
+    non-zero fraction digit (one at least), and the comma."""
+    n = k.size
+    a = np.abs(k).astype(np.int64)
+    nd = np.searchsorted(_POW10, a, side="right")  # the digits of a (0 for 0)
+    ni = max(int(nd.max()) - d, 1)  # integer columns
+    dot = 1 + ni
+    cols = dot + max(d, 1) + 2
+    m = np.full((n, cols), _ZERO, dtype=np.uint8)
+    rest = a
+    for c in [*range(dot + d, dot, -1), *range(ni, 0, -1)]:  # the digits, last first
+        rest, digit = np.divmod(rest, 10)
+        m[:, c] = digit + _ZERO
+    m[:, dot] = _DOT
+    m[:, -1] = _COMMA
+    neg = np.signbit(k)  # -0.0 too: repr(np.round(-0.04, 1)) is '-0.0'
+    first = dot - np.maximum(nd - d, 1) - neg
+    rows = np.flatnonzero(neg)
+    m[rows, first[rows]] = _MINUS
+    last = np.full(n, dot + max(d, 1))
+    for j in range(1, d):  # the fraction's trailing zeros go, one digit stays
+        last -= a % _POW10[j] == 0
+    if not finite.all():
+        rows = np.flatnonzero(~finite)
+        m[rows, :4] = _NULL
+        first[rows], last[rows] = 0, 3
+    c = np.arange(cols)
+    keep = (c >= first[:, None]) & (c <= last[:, None])
+    keep[:, -1] = True
+    return m[keep].tobytes()[:-1]
+
+
+def _label_cells() -> tuple[np.ndarray, np.ndarray]:
+    """Each quality label's text ``"label",`` as a row of bytes (zero-padded), and its length."""
+    cells = [f'"{label}",'.encode() for label in LABELS]
+    table = np.zeros((len(cells), max(map(len, cells))), dtype=np.uint8)
+    for i, cell in enumerate(cells):
+        table[i, : len(cell)] = np.frombuffer(cell, dtype=np.uint8)
+    return table, np.array([len(cell) for cell in cells])
+
+
+_LABEL_CELLS, _LABEL_LEN = _label_cells()
+
+
+def _labels(codes: np.ndarray) -> bytes:
+    """``"good","bad",...`` of quality codes, made at once."""
+    if codes.size == 0:
+        return b""
+    c = codes.astype(np.intp)
+    keep = np.arange(_LABEL_CELLS.shape[1]) < _LABEL_LEN[c][:, None]
+    return _LABEL_CELLS[c][keep].tobytes()[:-1]
+
+
+def _json_float(x: float) -> bytes:
+    return repr(float(x)).encode() if math.isfinite(x) else b"null"
+
+
+class ProfileEncoder:
+    """The bus payload of one profile signal, as JSON bytes: ``encode(...)`` gives the bytes of
+    ``json.dumps(profile_payload(..., decimals), separators=(",", ":"))`` (kilnd.bus.encoding's
+    form). The positions' text is kept while the positions do not change (a scanner's points, a
+    task's section centres), the quality labels' while they do not; with ``decimals`` the values
+    are formatted in bulk (:func:`json_numbers`). Positions that are not finite and increasing
+    once rounded (what :func:`parse_profile` refuses) raise ValueError. Not thread-safe: one
+    encoder per publishing thread and signal."""
+
+    __slots__ = ("unit", "decimals", "_head", "_positions", "_positions_text", "_codes", "_codes_text")
+
+    def __init__(self, unit: str, decimals: Decimals = (None, None)) -> None:
+        self.unit = unit
+        self.decimals = decimals
+        self._head = b',"unit":' + json.dumps(unit, ensure_ascii=False).encode("utf-8") + b',"quality":'
+        self._positions = np.zeros(0)
+        self._positions_text = b""
+        self._codes = np.zeros(0, dtype=np.int8)
+        self._codes_text = b"[]"
+
+    def _labels(self, codes: np.ndarray) -> bytes:
+        """The per-point labels, kept while they do not change (tyre bands, a steady view)."""
+        if codes.shape != self._codes.shape or not np.array_equal(codes, self._codes):
+            self._codes = codes.copy()
+            self._codes_text = b"[" + _labels(codes) + b"]"
+        return self._codes_text
+
+    def encode(
+        self,
+        positions_m: Sequence[float] | np.ndarray,
+        values: Sequence[float] | np.ndarray,
+        quality: Sequence[int] | np.ndarray | int | str,
+        ts: float,
+        revolution: int,
+    ) -> bytes:
+        pos = np.asarray(positions_m, dtype=float)
+        if pos.shape != self._positions.shape or not np.array_equal(pos, self._positions):
+            sent = _rounded(pos, self.decimals[0])
+            if not (np.isfinite(sent).all() and (np.diff(sent) > 0).all()):
+                raise ValueError("positions_m must be finite and increasing (as rounded)")
+            self._positions = pos.copy()
+            self._positions_text = json_numbers(pos, self.decimals[0])
+        vals = np.asarray(values, dtype=float)
+        if vals.shape != pos.shape:
+            raise ValueError(f"{vals.size} values for {pos.size} positions")
+        finite = np.isfinite(vals)
+        if isinstance(quality, (str, int, np.integer)):
+            label = quality if isinstance(quality, str) else LABELS[int(quality)]
+            if label not in _CODE:
+                raise ValueError(f"quality {label!r} is not one of {', '.join(LABELS)}")
+            if finite.all():
+                q = json.dumps(label).encode()
+            else:
+                q = self._labels(np.where(finite, _CODE[label], int(Quality.BAD)).astype(np.int8))
+        else:
+            codes = np.asarray(quality, dtype=np.int8)
+            if codes.shape != vals.shape:
+                raise ValueError(f"{codes.size} quality codes for {vals.size} values")
+            q = self._labels(np.where(finite, codes, int(Quality.BAD)).astype(np.int8))
+        return b"".join(
+            (
+                b'{"positions_m":[',
+                self._positions_text,
+                b'],"values":[',
+                json_numbers(vals, self.decimals[1]),
+                b"]",
+                self._head,
+                q,
+                b',"ts":',
+                _json_float(ts),
+                b',"revolution":',
+                b"%d" % int(revolution),
+                b"}",
+            )
+        )
 
 
 def is_profile(obj: Any) -> bool:

@@ -48,12 +48,16 @@ from kilnd.signals.names import (
     section_key,
 )
 from kilnd.signals.names import truth as truth_key
-from kilnd.signals.profiles import profile_payload
+from kilnd.signals.profiles import Decimals
 from kilnd.signals.publisher import Publisher
 from kilnd.signals.quality import LABELS, Quality
 from kilnd.tasks.section_observers import section_observers
 
 GOOD, UNCERTAIN, BAD = int(Quality.GOOD), int(Quality.UNCERTAIN), int(Quality.BAD)
+# Decimals of the profiles on the bus (positions, values): the scanner's mm and 0.1 K; the
+# section centres to the mm and T_I hat with every digit (the per-section keys carry them too).
+SHELL_DECIMALS: Decimals = (3, 1)
+TI_DECIMALS: Decimals = (3, None)
 
 
 def fill_gaps(values: np.ndarray, have: np.ndarray, x: np.ndarray, out: np.ndarray) -> None:
@@ -237,7 +241,7 @@ class SectionTask:
         self.gate.apply(values, mean, q)
         if whole == UNCERTAIN:
             np.maximum(q, UNCERTAIN, out=q)
-        self._shell(values, pq)
+        self._shell(values, pq, whole)
         ok = q != BAD
         self.held[ok] = mean[ok]
         self.last_good[ok] = t_rev
@@ -320,13 +324,15 @@ class SectionTask:
             self.bzt = (math.nan, math.nan, 0, BAD)
         self._hottest()
 
-    def _shell(self, values: np.ndarray, pq: np.ndarray) -> None:
-        """The scanner's own profile on the kiln (increasing positions) and the shell alarm on
-        its hottest valid point: a hot spot narrower than a section must not be averaged away."""
-        # mm and 0.1 K (a scanner resolves neither finer); positions increase (the payload's rule)
-        self._shell_positions = np.round(self.smap.z, 3)
-        self._shell_values = np.round(np.where(pq == BAD, np.nan, values), 1)
-        self._shell_quality = np.asarray(pq)
+    def _shell(self, values: np.ndarray, pq: np.ndarray, whole: int) -> None:
+        """The scanner's own profile on the kiln (increasing positions), each point's quality no
+        better than the revolution's (so a recording of it carries that: kilnd replay), and the
+        shell alarm on its hottest valid point: a hot spot narrower than a section must not be
+        averaged away."""
+        # rounded on the bus to mm and 0.1 K (SHELL_DECIMALS: a scanner resolves neither finer)
+        self._shell_positions = self.smap.z
+        self._shell_values = np.where(pq == BAD, np.nan, values)
+        self._shell_quality = np.maximum(pq, whole).astype(np.int8)
         good = np.isfinite(self._shell_values)
         self._shell_max = float(np.max(self._shell_values[good])) if good.any() else math.nan
         if self._shell_alarm is not None and good.any():
@@ -402,11 +408,16 @@ class SectionTask:
         value, position, section, q = self.bzt
         put(self._bzt_handle, value, LABELS[q], wall, position_m=position, section=section)
         rev = self._rev
-        pub.put_json(self._ti_profile_handle, profile_payload(self.centres, ti, "degC", q_est, wall, rev))
+        pub.put_profile(self._ti_profile_handle, self.centres, ti, q_est, wall, rev, TI_DECIMALS)
         if self._shell_positions.size:
-            pub.put_json(
+            pub.put_profile(
                 self._shell_profile_handle,
-                profile_payload(self._shell_positions, self._shell_values, "degC", self._shell_quality, wall, rev),
+                self._shell_positions,
+                self._shell_values,
+                self._shell_quality,
+                wall,
+                rev,
+                SHELL_DECIMALS,
             )
         pub.put_json(
             self._status_handle,

@@ -138,6 +138,9 @@ class RecordingPublisher:
     def put_json(self, handle: int, obj: dict) -> bool:
         return True  # states (status/**, alarms/**), not signals
 
+    def put_profile(self, handle: int, *args: Any, **kwargs: Any) -> bool:
+        return True  # axial profiles are not columns (the format's profiles file: not written here)
+
     def put(self, handle: int, value: Any, quality: str = "good", ts: float | None = None, **extra: Any) -> bool:
         if ts is not None and ts != self._ts:
             self._new_row(ts)
