@@ -34,7 +34,11 @@ Axial profiles. A point of kind ``shell_profile`` (a shell scanner's profile) is
 recording's profiles file (``<name>.profiles.csv``, :mod:`kilnd.tools.profile_csv`): each
 cycle gives the task's preallocated AxialProfile the latest recorded revolution at or before its
 time, and the point's value is that revolution's counter, its quality the revolution's as a
-whole (the worst label of the points with a value); older than three revolution intervals, BAD.
+whole (the worst label of the points with a value), its stamp the revolution's recorded time;
+older than three revolution intervals, BAD. A config with ``[sections]`` (a production kiln)
+replays its :class:`~kilnd.tasks.sections.SectionTask` on the recorded ``shell/profile`` (the
+recording must have it) and writes the per-section ``ts``, ``ti_hat``, ``q_hat`` (``#std``) and
+``thermal/bzt_hat``, one row per revolution; ``--plot`` is the lab's slices only.
 
 The drive observes but does not control: its speed PI runs, but ``RecordedHardware.write``
 drops the command, so the recorded plant never saw it; only the estimates (speed, motor speed,
@@ -65,10 +69,11 @@ from kilnd.io.image import PROFILE_KIND, IOImage
 from kilnd.loop.clock import VirtualClock
 from kilnd.loop.runner import TaskRunner
 from kilnd.loop.scheduler import VirtualScheduler
-from kilnd.signals.names import SIM_PREFIX, parse_slice_key, slice_key, slice_numbers, truth
+from kilnd.signals.names import BZT_HAT, SIM_PREFIX, parse_slice_key, section_key, slice_key, slice_numbers, truth
 from kilnd.signals.points import Point
 from kilnd.signals.quality import Quality
 from kilnd.tasks.drive import DriveTask
+from kilnd.tasks.sections import SectionTask
 from kilnd.tasks.thermal import ThermalTask
 from kilnd.tools.common import Tool, ToolError, run
 from kilnd.tools.csv_format import (
@@ -185,7 +190,8 @@ class RecordedHardware:
             if rp is None:
                 image.value[j], image.quality[j] = math.nan, BAD
             else:
-                image.value[j], image.quality[j] = rp.fill(limit, image.profiles[signal])
+                image.value[j], image.quality[j], rev_t = rp.fill(limit, image.profiles[signal])
+                image.stamp[j] = rev_t - self.t_offset  # the revolution's own time, as a driver stamps it
 
     def write(self, t: float, dt: float, image: IOImage) -> None:
         pass  # the recorded plant never sees a replay's commands
@@ -215,19 +221,19 @@ class _RecordedProfile:
         self.stale_s = 3.0 * float(np.median(gaps)) if gaps.size else math.inf
         self._k = -1
 
-    def fill(self, t: float, profile) -> tuple[float, int]:
-        """(value, quality) of the point at recording time ``t``; the profile gets the latest
-        revolution at or before ``t`` when it is a new one."""
+    def fill(self, t: float, profile) -> tuple[float, int, float]:
+        """(value, quality, the revolution's recorded time) of the point at recording time
+        ``t``; the profile gets the latest revolution at or before ``t`` when it is a new one."""
         s = self.series
         k = s.latest(t)
         if k < 0:
-            return math.nan, BAD
+            return math.nan, BAD, t
         if k != self._k:
             pos, vals, q = s.at(k)
             profile.set(pos, vals, q, int(s.revolution[k]), float(s.t[k]))
             self._k = k
         quality = int(self.quality[k]) if t - s.t[k] <= self.stale_s else BAD
-        return float(s.revolution[k]), quality
+        return float(s.revolution[k]), quality, float(s.t[k])
 
 
 class _ReplayPublisher(MemoryPublisher):
@@ -379,6 +385,39 @@ def _plan_thermal(cfg: KilndConfig, rec: Recording, note: Callable[[str], None])
     return TaskReplay("thermal", period, first, last, outputs, _rate(period, cfg.loop.thermal.rate_hz))
 
 
+def _plan_sections(cfg: KilndConfig, rec: Recording, note: Callable[[str], None]) -> TaskReplay | None:
+    """A production kiln's thermal task (the section task) from the recorded shell profile."""
+    assert cfg.sections is not None
+    points = cfg.thermal_points()
+    profiles = [p.signal for p in points if p.kind == PROFILE_KIND]
+    if not any(s in rec.profiles for s in profiles):
+        note(
+            f"thermal: not run: the recording has no {', '.join(profiles)} (its profiles file, "
+            f"{Path(rec.path).stem}.profiles.csv), which the section observers need"
+        )
+        return None
+    scalars = [p.signal for p in points if p.kind != PROFILE_KIND]
+    for s in scalars:
+        if s not in rec:
+            note(f"{s}: not in the recording; read as bad")
+    configured = 1.0 / cfg.loop.thermal.rate_hz
+    present = [s for s in scalars if s in rec]
+    revs = np.concatenate([rec.profiles[s].t for s in profiles if s in rec.profiles])
+    if present:
+        period, first, last = _interval(rec, present, "thermal", configured)
+        first, last = min(first, float(revs.min())), max(last, float(revs.max()))
+    else:  # profiles alone: the task runs at its configured rate over their span
+        period, first, last = configured, float(revs.min()), float(revs.max())
+    std = (STD_SUFFIX,) if cfg.sections.method == "kalman" else ()
+    outputs = [
+        section_key(n, node) + end
+        for n in range(1, cfg.sections.n + 1)
+        for node in ("ts", "ti_hat", "q_hat")
+        for end in (("",) if node == "ts" else ("", *std))
+    ]
+    return TaskReplay("thermal", period, first, last, [*outputs, BZT_HAT], _rate(period, cfg.loop.thermal.rate_hz))
+
+
 def _plan_drive(cfg: KilndConfig, rec: Recording, note: Callable[[str], None]) -> TaskReplay | None:
     inputs, _ = cfg.drive_points()
     missing = [p.signal for p in inputs if p.signal not in rec]
@@ -504,7 +543,9 @@ def replay(
         _require_matplotlib()
     if recording.path != "<memory>" and Path(out_path).resolve() == Path(recording.path).resolve():
         raise ReplayError(f"--out {out_path} is the recording itself")
-    thermal = _plan_thermal(cfg, recording, note)
+    if plot_path is not None and cfg.sections is not None:
+        raise ReplayError("--plot draws a lab kiln's slices; a production kiln's replay has no plot")
+    thermal = (_plan_thermal if cfg.sections is None else _plan_sections)(cfg, recording, note)
     drive = _plan_drive(cfg, recording, note)
     run_cfg, drive = _replay_config(cfg, thermal, drive, note)
     plans = [p for p in (thermal, drive) if p is not None]
@@ -548,10 +589,13 @@ def replay(
     runners: list[TaskRunner] = []
     hardware = {}
     for plan in plans:
-        task: ThermalTask | DriveTask
+        task: ThermalTask | SectionTask | DriveTask
         if plan.name == "thermal":
             hw = RecordedHardware(recording, run_cfg.thermal_points(), plan.period_s, t_start, on_read)
-            task = ThermalTask(run_cfg.thermal_part(), hw, pub)
+            if run_cfg.sections is None:
+                task = ThermalTask(run_cfg.thermal_part(), hw, pub)
+            else:
+                task = SectionTask(run_cfg.sections_part(), hw, pub)
         else:
             inputs, _ = run_cfg.drive_points()
             hw = RecordedHardware(recording, inputs, plan.period_s, t_start, on_read)
