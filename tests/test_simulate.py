@@ -270,3 +270,56 @@ def test_kilnd_plot_draws_every_figure_of_a_simulation(tmp_path, capsys):
     assert "wrote 5 figure(s)" in capsys.readouterr().err
     for name in ("temperatures", "t1", "heat_rate", "torque", "speed"):
         assert (tmp_path / "figures" / f"{name}.png").read_bytes()[:4] == b"\x89PNG"
+
+
+# ---------------------------------------------------------------------------------------------
+# the production kiln
+# ---------------------------------------------------------------------------------------------
+PRODUCTION = Path(__file__).resolve().parents[1] / "config" / "production-kiln.toml"
+
+
+def test_a_sample_older_than_the_row_being_filled_gets_its_own_row_in_time_order(tmp_path):
+    out = tmp_path / "r.csv"
+    pub = RecordingPublisher(out, warmup_s=1.0)  # the columns from the rows at 10 and 10.5
+    a, b = pub.declare("drive/speed", "rpm"), pub.declare("thermal/section/1/ts", "degC")
+    pub.put(a, 1.0, "good", 10.0)
+    pub.put(a, 1.0, "good", 10.5)
+    pub.put(b, 250.0, "good", 10.5)
+    for k in range(1, 4):  # a revolution at 11.2, published by the cycle at 12
+        pub.put(a, 1.0, "good", 11.0 + k / 2)
+        if k == 2:
+            pub.put(b, 251.0, "uncertain", 11.2)
+    pub.close()
+    rec = read_recording(out)
+    assert list(rec.t) == [10.0, 10.5, 11.2, 11.5, 12.0, 12.5]
+    t, v, q = rec.samples("thermal/section/1/ts")
+    assert list(t) == [10.5, 11.2] and list(v) == [250.0, 251.0] and q[1] == 1
+
+
+@pytest.mark.slow
+def test_the_production_kiln_simulates_with_its_sections_and_profiles_and_replays(tmp_path, capsys):
+    code, out = run_cli(tmp_path, str(PRODUCTION), "--duration", "240", "--set", "drive.speed_ref_rpm=4")
+    assert code == 0
+    said = capsys.readouterr().err
+    assert "240 s simulated" in said and "profiles to " in said and "not recorded" not in said
+    cfg = load_config(PRODUCTION)
+    rec = read_recording(out)  # t never decreases: the revolutions' rows are in their place
+    revs = rec.profiles["shell/profile"]
+    assert len(revs) >= 14 and "thermal/profile/ti_hat" in rec.profiles  # one every 15 s
+    for k in range(1, cfg.sections.n + 1):
+        t, v, q = rec.samples(f"thermal/section/{k}/ti_hat")
+        np.testing.assert_array_equal(t, revs.t)  # every revolution, at its time
+        assert f"sim/thermal/section/{k}/ti" in rec
+    assert rec.samples("thermal/bzt_hat")[0].size == len(revs)
+    result = tmp_path / "result.csv"
+    assert replay_main([out, str(PRODUCTION), "--out", str(result), "--no-progress"]) == 0
+    res = read_recording(result)
+    for k in range(1, cfg.sections.n + 1):  # the same task on the profile as published (0.1 K)
+        name = f"thermal/section/{k}/ti_hat"
+        np.testing.assert_allclose(res.samples(name)[1], rec.samples(name)[1], rtol=0, atol=1.0)
+
+
+def test_only_thermal_is_refused_for_a_production_kiln(tmp_path, capsys):
+    code, out = run_cli(tmp_path, str(PRODUCTION), "--duration", "10", "--only", "thermal")
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "drive running" in err[0] and not Path(out).exists()

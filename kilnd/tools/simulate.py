@@ -19,7 +19,12 @@ like one ``kilnd record`` made, with more in it:
   every drive cycle, and ``kilnd replay`` replays the drive from it exactly; at the publish rate
   (50 Hz for the lab kiln) it has one cycle in 20, too few to replay the drive.
 
-Not recorded: JSON objects (``status/**``, ``alarms/**``): they are states, not signals.
+Axial profiles (a production kiln's ``shell/profile`` and ``thermal/profile/ti_hat``) go to
+``REC.profiles.csv`` beside it, as ``kilnd record`` writes them (the payload's rounding, long
+format: :mod:`kilnd.tools.profile_csv`); for such a config the warm-up that decides the columns
+lasts two nominal revolutions, so that the section keys, first published at the first
+revolution, are columns. Not recorded: JSON objects (``status/**``, ``alarms/**``): they are
+states, not signals.
 
 ``--set TABLE.KEY=VALUE`` changes the config before it is validated
 (:mod:`kilnd.config.overrides`); ``--only`` runs one task (the thermal plant and task do not
@@ -32,6 +37,7 @@ now); give it to make two runs' files byte for byte the same.
 from __future__ import annotations
 
 import argparse
+import bisect
 import math
 import os
 import sys
@@ -49,9 +55,11 @@ from kilnd.loop.scheduler import VirtualScheduler
 from kilnd.runtime.backends import BackendError
 from kilnd.runtime.daemon import Daemon
 from kilnd.signals.names import DRIVE_ENCODER
+from kilnd.signals.profiles import Decimals, parse_profile, profile_payload
 from kilnd.signals.quality import LABELS
 from kilnd.tools.common import EXIT_FAILED, Tool, ToolError, non_negative_float, positive_float, run
 from kilnd.tools.csv_format import QUALITY_SUFFIX, STD_SUFFIX, TIME, _value_text, natural_key
+from kilnd.tools.profile_csv import ProfileWriter, profiles_path
 
 __all__ = [
     "RecordingPublisher",
@@ -66,6 +74,7 @@ __all__ = [
 TASKS = ("drive", "thermal")
 DRIVE_SPEED = "drive/speed"  # published every drive publish: the encoder count goes in its rows
 _BLOCK_ROWS = 8192  # rows joined into one write
+_LATE_ROWS = 1024  # rows kept back from a write, where a late sample's row may still go
 _PROGRESS_ROWS = 2048  # rows between looks at the wall clock for the progress line
 EXIT_INTERRUPTED = 130  # the shell's code for SIGINT
 
@@ -81,7 +90,8 @@ class RecordingPublisher:
     The columns are the signals put during the first ``warmup_s`` of timestamps (at least one
     publish of every task), in natural order, with ``<name>#std`` for those that came with a std
     (a Kalman filter's); a signal first put later is skipped with one notice (a CSV header cannot
-    grow). ``put_json`` objects are not recorded. ``record_with(anchor, name, read)`` adds a
+    grow). ``put_json`` objects are not recorded; ``put_profile`` profiles go to the profiles
+    file (``profiles``). ``record_with(anchor, name, read)`` adds a
     column ``name`` whose value ``read()`` gives ``(value, quality code)`` in every row that
     carries the signal ``anchor`` (declared already, or later by its task's start).
 
@@ -99,6 +109,7 @@ class RecordingPublisher:
         on_progress: Callable[[float], None] | None = None,
     ) -> None:
         self.path = str(path)
+        self.profiles = ProfileWriter(profiles_path(path), overwrite=overwrite)  # made at the first
         self._file: TextIO = open(self.path, "w" if overwrite else "x", encoding="utf-8", newline="")
         self.warmup_s = warmup_s
         self._notice = on_notice
@@ -124,6 +135,9 @@ class RecordingPublisher:
         self._vals: list[Any] = []
         self._templates: dict[tuple[int, ...], str] = {}
         self._lines: list[str] = []
+        self._line_ts: list[float] = []  # the t of each of _lines
+        self._written_ts = -math.inf  # the last t on disk
+        self._late: dict[float, list[tuple[int, Any, str, Any]]] = {}  # ts -> samples older than the row
 
     # -- the Publisher protocol --------------------------------------------------------------
     def declare(self, suffix: str, unit: str = "") -> int:
@@ -138,41 +152,62 @@ class RecordingPublisher:
     def put_json(self, handle: int, obj: dict) -> bool:
         return True  # states (status/**, alarms/**), not signals
 
-    def put_profile(self, handle: int, *args: Any, **kwargs: Any) -> bool:
-        return True  # axial profiles are not columns (the format's profiles file: not written here)
+    def put_profile(
+        self,
+        handle: int,
+        positions_m: Any,
+        values: Any,
+        quality: Any,
+        ts: float,
+        revolution: int,
+        decimals: Decimals = (None, None),
+    ) -> bool:
+        """A profile to the profiles file, as kilnd record would write its bus payload."""
+        try:
+            obj = profile_payload(positions_m, values, "", quality, ts, revolution, decimals)
+            pos, vals, codes, _, ts, rev = parse_profile(obj)
+        except ValueError as exc:
+            self._skip(handle, f"not a profile ({exc})")
+            return False
+        return self.profiles.add(self.suffixes[handle], ts, rev, pos, vals, codes)
 
     def put(self, handle: int, value: Any, quality: str = "good", ts: float | None = None, **extra: Any) -> bool:
         if ts is not None and ts != self._ts:
+            if self._ts is not None and ts < self._ts and not self._learning:
+                # older than the row being filled (a revolution's time, before the cycle that
+                # publishes it): a row of its own, put in time order when this one ends
+                self._late.setdefault(ts, []).append((handle, value, quality, extra.get("std")))
+                return True
             self._new_row(ts)
         if self._learning:
             self._early[-1][1].append((handle, value, quality, extra.get("std")))
+        elif self._col[handle] < 0:
+            self._skip(handle)
+            return True
         else:
-            j = self._col[handle]
-            if j < 0:
-                self._skip(handle)
-                return True
-            pos, vals = self._pos, self._vals
-            pos.append(j)
-            pos.append(j + 1)
-            if value.__class__ is float and value - value == 0.0:  # finite: str() of it is repr()
-                vals.append(value)
-                vals.append(quality)
-            else:
-                text, finite = _value_text(value)
-                vals.append(text)
-                vals.append(quality if finite else "bad")
-            if extra:
-                std = extra.get("std")
-                k = self._std_col[handle]
-                if std is not None and k > 0:
-                    pos.append(k)
-                    vals.append(_value_text(std)[0])
+            self._cells(self._pos, self._vals, handle, value, quality, extra.get("std") if extra else None)
         after = self._after[handle]
         if after is not None:
             other, read = after
             v, q = read()
             self.put(other, v, LABELS[q], ts)
         return True
+
+    def _cells(self, pos: list[int], vals: list[Any], handle: int, value: Any, quality: str, std: Any) -> None:
+        j = self._col[handle]
+        pos.append(j)
+        pos.append(j + 1)
+        if value.__class__ is float and value - value == 0.0:  # finite: str() of it is repr()
+            vals.append(value)
+            vals.append(quality)
+        else:
+            text, finite = _value_text(value)
+            vals.append(text)
+            vals.append(quality if finite else "bad")
+        k = self._std_col[handle]
+        if std is not None and k > 0:
+            pos.append(k)
+            vals.append(_value_text(std)[0])
 
     # -- extras --------------------------------------------------------------------------------
     def record_with(self, anchor: str, name: str, read: Callable[[], tuple[float, int]]) -> None:
@@ -198,9 +233,20 @@ class RecordingPublisher:
         self._vals = [ts]
 
     def _end_row(self) -> None:
-        if len(self._pos) == 1:
-            return  # every sample of it was skipped
-        key = tuple(self._pos)
+        if len(self._pos) > 1:  # else every sample of it was skipped
+            self._lines.append(self._line(self._pos, self._vals))
+            self._line_ts.append(self._vals[0])
+            self.rows += 1
+        if self._late:
+            self._place_late()
+        if self.rows % _PROGRESS_ROWS == 0:
+            if len(self._lines) >= _BLOCK_ROWS:
+                self._flush(keep=_LATE_ROWS)
+            if self._progress is not None and self._ts is not None:
+                self._progress(self._ts)
+
+    def _line(self, pos: list[int], vals: list[Any]) -> str:
+        key = tuple(pos)
         template = self._templates.get(key)
         if template is None:
             cells = [""] * self._width
@@ -209,13 +255,27 @@ class RecordingPublisher:
             template = ",".join(cells)
             if len(self._templates) < 256:
                 self._templates[key] = template
-        self._lines.append(template.format(*self._vals))
-        self.rows += 1
-        if self.rows % _PROGRESS_ROWS == 0:
-            if len(self._lines) >= _BLOCK_ROWS:
-                self._flush()
-            if self._progress is not None and self._ts is not None:
-                self._progress(self._ts)
+        return template.format(*vals)
+
+    def _place_late(self) -> None:
+        """The late samples' rows, among the lines not yet written, in time order."""
+        for ts in sorted(self._late):
+            pos, vals = [0], [ts]
+            for handle, value, quality, std in self._late[ts]:
+                if self._col[handle] < 0:
+                    self._skip(handle)
+                else:
+                    self._cells(pos, vals, handle, value, quality, std)
+            i = bisect.bisect_right(self._line_ts, ts)
+            if len(pos) == 1:
+                continue
+            if i == 0 and self._written_ts > ts:  # behind what is on disk already (not seen)
+                self._skip(self._late[ts][0][0], "published too late for its row")
+                continue
+            self._lines.insert(i, self._line(pos, vals))
+            self._line_ts.insert(i, ts)
+            self.rows += 1
+        self._late.clear()
 
     def _write_header(self) -> None:
         """The columns of the warm-up's signals; then its rows, as the fast path writes them."""
@@ -235,9 +295,11 @@ class RecordingPublisher:
                 header.append(name + STD_SUFFIX)
         self.columns = [c for c in header[1:] if not c.endswith(QUALITY_SUFFIX)]
         self._lines.append(",".join(header))
+        self._line_ts.append(-math.inf)
         self._width = len(header)
         self._learning = False
         early, self._early = self._early, []
+        early.sort(key=lambda row: row[0])  # a late sample's row came after newer ones
         after, self._after = self._after, [None] * len(self._after)  # the early rows hold those
         for ts, samples in early:
             self._pos, self._vals = [0], [ts]
@@ -246,18 +308,23 @@ class RecordingPublisher:
             self._end_row()
         self._after = after
 
-    def _skip(self, handle: int) -> None:
+    def _skip(self, handle: int, why: str = "first published after the header was written") -> None:
         name = self.suffixes[handle]
         n = self.skipped.get(name, 0)
         self.skipped[name] = n + 1
         if n == 0:
-            self._notice(f"{name}: first published after the header was written; not recorded")
+            self._notice(f"{name}: {why}; not recorded")
 
-    def _flush(self) -> None:
-        if self._lines:
-            self._lines.append("")  # the last line's newline
-            self._file.write("\n".join(self._lines))
-            self._lines.clear()
+    def _flush(self, keep: int = 0) -> None:
+        """Write the lines but the last ``keep`` (where a late row may still go)."""
+        if len(self._lines) > keep:
+            n = len(self._lines) - keep
+            out = self._lines[:n]
+            out.append("")  # the last line's newline
+            self._file.write("\n".join(out))
+            self._written_ts = self._line_ts[n - 1]
+            del self._lines[:n], self._line_ts[:n]
+        self.profiles.flush()
 
     def close(self) -> None:
         """Write the last row and everything pending; flush and fsync."""
@@ -274,6 +341,7 @@ class RecordingPublisher:
         finally:
             self.closed = True
             self._file.close()
+            self.profiles.close()
 
 
 # ---------------------------------------------------------------------------------------------
@@ -292,6 +360,7 @@ class SimulateResult:
     columns: list[str]
     cycles: dict[str, int]
     notices: list[str] = field(default_factory=list)
+    revolutions: int = 0  # profiles written to the profiles file (each profile's, summed)
 
     @property
     def speed(self) -> float:
@@ -314,10 +383,14 @@ def simulation_config(cfg: KilndConfig, full_rate: bool = False) -> KilndConfig:
 
 
 def _warmup(cfg: KilndConfig, tasks: Iterable[str]) -> float:
-    """Long enough for every running task to have published once after the first row."""
+    """Long enough for every running task to have published once after the first row (a
+    production kiln's thermal task: after its first revolution, within two nominal ones)."""
     loop = cfg.loop
     rates = {"drive": loop.drive, "thermal": loop.thermal}
-    return 1.5 * max(rates[t].publish_every / rates[t].rate_hz for t in tasks)
+    warmup = 1.5 * max(rates[t].publish_every / rates[t].rate_hz for t in tasks)
+    if cfg.sections is not None and "thermal" in tasks:
+        warmup = max(warmup, 2.0 * cfg.sections.nominal_revolution_s(cfg.drive.speed_ref_rpm))
+    return warmup
 
 
 class _Progress:
@@ -376,6 +449,8 @@ def simulate(
 
     if cfg.backend.kind != "sim":
         note(f"backend '{cfg.backend.kind}' replaced by the in-process simulated kiln ('sim')")
+    if cfg.sections is not None and only == "thermal":
+        raise ToolError("--only thermal: a production kiln's scanner sees the kiln turn only with the drive running")
     run_cfg = simulation_config(cfg, full_rate)
     tasks = TASKS if only is None else (only,)
     t0 = time.time() if t0 is None else t0
@@ -384,8 +459,8 @@ def simulate(
         pub = RecordingPublisher(
             out_path, warmup_s=_warmup(run_cfg, tasks), overwrite=overwrite, on_notice=note, on_progress=bar
         )
-    except FileExistsError:
-        raise ToolError(f"{out_path} exists (--force overwrites it)") from None
+    except FileExistsError as exc:
+        raise ToolError(f"{exc.filename or exc} exists (--force overwrites it)") from None
     wall0 = time.monotonic()
     clock = VirtualClock(start=0.0, wall_offset=t0)
     try:
@@ -410,11 +485,18 @@ def simulate(
     failed = {r.task.name: r.stats.errors for r in runners if r.stats.errors}
     if failed:
         raise SimulationFailed(f"cycles failed: {failed} (the log says why); {out_path} holds the run")
-    if pub.rows == 0:
+    if pub.rows == 0 and not pub.profiles.revolutions:
         Path(out_path).unlink()
         raise ToolError(f"nothing was published in {duration:g} s of simulated time: no recording written")
     return SimulateResult(
-        str(out_path), duration, wall, pub.rows, pub.columns, {r.task.name: r.stats.cycles for r in runners}, notices
+        str(out_path),
+        duration,
+        wall,
+        pub.rows,
+        pub.columns,
+        {r.task.name: r.stats.cycles for r in runners},
+        notices,
+        pub.profiles.revolutions,
     )
 
 
@@ -486,6 +568,7 @@ def _main(args: argparse.Namespace, tool: Tool) -> int:
     tool.say(
         f"{_span(result.simulated_s)} simulated in {result.wall_s:.3g} s ({result.speed:.0f}x real time; {cycles}); "
         f"wrote {result.rows} rows of {len(result.columns)} signals ({size / 1e6:.3g} MB) to {result.out_path}"
+        + (f", {result.revolutions} profiles to {profiles_path(result.out_path)}" if result.revolutions else "")
     )
     return 0
 
