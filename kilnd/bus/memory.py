@@ -1,7 +1,8 @@
 """A soft publisher: keeps the latest sample of every signal in memory instead of sending it.
 
 For runs with no bus (virtual-time simulations, tests of the tasks) and for reading the
-daemon's outputs in-process. It implements the same declare/put/put_json as SignalPublisher.
+daemon's outputs in-process. It implements the same declare/put/put_json/put_profile as
+SignalPublisher; a profile is kept as its payload (a dict).
 
 ``put`` is the light path of a virtual-time run: it stores one tuple per handle in a list made at
 ``declare`` (no dict per sample, no lock: a list item assignment is atomic under the GIL and each
@@ -15,6 +16,7 @@ from __future__ import annotations
 import threading
 from typing import Any
 
+from kilnd.signals.profiles import Decimals, profile_payload
 from kilnd.signals.publisher import put_each
 
 
@@ -84,6 +86,20 @@ class MemoryPublisher:
         self._last[handle] = dict(obj)
         self._n[handle] += 1
         return True
+
+    def put_profile(
+        self,
+        handle: int,
+        positions_m: Any,
+        values: Any,
+        quality: Any,
+        ts: float,
+        revolution: int,
+        decimals: Decimals = (None, None),
+    ) -> bool:
+        """Keep the profile as its payload (the dict the bus's JSON decodes to)."""
+        obj = profile_payload(positions_m, values, self.units[handle], quality, ts, revolution, decimals)
+        return self.put_json(handle, obj)
 
     def republish_many(self, handles: list[int], ts: float) -> list[int]:
         return [h for h in handles if not self.republish(h, ts)]

@@ -20,6 +20,7 @@ import zenoh
 from kilnd.bus.encoding import SignalEncoder, dumps, float_texts, status_head, ts_text
 from kilnd.bus.errors import BusError, zenoh_message
 from kilnd.signals.names import check_key
+from kilnd.signals.profiles import Decimals, ProfileEncoder
 
 __all__ = ["SignalPublisher"]
 
@@ -48,6 +49,7 @@ class SignalPublisher:
         self._last_error: list[str | None] = []
         self._heads: list[bytes | None] = []  # a status object's payload up to its ts, to republish
         self._ts: tuple[float, bytes] = (float("nan"), b"")  # the last ts and its text
+        self._profiles: dict[int, ProfileEncoder] = {}  # by handle, made at a profile's first put
         self._closed = False
         self._lock = threading.Lock()  # declare/close only; never taken by put
 
@@ -194,6 +196,29 @@ class SignalPublisher:
 
     def wants(self, handle: int) -> bool:
         return True  # every declared signal goes on the bus
+
+    def put_profile(
+        self,
+        handle: int,
+        positions_m: Any,
+        values: Any,
+        quality: Any,
+        ts: float,
+        revolution: int,
+        decimals: Decimals = (None, None),
+    ) -> bool:
+        """Publish an axial profile (the payload of kilnd.signals.profiles, in the declared unit),
+        encoded in bulk by the handle's ProfileEncoder (the positions' text kept while they do
+        not change); a malformed one is counted, not raised."""
+        enc = self._profiles.get(handle)
+        if enc is None or enc.decimals != decimals:
+            enc = self._profiles[handle] = ProfileEncoder(self._encoders[handle].unit, decimals)
+        try:
+            payload = enc.encode(positions_m, values, quality, ts, revolution)
+        except (TypeError, ValueError, IndexError) as exc:
+            self._count(handle, f"not a profile: {exc}")
+            return False
+        return self._send(handle, payload)
 
     def _send(self, handle: int, payload: bytes) -> bool:
         try:

@@ -12,6 +12,10 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any, Protocol
 
+import numpy as np
+
+from kilnd.signals.profiles import Decimals
+
 
 class Publisher(Protocol):
     def declare(self, suffix: str, unit: str) -> int: ...
@@ -34,6 +38,20 @@ class Publisher(Protocol):
     def republish_many(self, handles: list[int], ts: float) -> list[int]: ...
 
     def wants(self, handle: int) -> bool: ...
+
+    def put_profile(
+        self,
+        handle: int,
+        positions_m: np.ndarray,
+        values: np.ndarray,
+        quality: np.ndarray | int | str,
+        ts: float,
+        revolution: int,
+        decimals: Decimals = (None, None),
+    ) -> bool:
+        """An axial profile (kilnd.signals.profiles: the documented payload, the unit declared),
+        its positions and values rounded to ``decimals`` (None: every digit)."""
+        ...
 
 
 def put_each(

@@ -75,10 +75,14 @@ def _main(args: argparse.Namespace, tool: Tool) -> int:
                 "at the steady state\n"
             )
     _drive(cfg, out, noise.torque_hat)
+    _scanners(cfg)
+    return 0
+
+
+def _scanners(cfg: KilndConfig) -> None:
     for name, dev in cfg.devices.items():
         if isinstance(dev, (ScannerOpcua, ScannerSectors)):
-            out.write(f"  {describe(name, dev)}\n")
-    return 0
+            sys.stdout.write(f"  {describe(name, dev)}\n")
 
 
 def _sections(args: argparse.Namespace, cfg: KilndConfig) -> int:
@@ -105,6 +109,7 @@ def _sections(args: argparse.Namespace, cfg: KilndConfig) -> int:
             line += f"  noise gain T_I hat {rc.r1[i] * rc.c_s[i] * (g.k1 + 1.0):.3g} degC/degC"
         out.write(line + (f"  ({', '.join(notes)})" if notes else "") + "\n")
     _drive(cfg, out)
+    _scanners(cfg)
     return 0
 
 
