@@ -19,6 +19,7 @@ from kilnd.config import parse_config
 from kilnd.loop.clock import VirtualClock
 from kilnd.runtime.daemon import Daemon
 from kilnd.signals.profiles import ProfileEncoder
+from kilnd.signals.publisher import put_each
 from kilnd.tools.csv_format import RecordingWriter, read_recording
 from kilnd.tools.profile_csv import ProfileWriter, profiles_path
 from kilnd.tools.record import SampleSink
@@ -57,6 +58,18 @@ class BusBytes:
 
     def put_json(self, handle, obj) -> bool:
         self.sink.handle(self.keys[handle], dumps(obj))
+        return True
+
+    def put_many(self, handles, values, qualities, ts, extras=None) -> int:
+        return put_each(self.put, handles, values, qualities, ts, extras)
+
+    def republish(self, handle, ts) -> bool:
+        return False  # the task builds the object again and put_jsons it
+
+    def republish_many(self, handles, ts) -> list[int]:
+        return list(handles)
+
+    def wants(self, handle) -> bool:
         return True
 
     def put_profile(self, handle, positions_m, values, quality, ts, revolution, decimals=(None, None)) -> bool:
