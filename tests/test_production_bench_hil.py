@@ -31,6 +31,11 @@ EXTRA = """
 [drive]
 speed_ref_rpm = 5.0
 speed_max_rpm = 6.0
+[drive.safe_state]
+# This test is about the scanner: on a shared test machine the emulators' process can stall for
+# a second or two, which with the default 0.5 s would latch the drive's safe state (creep: then
+# a revolution takes minutes). tests/test_drive_safe_state.py covers that path.
+stale_s = 5.0
 [sections.scanner]
 timeout_s = 30.0
 """
