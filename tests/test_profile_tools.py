@@ -25,7 +25,7 @@ from kilnd.tools.csv_format import RecordingError, RecordingWriter, read_recordi
 from kilnd.tools.profile_csv import ProfileWriter, profiles_path, read_profiles
 from kilnd.tools.profile_view import summarise
 from kilnd.tools.record import SampleSink
-from kilnd.tools.replay import RecordedHardware
+from kilnd.tools.replay_hardware import RecordedHardware
 
 GOOD, UNCERTAIN, BAD = int(Quality.GOOD), int(Quality.UNCERTAIN), int(Quality.BAD)
 REPO = Path(__file__).resolve().parents[1]

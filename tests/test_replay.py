@@ -29,8 +29,9 @@ from kilnd.signals.points import Point
 from kilnd.signals.quality import LABELS
 from kilnd.tools.csv_format import BAD, GOOD, UNCERTAIN, Recording, read_recording, write_history
 from kilnd.tools.estimate import main as estimate_main
-from kilnd.tools.replay import RecordedHardware, ReplayError, replay
+from kilnd.tools.replay import ReplayError, replay
 from kilnd.tools.replay import main as replay_main
+from kilnd.tools.replay_hardware import RecordedHardware
 
 ROOT = Path(__file__).resolve().parents[1]
 N_SLICES = 10

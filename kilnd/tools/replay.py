@@ -64,13 +64,11 @@ from kilnd.bus.memory import MemoryPublisher
 from kilnd.config import ConfigError, parse_config
 from kilnd.config.root import KilndConfig
 from kilnd.config.scanner import scanner_points
-from kilnd.io.hardware import TruthSignal
-from kilnd.io.image import PROFILE_KIND, IOImage
+from kilnd.io.image import PROFILE_KIND
 from kilnd.loop.clock import VirtualClock
 from kilnd.loop.runner import TaskRunner
 from kilnd.loop.scheduler import VirtualScheduler
 from kilnd.signals.names import BZT_HAT, SIM_PREFIX, parse_slice_key, section_key, slice_key, slice_numbers, truth
-from kilnd.signals.points import Point
 from kilnd.signals.quality import Quality
 from kilnd.tasks.drive import DriveTask
 from kilnd.tasks.sections import SectionTask
@@ -84,10 +82,10 @@ from kilnd.tools.csv_format import (
 )
 from kilnd.tools.figures import PlotError, Sources, require_matplotlib, save, time_axis
 from kilnd.tools.plot import Pyrometers, draw_t1, pyrometer_slices
-from kilnd.tools.profile_csv import ProfileSeries
+from kilnd.tools.progress import ProgressLine, is_tty
+from kilnd.tools.replay_hardware import NoHardware, RecordedHardware, ReplayPublisher
 
 __all__ = [
-    "RecordedHardware",
     "ReplayError",
     "ReplayResult",
     "TaskReplay",
@@ -100,237 +98,10 @@ __all__ = [
 GOOD, UNCERTAIN, BAD = int(Quality.GOOD), int(Quality.UNCERTAIN), int(Quality.BAD)
 DRIVE_OUTPUTS = ("drive/speed", "drive/motor_speed", "drive/torque_hat", "drive/kiln_torque_hat")
 _DRAIN_EVERY = 2048  # cycles between moves of the publisher's history into RESULT.csv
-_BLOCK_ROWS = 4096  # rows of a recording made Python lists at a time (RecordedHardware)
 
 
 class ReplayError(ToolError):
     """A replay that cannot be done as asked (a user's mistake); the message says why."""
-
-
-# ---------------------------------------------------------------------------------------------
-# the hardware
-# ---------------------------------------------------------------------------------------------
-class RecordedHardware:
-    """A task's Hardware that reads a recording instead of devices.
-
-    ``read(t, dt, image)`` maps the task's time ``t`` to recording time ``t + t_offset`` and fills
-    the image from the latest row carrying any of ``points`` at or before it (plus half a period of
-    grace for timestamp jitter); see the module docstring for missing signals, empty cells and
-    gaps. ``write`` ignores the outputs: a replay observes, it does not control."""
-
-    def __init__(
-        self,
-        recording: Recording,
-        points: list[Point],
-        period: float,
-        t_offset: float,
-        on_read: Callable[[float], None] | None = None,
-    ) -> None:
-        self.truth: list[TruthSignal] = []
-        self.period = float(period)
-        self.t_offset = float(t_offset)
-        self.on_read = on_read
-        self.signals = [p.signal for p in points]
-        # profile points: (index, their revolutions) from the profiles file
-        self._profiles = [
-            (j, p.signal, _RecordedProfile(recording.profiles[p.signal]) if p.signal in recording.profiles else None)
-            for j, p in enumerate(points)
-            if p.kind == PROFILE_KIND
-        ]
-        self.missing = [
-            p.signal
-            for p in points
-            if p.signal not in recording and not (p.kind == PROFILE_KIND and p.signal in recording.profiles)
-        ]
-        rows = np.nonzero(recording.rows_with(self.signals))[0]
-        self.row_t = recording.t[rows]
-        n = len(self.signals)
-        self._values = np.full((len(rows), n), np.nan)
-        self._quality = np.full((len(rows), n), BAD, dtype=np.int8)
-        for j, s in enumerate(self.signals):
-            if s in recording:
-                self._values[:, j] = recording.values[s][rows]
-                q = recording.quality[s][rows]
-                self._quality[:, j] = np.where(q < 0, BAD, q)  # an empty cell: bad
-        self._held_quality = np.maximum(self._quality, UNCERTAIN)
-        self._row_t = self.row_t.tolist()  # Python floats: the cursor loop runs per cycle
-        self._bad_values = [math.nan] * n
-        self._bad_quality = [BAD] * n
-        # A list image (the drive's few inputs) is filled from rows made Python lists a block at
-        # a time, so a cycle allocates nothing; an array image by copies.
-        self._block = -1
-        self._rows: list[list[float]] = []
-        self._rows_q: list[list[int]] = []
-        self._rows_hq: list[list[int]] = []
-        self.grace = 0.5 * self.period
-        self.max_hold = 1.5 * self.period
-        self._cursor = -1
-        self._last = -1
-        self.fresh = self.held = self.empty = 0
-
-    def open(self) -> None:
-        pass
-
-    def read(self, t: float, dt: float, image: IOImage) -> None:
-        rec_t = t + self.t_offset
-        if self.on_read is not None:
-            self.on_read(rec_t)
-        rows, c = self._row_t, self._cursor
-        limit = rec_t + self.grace
-        while c + 1 < len(rows) and rows[c + 1] <= limit:
-            c += 1
-        self._cursor = c
-        if c < 0 or (c == self._last and rec_t - rows[c] > self.max_hold):
-            state = 0
-            self.empty += 1
-        elif c == self._last:
-            state = 1
-            self.held += 1
-        else:
-            state = 2
-            self.fresh += 1
-        self._last = c
-        value, quality, stamp = image.value, image.quality, image.stamp
-        if isinstance(value, np.ndarray):
-            assert isinstance(quality, np.ndarray) and isinstance(stamp, np.ndarray)
-            if state == 0:
-                value.fill(math.nan)
-                quality.fill(BAD)
-            else:
-                np.copyto(value, self._values[c])
-                np.copyto(quality, self._held_quality[c] if state == 1 else self._quality[c])
-            stamp.fill(t)
-        else:
-            if state == 0:
-                value[:] = self._bad_values
-                quality[:] = self._bad_quality
-            else:
-                b, k = divmod(c, _BLOCK_ROWS)
-                if b != self._block:
-                    rows_ = slice(b * _BLOCK_ROWS, (b + 1) * _BLOCK_ROWS)
-                    self._block = b
-                    self._rows = self._values[rows_].tolist()
-                    self._rows_q = self._quality[rows_].tolist()
-                    self._rows_hq = self._held_quality[rows_].tolist()
-                value[:] = self._rows[k]
-                quality[:] = self._rows_hq[k] if state == 1 else self._rows_q[k]
-            for j in range(len(stamp)):
-                stamp[j] = t
-        for j, signal, rp in self._profiles:
-            if rp is None:
-                value[j], quality[j] = math.nan, BAD
-            else:
-                value[j], quality[j], rev_t = rp.fill(limit, image.profiles[signal])
-                stamp[j] = rev_t - self.t_offset  # the revolution's own time, as a driver stamps it
-
-    def write(self, t: float, dt: float, image: IOImage) -> None:
-        pass  # the recorded plant never sees a replay's commands
-
-    def close(self) -> None:
-        pass
-
-    def health(self) -> dict[str, str]:
-        if self.missing:
-            return {"recording": f"{len(self.missing)} signal(s) not recorded"}
-        return {"recording": "ok"}
-
-
-class _RecordedProfile:
-    """One profile signal's recorded revolutions, handed to an image's AxialProfile in time."""
-
-    def __init__(self, series: ProfileSeries) -> None:
-        self.series = series
-        n = len(series)
-        self.quality = np.full(n, BAD, dtype=np.int8)
-        for k in range(n):
-            _, v, q = series.at(k)
-            has = np.isfinite(v)
-            if has.any():
-                self.quality[k] = int(q[has].max())
-        gaps = np.diff(series.t)
-        self.stale_s = 3.0 * float(np.median(gaps)) if gaps.size else math.inf
-        self._k = -1
-
-    def fill(self, t: float, profile) -> tuple[float, int, float]:
-        """(value, quality, the revolution's recorded time) of the point at recording time
-        ``t``; the profile gets the latest revolution at or before ``t`` when it is a new one."""
-        s = self.series
-        k = s.latest(t)
-        if k < 0:
-            return math.nan, BAD, t
-        if k != self._k:
-            pos, vals, q = s.at(k)
-            profile.set(pos, vals, q, int(s.revolution[k]), float(s.t[k]))
-            self._k = k
-        quality = int(self.quality[k]) if t - s.t[k] <= self.stale_s else BAD
-        return float(s.revolution[k]), quality, float(s.t[k])
-
-
-class _ReplayPublisher(MemoryPublisher):
-    """A MemoryPublisher with history, of the replay's outputs only (the inputs the tasks publish
-    again are the recording's own: storing them would only slow the replay down), that also keeps
-    the ``std`` a Kalman filter publishes with a value, as the history of ``<signal>#std``."""
-
-    def __init__(self, outputs: list[str]) -> None:
-        super().__init__(keep_history=True)
-        self._outputs = set(outputs)
-        self._kept: list[bool] = []
-
-    def declare(self, suffix: str, unit: str = "") -> int:
-        handle = super().declare(suffix, unit)
-        self._kept.append(suffix in self._outputs)
-        return handle
-
-    def wants(self, handle: int) -> bool:
-        return self._kept[handle]
-
-    def put_json(self, handle: int, obj: dict) -> bool:
-        return True  # status and alarm objects are no part of RESULT.csv
-
-    def put_many(self, handles, values, qualities, ts, extras=None) -> int:
-        """A cycle's outputs straight into their histories (what put() does per sample)."""
-        hist, kept, last = self._hist, self._kept, self._last
-        std = extras.get("std") if extras else None
-        for k, h in enumerate(handles):
-            if not kept[h]:
-                continue
-            v = values[k]
-            q = label = qualities[k]
-            if v.__class__ is float and v - v != 0.0:
-                v, q = None, "bad"
-            last[h] = (v, q, ts, {})
-            self._n[h] += 1
-            hist[h].append((ts, v, q))
-            if std is not None and std[k] is not None:
-                self._std_history(h).append((ts, std[k], label))
-        return len(handles)
-
-    def _std_history(self, handle: int) -> list:
-        assert self.history is not None
-        return self.history.setdefault(self.suffixes[handle] + STD_SUFFIX, [])
-
-    def put(self, handle: int, value, quality: str = "good", ts: float | None = None, **extra) -> bool:
-        if not self._kept[handle]:
-            return True
-        ok = super().put(handle, value, quality, ts, **extra)
-        std = extra.get("std")
-        if std is not None:
-            key = self.suffixes[handle] + STD_SUFFIX
-            assert self.history is not None  # kept: made with keep_history=True
-            with self._lock:
-                self.history.setdefault(key, []).append((ts, std, quality))
-        return ok
-
-
-class _NoHardware:
-    truth: list = []
-
-    def open(self) -> None: ...
-    def read(self, t, dt, image) -> None: ...
-    def write(self, t, dt, image) -> None: ...
-    def close(self) -> None: ...
-    def health(self) -> dict[str, str]:
-        return {}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -397,7 +168,7 @@ def _plan_thermal(cfg: KilndConfig, rec: Recording, note: Callable[[str], None])
     points = cfg.thermal_points()
     n = len(cfg.thermal.slices)
     # What the configured observers use (T2, T3; and T4 for the Kalman filter), from the task.
-    nodes = tuple(ThermalTask(cfg.thermal_part(), _NoHardware(), MemoryPublisher()).nodes)
+    nodes = tuple(ThermalTask(cfg.thermal_part(), NoHardware(), MemoryPublisher()).nodes)
     runnable = [i for i in range(1, n + 1) if all(slice_key(i, node) in rec for node in nodes)]
     if not runnable:
         note(
@@ -518,43 +289,6 @@ def _replay_config(
 # ---------------------------------------------------------------------------------------------
 # progress
 # ---------------------------------------------------------------------------------------------
-class _Progress:
-    """``replay [#######.......]  48.2 %  4.33 of 9.00 h  2.1 h/s`` on one line, ~10 Hz."""
-
-    WIDTH = 30
-
-    def __init__(self, stream: TextIO, total_s: float) -> None:
-        self.stream = stream
-        self.total = max(total_s, 1e-9)
-        self.start = self.last = time.monotonic()
-
-    def update(self, done_s: float, force: bool = False) -> None:
-        now = time.monotonic()
-        if not force and now - self.last < 0.1:
-            return
-        self.last = now
-        frac = min(max(done_s / self.total, 0.0), 1.0)
-        rate = done_s / 3600.0 / max(now - self.start, 1e-9)
-        bar = "#" * int(frac * self.WIDTH)
-        self.stream.write(
-            f"\rreplay [{bar:<{self.WIDTH}}] {frac * 100:5.1f} %  {done_s / 3600:.2f} of "
-            f"{self.total / 3600:.2f} h  {rate:.3g} h/s "
-        )
-        self.stream.flush()
-
-    def close(self) -> None:
-        self.update(self.total, force=True)
-        self.stream.write("\n")
-        self.stream.flush()
-
-
-def _is_tty(stream: TextIO) -> bool:
-    try:
-        return stream.isatty()
-    except (AttributeError, ValueError):
-        return False
-
-
 # ---------------------------------------------------------------------------------------------
 # replay
 # ---------------------------------------------------------------------------------------------
@@ -602,10 +336,14 @@ def replay(
     t_end = max(p.last_t for p in plans)
     clock = VirtualClock(start=0.0, wall_offset=t_start)
     signals = [s for p in plans for s in p.outputs]
-    pub = _ReplayPublisher(signals)
+    pub = ReplayPublisher(signals)
     # A task whose rows end earlier than another's keeps cycling on bad inputs: not written.
     until = {s: p.last_t + 0.5 * p.period_s for p in plans for s in p.outputs}
-    bar = _Progress(stream, t_end - t_start) if progress and _is_tty(stream) else None
+    bar = (
+        ProgressLine(stream, "replay", t_end - t_start, every_s=0.1, speed="h/s")
+        if progress and is_tty(stream)
+        else None
+    )
     writer = RecordingWriter(out_path, signals, hold_s=0.0)
     cycles = [0]
 
@@ -655,7 +393,7 @@ def replay(
     finally:
         writer.close()
         if bar is not None:
-            bar.close()
+            bar.close(t_end - t_start)
     wall = time.monotonic() - wall0
     failed = [(r.task.name, r.stats.errors) for r in runners if r.stats.errors]
     if failed:

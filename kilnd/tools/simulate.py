@@ -61,6 +61,7 @@ from kilnd.signals.quality import LABELS
 from kilnd.tools.common import EXIT_FAILED, Tool, ToolError, non_negative_float, positive_float, run
 from kilnd.tools.csv_format import QUALITY_SUFFIX, STD_SUFFIX, TIME, _value_text, natural_key
 from kilnd.tools.profile_csv import ProfileWriter, profiles_path
+from kilnd.tools.progress import ProgressLine
 
 __all__ = [
     "RecordingPublisher",
@@ -413,37 +414,6 @@ def _warmup(cfg: KilndConfig, tasks: Iterable[str]) -> float:
     return warmup
 
 
-class _Progress:
-    """``simulate [#######.......]  48.2 %  4.33 of 9.00 h  210x`` on one line, ~2 Hz."""
-
-    WIDTH = 30
-
-    def __init__(self, stream: TextIO, t0: float, total_s: float) -> None:
-        self.stream, self.t0, self.total = stream, t0, max(total_s, 1e-9)
-        self.start = time.monotonic()
-        self.last = -math.inf  # the first look draws
-        self.drawn = False
-
-    def __call__(self, ts: float) -> None:
-        now = time.monotonic()
-        if now - self.last < 0.5:
-            return
-        self.last = now
-        done = min(max(ts - self.t0, 0.0), self.total)
-        bar = "#" * int(done / self.total * self.WIDTH)
-        self.stream.write(
-            f"\rsimulate [{bar:<{self.WIDTH}}] {100 * done / self.total:5.1f} %  {done / 3600:.2f} of "
-            f"{self.total / 3600:.2f} h  {done / max(now - self.start, 1e-9):.0f}x "
-        )
-        self.stream.flush()
-        self.drawn = True
-
-    def close(self) -> None:
-        if self.drawn:
-            self.stream.write("\n")
-            self.stream.flush()
-
-
 def simulate(
     cfg: KilndConfig,
     duration: float,
@@ -474,10 +444,14 @@ def simulate(
     run_cfg = simulation_config(cfg, full_rate)
     tasks = TASKS if only is None else (only,)
     t0 = time.time() if t0 is None else t0
-    bar = _Progress(progress, t0, duration) if progress is not None else None
+    bar = ProgressLine(progress, "simulate", duration, every_s=0.5) if progress is not None else None
     try:
         pub = RecordingPublisher(
-            out_path, warmup_s=_warmup(run_cfg, tasks), overwrite=overwrite, on_notice=note, on_progress=bar
+            out_path,
+            warmup_s=_warmup(run_cfg, tasks),
+            overwrite=overwrite,
+            on_notice=note,
+            on_progress=None if bar is None else (lambda ts: bar.update(ts - t0)),
         )
     except FileExistsError as exc:
         raise ToolError(f"{exc.filename or exc} exists (--force overwrites it)") from None
