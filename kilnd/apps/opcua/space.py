@@ -19,7 +19,9 @@ their read value is the daemon's ``status/drive`` setpoint and mode), ``Alarms/A
 An axial profile (``shell/profile``, ``thermal/profile/ti_hat``: kilnd.signals.profiles'
 payload) becomes an object of array variables (:mod:`kilnd.apps.opcua.profiles`).
 
-A key silent for ``stale_s`` keeps its value with UncertainLastUsableValue (bad stays bad).
+A key silent for ``stale_s``, or for three of its own update intervals when it comes less often
+(the production kiln's sections and profiles: once a revolution, 15-60 s), keeps its value with
+UncertainLastUsableValue (bad stays bad).
 """
 
 from __future__ import annotations
@@ -195,6 +197,7 @@ class Space:
         # bus key -> (arrival, [(node, last DataValue)]), for the staleness sweep
         self._written: dict[str, tuple[float, list[tuple[ua.NodeId, ua.DataValue]]]] = {}
         self._stale: set[str] = set()
+        self._interval: dict[str, float] = {}  # bus key -> its mean time between updates, s
         self._said: set[str] = set()
         # values of nodes made synchronously, written by flush_static() on the loop
         self._pending_static: list[tuple[ua.NodeId, ua.Variant]] = []
@@ -457,6 +460,7 @@ class Space:
                 writes = await self._fields(prefix, key, self._path(prefix, browse_path(signal)), obj, {})
                 if signal == "status/drive":
                     writes += await self._drive_status(prefix, obj)
+            self._arrived(key)
             self._written[key] = (self._clock(), writes)
             self._stale.discard(key)
         await self.flush_static()
@@ -587,12 +591,31 @@ class Space:
     async def show_result(self, cmd: CommandNode, text: str) -> None:
         await self._write(cmd.result_node, _dv(ua.Variant(text, VT.String), ua.StatusCodes.Good, _now()))
 
+    def _arrived(self, key: str) -> None:
+        """Learn the key's update interval (a moving mean), so that a key published once a
+        revolution is not called stale between two revolutions. An update after the key went
+        stale (an outage) does not count, unless it is the key's first interval."""
+        prev = self._written.get(key)
+        if prev is None:
+            return
+        dt = self._clock() - prev[0]
+        iv = self._interval.get(key)
+        if iv is None:
+            self._interval[key] = dt
+        elif key not in self._stale:
+            self._interval[key] = 0.8 * iv + 0.2 * dt
+
+    def stale_after(self, key: str) -> float:
+        """How long ``key`` may be silent before it is stale: ``stale_s``, or three of its own
+        update intervals when it is updated less often (as the dashboard's page does)."""
+        return max(self.stale_s, 3.0 * self._interval.get(key, 0.0))
+
     async def sweep(self) -> int:
-        """Mark keys silent for ``stale_s`` UncertainLastUsableValue; the number marked."""
+        """Mark keys silent for longer than `stale_after` UncertainLastUsableValue; the number marked."""
         now = self._clock()
         marked = 0
         for key, (t, writes) in list(self._written.items()):
-            if key in self._stale or now - t <= self.stale_s:
+            if key in self._stale or now - t <= self.stale_after(key):
                 continue
             self._stale.add(key)
             marked += 1
