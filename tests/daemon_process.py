@@ -126,6 +126,27 @@ def daemon_config(
     return path
 
 
+# The production kiln fast enough for a test: 4 rpm, a revolution every 15 s (the shipped 2 rpm:
+# 30 s). The drive's safe state must not latch on a loaded machine's stalls (creep: a revolution
+# would take minutes); tests/test_drive_safe_state.py covers that path.
+PRODUCTION_FAST = """
+[drive]
+speed_ref_rpm = 4.0
+[drive.safe_state]
+stale_s = 5.0
+max_overrun_s = 1000.0
+"""
+
+
+def production_config(tmp_path: Path, prefix: str, zenoh_port: int) -> Path:
+    """config/production-kiln.toml (simulated backend) with its own key prefix, listening on
+    tcp/127.0.0.1:`zenoh_port`, at PRODUCTION_FAST's speed."""
+    from kilnd.config.examples import example_path
+    from sim_hardware.bench import isolated_bench_config
+
+    return isolated_bench_config(tmp_path, prefix, zenoh_port, PRODUCTION_FAST, base=example_path("production-kiln"))
+
+
 class Collector:
     def __init__(self) -> None:
         self.lock = threading.Lock()

@@ -15,13 +15,11 @@ import numpy as np
 import pytest
 from asyncua import Client, ua
 from conftest import _free_port, wait_until
-from daemon_process import Collector, Proc, kilnd_args, subscriber_session
+from daemon_process import Collector, Proc, kilnd_args, production_config, subscriber_session
 
 from kilnd.apps.opcua import mapping
 from kilnd.config import load_config
-from kilnd.config.examples import example_path
 from kilnd.signals.profiles import parse_profile
-from sim_hardware.bench import isolated_bench_config
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]  # a daemon and a gateway, a minute
 
@@ -29,23 +27,13 @@ N = 28
 POINTS = 1000  # the scanner's points per revolution
 TYRES_M = (8.75, 33.75, 61.25)
 STALE_S = 10.0  # the gateway's default --stale: shorter than a revolution at 4 rpm (15 s)
-# 4 rpm: a revolution every 15 s (the shipped 2 rpm: 30 s). The safe state must not latch on a
-# loaded machine's stalls (creep: a revolution takes minutes); tests/test_drive_safe_state.py
-# covers that path.
-EXTRA = """
-[drive]
-speed_ref_rpm = 4.0
-[drive.safe_state]
-stale_s = 5.0
-max_overrun_s = 1000.0
-"""
 
 
 @pytest.fixture
 def production(tmp_path, key_prefix):
-    """(config, prefix, zenoh endpoint, gateway URL, bus Collector, daemon, gateway)."""
+    """(config, prefix, gateway URL, a Collector of what the daemon publishes, daemon, gateway)."""
     zport = _free_port()
-    cfg = isolated_bench_config(tmp_path, key_prefix, zport, EXTRA, base=example_path("production-kiln"))
+    cfg = production_config(tmp_path, key_prefix, zport)
     endpoint = f"tcp/127.0.0.1:{zport}"
     url = f"opc.tcp://127.0.0.1:{_free_port()}/kilnd"
     daemon = Proc(kilnd_args("run", str(cfg), "--duration", "200"))
