@@ -86,6 +86,40 @@ def _host_port(address: str) -> tuple[str, int]:
     return host or "127.0.0.1", int(port)
 
 
+def _scanner_security(name: str, dev):
+    """The scanner server a secured scanner-opcua device expects: its policy, a certificate the
+    device pins (the key beside it, same name with the suffix .key) or else a throwaway one made
+    now, trusting the device's own certificate only, and the device's user with the password
+    of its password_file."""
+    if dev.security_policy == "none":
+        return None
+    from cryptography import x509
+    from cryptography.hazmat.primitives import serialization
+
+    from sim_hardware.emulators.opcua_certs import application_certificate
+    from sim_hardware.emulators.scanner_opcua import EmulatorSecurity
+
+    if dev.server_certificate is not None:
+        key_path = dev.server_certificate.with_suffix(".key")
+        if not key_path.is_file():
+            raise ValueError(
+                f"devices.{name}.server_certificate: the bench serves it and needs its key, {key_path}: no such file"
+            )
+        cert: Path | bytes = dev.server_certificate
+        key: Path | bytes = key_path
+    else:
+        made, key = application_certificate(f"kilnd bench scanner {name}", f"urn:kilnd:sim:scanner:{name}")
+        cert = made.public_bytes(serialization.Encoding.DER)
+    own = dev.certificate.read_bytes()
+    client = x509.load_pem_x509_certificate(own) if own.lstrip().startswith(b"-----BEGIN") else None
+    trusted = client.public_bytes(serialization.Encoding.DER) if client is not None else own
+    users = {}
+    if dev.username is not None:
+        lines = dev.password_file.read_text().splitlines()
+        users[dev.username] = lines[0] if lines else ""
+    return EmulatorSecurity(dev.security_policy, cert, key, trusted=(trusted,), users=users)
+
+
 class Bench:
     def __init__(self, cfg: KilndConfig) -> None:
         if cfg.sim is None:
@@ -149,6 +183,7 @@ class Bench:
                 path=url.path,
                 faults=faults,
                 calibration=(c.offset_m, c.scale, c.direction),
+                security=_scanner_security(name, dev),
             )
         return None  # ljm (native library) and devices without a transport: nothing to serve
 

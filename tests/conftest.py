@@ -32,6 +32,7 @@ FIXTURE_TIERS = {
     # Module-scoped fixtures are set up before the guard below: name those that start processes.
     "live_recording": "integration",  # test_plot: a daemon and a recorder
     "helps": "integration",  # test_docs: `kilnd <sub> --help` of each command the docs show
+    "secured_scanner": "integration",  # test_scanner_security: an OPC UA server on loopback
 }
 
 

@@ -304,6 +304,9 @@ def test_check_config_names_each_scanner(capsys):
 
     assert check_config.main([str(example_path("scanner-bench"))]) == 0
     out = capsys.readouterr().out
-    assert "scanner scanner: OPC UA at opc.tcp://127.0.0.1:48410/scanner, profile shell/profile" in out
+    assert (
+        "scanner scanner: OPC UA at opc.tcp://127.0.0.1:48410/scanner (security none (unsigned, unencrypted), "
+        "anonymous), profile shell/profile" in out
+    )
     assert "kiln z = 70 - 1 x s m, 3 blocked band(s)" in out
     assert "scanner scanner_sectors: 4 sector outputs over 0-70 m on ni, t7, profile shell/sectors" in out

@@ -16,6 +16,11 @@ Consistency: the counter is read in the same Read request as the arrays, so they
 together when the server writes the arrays and the counter in one update (as the emulator does);
 a server that updates them one by one could pair a counter with the next revolution's arrays.
 
+Security (:mod:`drivers.scanner.security`): with a ``security_policy`` the client connects with
+it and SignAndEncrypt, as its application certificate, optionally pinning the server's, and
+logs in with ``username`` and the password of ``password_file``. A failed handshake, a rejected
+login or an unusable certificate is a failed connect like a refused one, with its reason.
+
 Faults: a request that fails or takes longer than ``timeout_s`` (a stalled or dead server, a
 lost link) ends the client's session; the next ``read()`` raises DeviceError, so the composite
 hardware marks the point BAD and reopens the driver in the background with its backoff. No
@@ -40,6 +45,7 @@ from asyncua import Client, ua
 from drivers.base import DeviceError
 from drivers.scanner.handover import Handover, Revolution
 from drivers.scanner.quality import BAD, COUNTER_MODULO, UNCERTAIN, RevolutionChecks, describe
+from drivers.scanner.security import describe_connect_failure, load_credentials, secure_connect
 from kilnd.config.scanner import ScannerNodes, ScannerOpcua
 from kilnd.io.image import PROFILE_KIND, IOImage
 from kilnd.signals.points import Point
@@ -247,12 +253,14 @@ class ScannerOpcuaDriver:
         client = Client(s.endpoint, timeout=s.timeout_s)
         try:
             try:
-                await asyncio.wait_for(client.connect(), 2.0 * s.timeout_s)
+                creds = load_credentials(s)  # read at each connect: a changed password is picked up
+                # with a policy: GetEndpoints, the secure channel, the session and the login
+                await asyncio.wait_for(secure_connect(client, creds), 2.0 * s.timeout_s)
                 nodes = await asyncio.wait_for(_resolve(client, s.nodes, s.timeout_s), 2.0 * s.timeout_s)
                 sub = await client.create_subscription(s.publishing_interval_ms, _Wake(self._wake))
                 await asyncio.wait_for(sub.subscribe_data_change([nodes.counter], queuesize=4), s.timeout_s)
-            except Exception as exc:  # refused, timed out, unknown node, ...
-                self._failure = f"{self.name}: connect {s.endpoint}: {_describe(exc)}"
+            except Exception as exc:  # refused, timed out, unknown node, rejected login, ...
+                self._failure = f"{self.name}: connect {s.endpoint}: {describe_connect_failure(exc, s, _describe)}"
                 return
             finally:
                 ready.set()

@@ -9,7 +9,7 @@ from pydantic import ValidationError
 
 from kilnd.config.examples import DEFAULT_EXAMPLE, example_path
 from kilnd.config.root import KilndConfig
-from kilnd.config.scanner import DEVICE_MODELS
+from kilnd.config.scanner import DEVICE_MODELS, SECURITY_PATHS
 
 DEFAULT_CONFIG = example_path(DEFAULT_EXAMPLE)  # the simulated lab kiln, shipped as package data
 
@@ -117,7 +117,22 @@ def read_config_data(path: str | Path | None = None) -> tuple[str, dict]:
     zenoh_file = data.get("zenoh", {}).get("config_file") if isinstance(data.get("zenoh"), dict) else None
     if isinstance(zenoh_file, str) and not Path(zenoh_file).is_absolute():
         data["zenoh"]["config_file"] = str(p.resolve().parent / zenoh_file)
+    _resolve_device_files(data, p.resolve().parent)
     return str(p), data
+
+
+def _resolve_device_files(data: dict, folder: Path) -> None:
+    """A scanner's certificate, key and password file named relative to the TOML file."""
+    devices = data.get("devices")
+    if not isinstance(devices, dict):
+        return
+    for dev in devices.values():
+        if not isinstance(dev, dict):
+            continue
+        for key in SECURITY_PATHS:
+            value = dev.get(key)
+            if isinstance(value, str) and value and not Path(value).is_absolute():
+                dev[key] = str(folder / value)
 
 
 def load_config(path: str | Path | None = None) -> KilndConfig:

@@ -25,17 +25,20 @@ What becomes quality (the driver's checks, ``[devices.NAME.checks]``):
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from pydantic import Field, model_validator
 
 from kilnd.config.base import CurrentLoopInput, Device, Finite, PositiveFloat, Strict
+from kilnd.config.opcua_policies import DEFAULT_POLICIES, PolicyName
 from kilnd.signals.names import SHELL_PROFILE, check_key, sector_key
 from kilnd.signals.points import Point
 
 __all__ = [
     "DEVICE_MODELS",
     "SCANNER_MODELS",
+    "SECURITY_PATHS",
     "AnyDevice",
     "AxialCalibration",
     "ScannerChecks",
@@ -138,13 +141,29 @@ def _profile_signal(signal: str) -> str:
     return signal
 
 
+_SECURITY_FILES = ("certificate", "private_key", "server_certificate")
+SECURITY_PATHS = (*_SECURITY_FILES, "password_file")  # resolved against the config file's folder
+
+
 class ScannerOpcua(Strict):
-    """A line scanner's OPC UA server (the driver is a client; NoSecurity only so far)."""
+    """A line scanner's OPC UA server; the driver is a client. ``security_policy`` other than
+    ``none`` connects with that policy and SignAndEncrypt, as the client ``certificate`` (its
+    ``private_key`` beside it); ``server_certificate`` pins the server's (without it the client
+    takes the one the server's endpoint offers). ``username`` logs in with the password read
+    from ``password_file`` (never the config: the config is shown, copied and versioned)."""
 
     model: Literal["scanner-opcua"]
     description: str = ""
     transport: Literal["opcua"] | None = None
     endpoint: str | None = None  # opc.tcp://host:port[/path]
+    # "none" by default: a scanner's server ships without security and every existing config
+    # keeps working; check-config's line says "unsigned, unencrypted" for it.
+    security_policy: Literal["none", PolicyName] = "none"
+    certificate: Path | None = None  # the client's application certificate, PEM or DER
+    private_key: Path | None = None  # its key, PEM or DER, unencrypted
+    server_certificate: Path | None = None
+    username: Annotated[str, Field(min_length=1)] | None = None
+    password_file: Path | None = None  # its first line is the password
     timeout_s: Annotated[float, Field(gt=0, le=10)] = 1.0  # per request; connect within 2x
     backoff_s: PositiveFloat = 0.5
     backoff_max_s: PositiveFloat = 30.0
@@ -156,12 +175,45 @@ class ScannerOpcua(Strict):
     calibration: AxialCalibration = AxialCalibration()
     checks: ScannerChecks = ScannerChecks()
 
+    @model_validator(mode="before")
+    @classmethod
+    def _no_password(cls, data: Any) -> Any:
+        if isinstance(data, dict) and "password" in data:
+            raise ValueError("'password' is never in the config: put it in a file (mode 0600) named by 'password_file'")
+        return data
+
     @model_validator(mode="after")
     def _endpoint(self) -> ScannerOpcua:
         _profile_signal(self.signal)
         if self.transport == "opcua" and not (self.endpoint and self.endpoint.startswith("opc.tcp://")):
             raise ValueError("transport 'opcua' needs 'endpoint' = \"opc.tcp://host:port[/path]\"")
+        files = [f for f in _SECURITY_FILES if getattr(self, f) is not None]
+        if self.security_policy == "none" and files:
+            raise ValueError(
+                f"'{files[0]}' is for a secured connection: set security_policy ({', '.join(DEFAULT_POLICIES)}) "
+                "or leave it out"
+            )
+        missing = [f for f in ("certificate", "private_key") if getattr(self, f) is None]
+        if self.security_policy != "none" and missing:
+            raise ValueError(
+                f"security_policy '{self.security_policy}' needs {' and '.join(repr(m) for m in missing)}: "
+                "the client's application certificate and its private key (PEM or DER files)"
+            )
+        if (self.username is None) != (self.password_file is None):
+            given, other = (
+                ("username", "password_file") if self.password_file is None else ("password_file", "username")
+            )
+            raise ValueError(f"'{given}' needs '{other}' (a user logs in with the password read from password_file)")
         return self
+
+    def security_line(self) -> str:
+        """How the driver connects, for check-config and the status."""
+        if self.security_policy == "none":
+            how = "security none (unsigned, unencrypted)"
+        else:
+            pin = "pinned server certificate" if self.server_certificate else "the server's certificate as offered"
+            how = f"security {self.security_policy} SignAndEncrypt, {pin}"
+        return how + (f", user {self.username}" if self.username else ", anonymous")
 
 
 class Sector(Strict):
@@ -279,7 +331,8 @@ def describe(name: str, dev: ScannerOpcua | ScannerSectors) -> str:
         c, k = dev.checks, dev.calibration
         sign = "+" if k.direction > 0 else "-"
         return (
-            f"scanner {name}: OPC UA at {dev.endpoint or '(no endpoint)'}, profile {dev.signal} of up to "
+            f"scanner {name}: OPC UA at {dev.endpoint or '(no endpoint)'} ({dev.security_line()}), "
+            f"profile {dev.signal} of up to "
             f"{dev.capacity} points, kiln z = {k.offset_m:g} {sign} {k.scale:g} x s m, "
             f"{len(c.blocked_m)} blocked band(s), {hot}, BAD after {c.max_lap_s:g} s without a revolution"
         )
@@ -288,6 +341,18 @@ def describe(name: str, dev: ScannerOpcua | ScannerSectors) -> str:
         f"scanner {name}: {len(dev.sectors)} sector outputs over {dev.sectors[0].start_m:g}-"
         f"{dev.sectors[-1].end_m:g} m on {', '.join(devices)}, profile {dev.signal}, {hot}"
     )
+
+
+def _missing_files(name: str, dev: ScannerOpcua) -> list[str]:
+    """The security files the driver will read, on the 'hardware' backend (the 'sim' backend
+    reads none)."""
+    out = []
+    for key in SECURITY_PATHS:
+        path = getattr(dev, key)
+        if path is not None and not path.is_file():
+            what = "no such file" if not path.exists() else "not a file"
+            out.append(f"devices.{name}.{key}: {path}: {what}")
+    return out
 
 
 def scanner_problems(cfg: Any) -> list[str]:
@@ -304,6 +369,8 @@ def scanner_problems(cfg: Any) -> list[str]:
         signals.setdefault(dev.signal, name)
         if cfg.backend.kind == "hardware" and dev.transport is None:
             out.append(f"devices.{name}.transport: the 'hardware' backend needs one ('opcua' for a scanner-opcua)")
+        if cfg.backend.kind == "hardware" and isinstance(dev, ScannerOpcua):
+            out += _missing_files(name, dev)
         if isinstance(dev, ScannerSectors):
             for where, ref in scanner_inputs({name: dev}):
                 if ref.device in cfg.devices and ref.device not in analog:

@@ -26,6 +26,13 @@ scanner's own coordinates, the inverse of the device's configured calibration
 (``s = (z - offset_m) / (direction * scale)``), so a driver configured for that mounting
 reads the kiln's positions back.
 
+**Security** (``security``, an :class:`EmulatorSecurity`): by default the None policy and
+anonymous logins (a loopback bench). Secured, it offers only the given policy with SignAndEncrypt
+under its own certificate, accepts only the listed client certificates (any, if none are
+listed) and only the listed users with their passwords: a rejected certificate is
+BadSecurityChecksFailed at CreateSession, a wrong password BadUserAccessDenied at ActivateSession,
+as a plant's scanner server answers.
+
 **Faults** (``faults.mode``): ``silent`` stalls the server (its event loop blocks: connections
 stay open, nothing is answered); ``stuck`` keeps publishing the last image while the counter
 advances; ``skip`` advances the counter by 3 per revolution (two missed); ``dust`` blanks 3-8 m
@@ -40,15 +47,22 @@ import logging
 import math
 import threading
 import time
+from dataclasses import dataclass, field
 from datetime import UTC, datetime
+from pathlib import Path
 
 import numpy as np
 from asyncua import Server, ua
+from asyncua.common.utils import ServiceError
+from asyncua.crypto.permission_rules import User, UserRole
+from cryptography import x509
+from cryptography.hazmat.primitives import serialization
 
+from kilnd.config.opcua_policies import POLICY_NAMES
 from sim_hardware.emulators.faults import Faults
 from sim_hardware.scanner_source import Revolution, ScannerSource
 
-__all__ = ["MODES", "NAMESPACE_URI", "ScannerOpcuaEmulator"]
+__all__ = ["MODES", "NAMESPACE_URI", "EmulatorSecurity", "ScannerOpcuaEmulator"]
 
 NAMESPACE_URI = "urn:kilnd:sim:shell-scanner"
 MODES = ("ok", "silent", "stuck", "skip", "dust")
@@ -57,6 +71,59 @@ _POLL_S = 0.02  # how often the server asks the source for a new revolution
 _WAITING = ua.StatusCode(ua.StatusCodes.BadWaitingForInitialData)
 
 logging.getLogger("asyncua").setLevel(logging.ERROR)  # the emulator's clients come and go
+
+
+@dataclass(frozen=True)
+class EmulatorSecurity:
+    """A secured scanner server: ``policy`` (a name of kilnd.config.opcua_policies), the
+    server's own certificate and key (files or their contents, PEM or DER; its SubjectAltName
+    URI is the server's ApplicationUri), the client certificates it trusts (DER; empty: any)
+    and its users (name -> password; empty: anonymous logins)."""
+
+    policy: str
+    certificate: Path | bytes
+    private_key: Path | bytes
+    trusted: tuple[bytes, ...] = ()
+    users: dict[str, str] = field(default_factory=dict)
+
+
+class _Users:
+    """asyncua's user manager: the listed users with their passwords, or anyone if none."""
+
+    def __init__(self, users: dict[str, str]) -> None:
+        self.users = users
+
+    def get_user(self, iserver, username=None, password=None, certificate=None) -> User | None:
+        if not self.users:
+            return User(role=UserRole.User)
+        if username in self.users and password == self.users[username]:
+            return User(role=UserRole.User, name=username)
+        return None  # BadUserAccessDenied
+
+
+def _application_uri(cert: x509.Certificate) -> str:
+    san = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    return san.get_values_for_type(x509.UniformResourceIdentifier)[0]
+
+
+async def _secure(server: Server, sec: EmulatorSecurity) -> None:
+    data = sec.certificate if isinstance(sec.certificate, bytes) else sec.certificate.read_bytes()
+    pem = data.lstrip().startswith(b"-----BEGIN")
+    cert = x509.load_pem_x509_certificate(data) if pem else x509.load_der_x509_certificate(data)
+    await server.load_certificate(cert.public_bytes(serialization.Encoding.DER), format="der")
+    key = sec.private_key if isinstance(sec.private_key, bytes) else sec.private_key.read_bytes()
+    await server.load_private_key(key, format="pem" if key.lstrip().startswith(b"-----BEGIN") else "der")
+    await server.set_application_uri(_application_uri(cert))
+    server.set_security_policy([getattr(ua.SecurityPolicyType, f"{POLICY_NAMES[sec.policy]}_SignAndEncrypt")])
+    server.set_identity_tokens([ua.UserNameIdentityToken] if sec.users else [ua.AnonymousIdentityToken])
+    if sec.trusted:
+        trusted = set(sec.trusted)
+
+        async def validate(peer: x509.Certificate, app: ua.ApplicationDescription) -> None:
+            if peer.public_bytes(serialization.Encoding.DER) not in trusted:
+                raise ServiceError(ua.StatusCodes.BadSecurityChecksFailed)
+
+        server.set_certificate_validator(validate)
 
 
 class ScannerOpcuaEmulator:
@@ -73,8 +140,10 @@ class ScannerOpcuaEmulator:
         path: str = "",
         faults: Faults | None = None,
         calibration: tuple[float, float, int] = (0.0, 1.0, 1),
+        security: EmulatorSecurity | None = None,
     ) -> None:
         self.source = source
+        self.security = security
         self.name = name
         self.host, self.port, self.path = host, port, path.strip("/")
         self.faults = faults if faults is not None else Faults()
@@ -145,11 +214,15 @@ class ScannerOpcuaEmulator:
 
     async def _serve(self, ready: threading.Event) -> None:
         self._stop = asyncio.Event()
-        server = Server()
+        sec = self.security
+        server = Server(user_manager=_Users(sec.users) if sec is not None else None)
         await server.init()
         server.set_endpoint(f"opc.tcp://{self.host}:{self.port}/{self.path}")
         server.set_server_name(f"kilnd simulated shell scanner ({self.name})")
-        server.set_security_policy([ua.SecurityPolicyType.NoSecurity])  # a loopback bench
+        if sec is None:
+            server.set_security_policy([ua.SecurityPolicyType.NoSecurity])  # a loopback bench
+        else:
+            await _secure(server, sec)
         nodes = await self._build(server)
         await server.start()
         try:

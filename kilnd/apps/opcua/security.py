@@ -36,6 +36,8 @@ from cryptography import x509
 from cryptography.hazmat.primitives import serialization
 from cryptography.x509.oid import ExtendedKeyUsageOID
 
+from kilnd.config.opcua_policies import DEFAULT_POLICIES, POLICY_NAMES
+
 __all__ = [
     "POLICIES",
     "DEFAULT_POLICIES",
@@ -50,13 +52,8 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-# Only SignAndEncrypt: signing without encryption would put every value on the wire in clear.
-POLICIES = {
-    "basic256sha256": ua.SecurityPolicyType.Basic256Sha256_SignAndEncrypt,
-    "aes128sha256rsaoaep": ua.SecurityPolicyType.Aes128Sha256RsaOaep_SignAndEncrypt,
-    "aes256sha256rsapss": ua.SecurityPolicyType.Aes256Sha256RsaPss_SignAndEncrypt,
-}
-DEFAULT_POLICIES = ("basic256sha256", "aes128sha256rsaoaep", "aes256sha256rsapss")
+# Only SignAndEncrypt (kilnd.config.opcua_policies, shared with the shell scanner's client).
+POLICIES = {name: getattr(ua.SecurityPolicyType, f"{opc}_SignAndEncrypt") for name, opc in POLICY_NAMES.items()}
 CERT_DAYS = 5 * 365 + 1
 
 
