@@ -147,7 +147,12 @@ def test_the_production_kiln_over_the_wire(bench):
         sim.send("start scanner")
         sim.expect("ok scanner", 10)
         assert wait_until(lambda: get("status/scanner").get("lost") is False, 90.0), daemon.lines[-10:]
-        assert wait_until(lambda: quality("thermal/section/5/ts") == "good", 60.0)
+        assert wait_until(lambda: quality("thermal/section/5/ts") == "good", 60.0), (
+            get("status/scanner"),
+            get("thermal/section/5/ts"),
+            get("status/devices/thermal"),
+            daemon.lines[-10:],
+        )
         assert get("status/devices/thermal")["ok"] is True
     finally:
         sub.undeclare()
