@@ -38,6 +38,7 @@ import math
 import numpy as np
 
 _RIDGE = 1e-12  # relative ridge on F_log: far below any real excitation, far above round-off
+_TINY = float(np.finfo(float).tiny)
 
 
 def _foh_coefficients(beta: float, dt):
@@ -73,7 +74,9 @@ class TwoParameterLeastSquares:
         self._theta0 = np.broadcast_to(np.asarray(theta0, dtype=float), (self.n, 2)).copy()
         if np.any(self._p0 <= 0.0) or np.any(self._theta0 < self.theta_min):
             raise ValueError("p0 must be > 0 and theta0 >= theta_min")
-        self.theta = np.zeros((self.n, 2))
+        # theta (N, 2) is a view of (2, N) rows: each parameter's column is contiguous.
+        self._theta_rows = np.zeros((2, self.n))
+        self.theta = self._theta_rows.T
         # P and F as their three distinct entries: cheaper and clearer than (N, 2, 2) einsums.
         self.p11, self.p12, self.p22 = (np.zeros(self.n) for _ in range(3))
         self.f11, self.f12, self.f22 = (np.zeros(self.n) for _ in range(3))
@@ -86,6 +89,11 @@ class TwoParameterLeastSquares:
         # with (a heat input applied by an actuator); the others are interpolated linearly.
         self._zoh = tuple(bool(v) for v in zoh)
         self._fresh = np.ones(self.n, dtype=bool)  # filters (re)started: no previous sample yet
+        self._any_fresh = True
+        # Scratch of a step (no allocation per step at scale): two temporaries, then
+        # P W_f^T (q1, q2), W_f P W_f^T (s), the gains w and g, g P W_f^T (gq1, gq2).
+        self._tmp = np.zeros((9, self.n))
+        self._inside = np.zeros(self.n, dtype=bool)
         self.reset_filters(np.zeros(self.n))
         self.reset_estimate()
 
@@ -111,6 +119,7 @@ class TwoParameterLeastSquares:
             for i, v in enumerate((y, w[0], w[1])):
                 np.copyto(self._prev[i], v, where=sel)
             self._fresh &= ~sel
+        self._any_fresh = bool(self._fresh.any())
 
     def update(self, y: np.ndarray, w1: np.ndarray, w2: np.ndarray, dt, mask: np.ndarray | None = None) -> np.ndarray:
         """Advance by dt (a float, or one per channel: the time since its last update) with the
@@ -123,47 +132,74 @@ class TwoParameterLeastSquares:
         return self._step(y, w1, w2, dt)
 
     def _step(self, y: np.ndarray, w1: np.ndarray, w2: np.ndarray, dt) -> np.ndarray:
-        """The update of every channel, dt > 0 a float or one per channel."""
-        if self._fresh.any():  # channels whose filters restarted: their first samples
+        """The update of every channel, dt > 0 a float or one per channel. In place, into the
+        scratch rows (the same arithmetic, in the same order, as the equations read)."""
+        if self._any_fresh:  # channels whose filters restarted: their first samples
             for i, v in enumerate((y, w1, w2)):
                 np.copyto(self._prev[i], v, where=self._fresh)
             self._fresh[:] = False
+            self._any_fresh = False
         alpha, c1, c0 = _foh_coefficients(self.beta, dt)
+        t, u, q1, q2, s, w, g, gq1, gq2 = self._tmp
+        prev = self._prev
         for x, new, old, zoh in (
-            (self.z, y, self._prev[0], False),
-            (self.wf1, w1, self._prev[1], self._zoh[0]),
-            (self.wf2, w2, self._prev[2], self._zoh[1]),
+            (self.z, y, prev[0], False),
+            (self.wf1, w1, prev[1], self._zoh[0]),
+            (self.wf2, w2, prev[2], self._zoh[1]),
         ):
             x *= alpha
-            x += (1.0 - alpha) * new if zoh else c1 * new + c0 * old
-        self._prev[0], self._prev[1], self._prev[2] = y, w1, w2
+            if zoh:
+                np.multiply(1.0 - alpha, new, out=t)
+            else:
+                np.multiply(c1, new, out=t)
+                np.multiply(c0, old, out=u)
+                t += u
+            x += t
+        np.copyto(prev[0], y)
+        np.copyto(prev[1], w1)
+        np.copyto(prev[2], w2)
         np.subtract(y, self.z, out=self.a_f)
         self.a_f *= self.beta
         f1, f2 = self.wf1, self.wf2
-        th1, th2 = self.theta[:, 0], self.theta[:, 1]
-        self.eps[:] = f1 * th1 + f2 * th2 - self.a_f
+        th1, th2 = self._theta_rows
+        eps = self.eps
+        np.multiply(f1, th1, out=eps)  # eps = W_f theta - a_f
+        eps += np.multiply(f2, th2, out=t)
+        eps -= self.a_f
         if self.forgetting > 0.0:
             self._forget(dt)
-        q1 = self.p11 * f1 + self.p12 * f2  # P W_f^T
-        q2 = self.p12 * f1 + self.p22 * f2
-        s = f1 * q1 + f2 * q2  # W_f P W_f^T >= 0
-        w = (self.k_ls * dt) / (1.0 + self.gamma * s)
-        g = w / (1.0 + w * s)
-        self.p11 -= g * q1 * q1
-        self.p12 -= g * q1 * q2
-        self.p22 -= g * q2 * q2
+        np.multiply(self.p11, f1, out=q1)  # q = P W_f^T
+        q1 += np.multiply(self.p12, f2, out=t)
+        np.multiply(self.p12, f1, out=q2)
+        q2 += np.multiply(self.p22, f2, out=t)
+        np.multiply(f1, q1, out=s)  # s = W_f P W_f^T >= 0
+        s += np.multiply(f2, q2, out=t)
+        np.multiply(self.gamma, s, out=w)  # w = k_ls dt / (1 + gamma s)
+        w += 1.0
+        np.divide(self.k_ls * dt, w, out=w)
+        np.multiply(w, s, out=g)  # g = w / (1 + w s)
+        g += 1.0
+        np.divide(w, g, out=g)
+        np.multiply(g, q1, out=gq1)
+        np.multiply(g, q2, out=gq2)
+        self.p11 -= np.multiply(gq1, q1, out=t)
+        self.p12 -= np.multiply(gq1, q2, out=t)
+        self.p22 -= np.multiply(gq2, q2, out=t)
         self._keep_positive()
-        th1 -= g * q1 * self.eps
-        th2 -= g * q2 * self.eps
+        th1 -= np.multiply(gq1, eps, out=t)
+        th2 -= np.multiply(gq2, eps, out=t)
         self._project()
         if self.info_window is not None:
             decay = np.exp(-dt / self.info_window)
             self.f11 *= decay
             self.f12 *= decay
             self.f22 *= decay
-        self.f11 += dt * f1 * f1
-        self.f12 += dt * f1 * f2
-        self.f22 += dt * f2 * f2
+        np.multiply(dt, f1, out=t)  # F += dt W_f^T W_f
+        self.f11 += np.multiply(t, f1, out=u)
+        self.f12 += np.multiply(t, f2, out=u)
+        np.multiply(dt, f2, out=t)
+        t *= f2
+        self.f22 += t
         return self.theta
 
     _STATE = ("theta", "p11", "p12", "p22", "f11", "f12", "f22", "z", "wf1", "wf2", "a_f", "eps")
@@ -181,11 +217,13 @@ class TwoParameterLeastSquares:
         fresh = self._fresh & keep
         y, w1, w2 = (np.where(move, v, self._prev[i]) for i, v in enumerate((y, w1, w2)))
         self._fresh &= move
+        self._any_fresh = bool(self._fresh.any())
         self._step(y, w1, w2, np.where(move, dt, 1.0))
         for k, v in zip(self._STATE, saved):
             getattr(self, k)[keep] = v
         self._prev[:, keep] = prev
         self._fresh |= fresh
+        self._any_fresh = bool(self._fresh.any())
         return self.theta
 
     def _project(self) -> None:
@@ -193,7 +231,9 @@ class TwoParameterLeastSquares:
         # coordinate is set on its bound and the other moves by -P_ji/P_ii of the violation, the
         # minimiser of the LS cost on the bound.  A plain clamp ignores the correlation in P and
         # lets a correlated estimate run away along the bound.
-        th1, th2, lo = self.theta[:, 0], self.theta[:, 1], self.theta_min
+        th1, th2, lo = self._theta_rows[0], self._theta_rows[1], self.theta_min
+        if self._theta_rows.min() >= lo:  # on or inside the bounds (the common case): nothing moves
+            return
         v = np.minimum(th1 - lo, 0.0)
         th1 -= v
         th2 -= (self.p12 / self.p11) * v
@@ -217,20 +257,41 @@ class TwoParameterLeastSquares:
         tiny = 1e-300
         np.maximum(self.p11, tiny, out=self.p11)
         np.maximum(self.p22, tiny, out=self.p22)
+        # |p12| <= sqrt(p11 p22) (1 - 1e-12), checked first without the square root: p12^2
+        # below p11 p22 (1 - 1e-11) (less 1e-290, so an underflow takes the exact way) leaves
+        # p12 as the clip would. The clip only on a near-singular P.
+        t, u = self._tmp[0], self._tmp[1]
+        np.multiply(self.p11, self.p22, out=u)
+        u *= 1.0 - 1e-11
+        u -= 1e-290
+        if np.less(np.multiply(self.p12, self.p12, out=t), u, out=self._inside).all():
+            return
         lim = np.sqrt(self.p11 * self.p22) * (1.0 - 1e-12)
         np.clip(self.p12, -lim, lim, out=self.p12)
 
-    def excitation(self) -> np.ndarray:
+    def excitation(self, out: np.ndarray | None = None) -> np.ndarray:
         """(N, 2) information about [log(1/theta1), log(theta1/theta2)]: the capacitance and the
-        resistance of the model (C1, R1 for eq 3; C2, R2 for eq 4)."""
-        th1, th2 = self.theta[:, 0], self.theta[:, 1]
-        a, b, c = self.f11 * th1 * th1, self.f12 * th1 * th2, self.f22 * th2 * th2
-        rho = _RIDGE * (a + c) + np.finfo(float).tiny
-        a, c = a + rho, c + rho
-        det = a * c - b * b
-        out = np.empty((self.n, 2))
-        out[:, 0] = det / c  # u = [1, 0]
-        out[:, 1] = det / (a + c + 2.0 * b)  # u = [1, -1]
+        resistance of the model (C1, R1 for eq 3; C2, R2 for eq 4). Into `out` (N, 2) if given."""
+        th1, th2 = self._theta_rows
+        a, b, c, rho, det, t = self._tmp[:6]
+        np.multiply(self.f11, th1, out=a)
+        a *= th1
+        np.multiply(self.f12, th1, out=b)
+        b *= th2
+        np.multiply(self.f22, th2, out=c)
+        c *= th2
+        np.add(a, c, out=rho)  # rho = ridge (a + c) + tiny
+        rho *= _RIDGE
+        rho += _TINY
+        a += rho
+        c += rho
+        np.multiply(a, c, out=det)  # det = a c - b^2
+        det -= np.multiply(b, b, out=t)
+        out = np.empty((self.n, 2)) if out is None else out
+        np.divide(det, c, out=out[:, 0])  # u = [1, 0]
+        np.add(a, c, out=rho)
+        rho += np.multiply(2.0, b, out=t)
+        np.divide(det, rho, out=out[:, 1])  # u = [1, -1]
         return out
 
     def identified(self, threshold: float) -> np.ndarray:

@@ -62,6 +62,7 @@ class SliceEstimation:
     ) -> None:
         self.n = int(n)
         theta0 = np.broadcast_to(np.asarray(theta0, dtype=float), (self.n, 4))
+        self._scaled = scale is not None  # (unscaled: no multiplications by one)
         self.scale = np.ones((self.n, 4)) if scale is None else np.broadcast_to(np.asarray(scale, float), (self.n, 4))
         k1, k2 = np.broadcast_to(np.asarray(k_ls, dtype=float), (2,))
         self.ls1 = TwoParameterLeastSquares(
@@ -82,11 +83,12 @@ class SliceEstimation:
         """Take the samples at time t (s): T1, T2, T3 (degC) and q_w (W) per slice (N,), and
         which slices have the inputs of eq 3 (T1, T2, q_w) and of eq 4 (T1, T2, T3) usable."""
         w = self._w
-        s = self.scale
-        np.multiply(q_w, s[:, 0], out=w[0])
-        np.multiply(np.subtract(t2, t1), s[:, 1], out=w[1])
-        np.multiply(np.subtract(t1, t2), s[:, 2], out=w[2])
-        np.multiply(np.subtract(t3, t2), s[:, 3], out=w[3])
+        np.copyto(w[0], q_w)
+        np.subtract(t2, t1, out=w[1])
+        np.subtract(t1, t2, out=w[2])
+        np.subtract(t3, t2, out=w[3])
+        if self._scaled:
+            w *= self.scale.T
         self._step(0, self.ls1, t, t1, w[0], w[1], np.asarray(ok3, dtype=bool))
         self._step(1, self.ls2, t, t2, w[2], w[3], np.asarray(ok4, dtype=bool))
 
@@ -119,24 +121,39 @@ class SliceEstimation:
         self._sync[k] = bool(np.isfinite(last[0]) and np.all(last == last[0]))
 
     # -- results ----------------------------------------------------------------------------
-    def parameters(self) -> np.ndarray:
-        """(N, 4) [C1, R1, C2, R2] at the present estimate (C2, R2 with the R1 of eq 3)."""
-        th1 = self.ls1.theta * self.scale[:, :2]
-        th2 = self.ls2.theta * self.scale[:, 2:]
-        r1 = th1[:, 0] / th1[:, 1]
-        return np.stack([1.0 / th1[:, 0], r1, 1.0 / (r1 * th2[:, 0]), r1 * th2[:, 0] / th2[:, 1]], axis=1)
+    def parameters(self, out: np.ndarray | None = None) -> np.ndarray:
+        """(N, 4) [C1, R1, C2, R2] at the present estimate (C2, R2 with the R1 of eq 3); into
+        `out` (N, 4) if given."""
+        out = np.empty((4, self.n)).T if out is None else out
+        th1, th2 = self.ls1.theta, self.ls2.theta
+        if self._scaled:
+            th1, th2 = th1 * self.scale[:, :2], th2 * self.scale[:, 2:]
+        np.divide(th1[:, 0], th1[:, 1], out=out[:, 1])  # R1
+        np.divide(1.0, th1[:, 0], out=out[:, 0])
+        np.multiply(out[:, 1], th2[:, 0], out=out[:, 3])  # R1 theta3 = 1/C2
+        np.divide(1.0, out[:, 3], out=out[:, 2])
+        out[:, 3] /= th2[:, 1]
+        return out
 
-    def excitation(self) -> np.ndarray:
+    def excitation(self, out: np.ndarray | None = None) -> np.ndarray:
         """(N, 4) what the data say about the logarithm of each estimator's capacitance and
-        resistance: eq 3's [C1, R1], eq 4's [R1 C2, R2 / R1] (least_squares.excitation)."""
-        return np.concatenate([self.ls1.excitation(), self.ls2.excitation()], axis=1)
+        resistance: eq 3's [C1, R1], eq 4's [R1 C2, R2 / R1] (least_squares.excitation); into
+        `out` (N, 4) if given."""
+        out = np.empty((4, self.n)).T if out is None else out
+        self.ls1.excitation(out=out[:, :2])
+        self.ls2.excitation(out=out[:, 2:])
+        return out
 
-    def identified(self, threshold: float) -> np.ndarray:
+    def identified(self, threshold: float, info: np.ndarray | None = None, out: np.ndarray | None = None) -> np.ndarray:
         """(N, 4) bool: the information about each parameter above threshold; C2 and R2 only
-        once R1 is identified too (they follow from it)."""
-        ok1 = self.ls1.identified(threshold)
-        ok2 = self.ls2.identified(threshold) & ok1[:, 1:2]
-        return np.concatenate([ok1, ok2], axis=1)
+        once R1 is identified too (they follow from it). `info`: excitation() of the present
+        estimate, if at hand; into `out` (N, 4) bool if given."""
+        info = self.excitation() if info is None else info
+        out = np.empty((4, self.n), dtype=bool).T if out is None else out
+        np.greater(info, threshold, out=out)
+        out[:, 2] &= out[:, 1]
+        out[:, 3] &= out[:, 1]
+        return out
 
     def residual_report(self, rel_err: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """(identified (N, 4), relative standard error (N, 4)) from the residual of the filtered

@@ -41,14 +41,18 @@ class OnlineEstimation:
         # Residual noise of the filtered derivative ~ sigma * beta over a correlation time 1/beta.
         self.threshold = (e.sigma_tc_c**2) * e.beta / e.rel_err**2
         self._t0: float | None = None
-        self.values = np.full((n, 4), np.nan)
-        self.info = np.zeros((n, 4))
+        # (N, 4) each, updated in place every step (columns contiguous: views of (4, N) rows).
+        self.values = np.full((4, n), np.nan).T
+        self.info = np.zeros((4, n)).T
+        self._identified = np.zeros((4, n), dtype=bool).T
+        self._heat = np.zeros(n)
 
     def heat(self, t: float, fuel_flow: float) -> np.ndarray:
-        """The heat rate into each estimated slice's wall, W, from the configured source."""
+        """The heat rate into each estimated slice's wall, W, from the configured source
+        (internal array, overwritten by the next call)."""
         t0 = t if self._t0 is None else self._t0
         total = self.profile.value(t - t0) if self.profile is not None else fuel_flow * self.wall
-        return total * self.share
+        return np.multiply(total, self.share, out=self._heat)
 
     @property
     def needs_fuel(self) -> bool:
@@ -59,6 +63,13 @@ class OnlineEstimation:
         the slice's inputs of eq 3 (T1, T2 and the heat rate) / of eq 4 (T1, T2, T3) are usable."""
         if self._t0 is None:
             self._t0 = t
-        self.ls.step(t, t1, t2, t3, self.heat(t, fuel_flow), ok3, ok4)
-        self.values = np.where(self.ls.identified(self.threshold), self.ls.parameters(), np.nan)
-        self.info = self.ls.excitation()
+        ls = self.ls
+        ls.step(t, t1, t2, t3, self.heat(t, fuel_flow), ok3, ok4)
+        ls.excitation(out=self.info)
+        ok = ls.identified(self.threshold, info=self.info, out=self._identified)
+        ls.parameters(out=self.values)  # then null where not identified
+        if not ok.all():
+            if ok.any():
+                np.copyto(self.values, np.nan, where=~ok)
+            else:
+                self.values.fill(np.nan)

@@ -46,6 +46,13 @@ _LABELS = np.array(LABELS, dtype=object)  # quality code -> label, for whole arr
 _FAULTS = np.array(FAULTS, dtype=object)
 
 
+def _as_index(idx: np.ndarray) -> slice | np.ndarray:
+    """Indices into the image as a slice where they are evenly spaced (a view, no gather)."""
+    if idx.size > 1 and np.all(np.diff(idx) == idx[1] - idx[0]) and idx[1] > idx[0]:
+        return slice(int(idx[0]), int(idx[-1]) + 1, int(idx[1] - idx[0]))
+    return idx
+
+
 class ThermalTask:
     name = "thermal"
 
@@ -111,7 +118,9 @@ class ThermalTask:
                 float(np.max(self.obs.convergence_q)),
             )
         self.nodes = self.obs.inputs  # T2, T3 (and T4 for the Kalman filter); T1 is validation only
-        self._node_idx = {node: np.array([idx(slice_key(i, node)) for i in range(1, n + 1)]) for node in self.nodes}
+        self._node_idx = {
+            node: _as_index(np.array([idx(slice_key(i, node)) for i in range(1, n + 1)])) for node in self.nodes
+        }
         # Last good value of each observer input and when it was good (-inf: never).
         self.held = {node: np.full(n, np.nan) for node in self.nodes}
         self.last_good = {node: np.full(n, -np.inf) for node in self.nodes}
@@ -126,6 +135,10 @@ class ThermalTask:
         self.t1_hat = np.full(n, np.nan)
         self.q_hat = np.full(n, np.nan)
         self._running = np.zeros(n, dtype=bool)
+        # Once every slice has had its inputs and runs it stays so: the cycles after that, with
+        # every input good, skip the masks (the same results, without the masking work).
+        self._all_running = False
+        self._every = np.ones(n, dtype=bool)
         with_t1 = [i for i, sl in enumerate(th.slices) if sl.t1 is not None]
         self.estimation = (
             OnlineEstimation(th.estimator, th.slices, part.burner, self.rc, with_t1)
@@ -134,9 +147,10 @@ class ThermalTask:
         )
         if self.estimation is not None:
             self._est_idx = {
-                node: np.array([idx(slice_key(i + 1, node)) for i in with_t1]) for node in ("t1", "t2", "t3")
+                node: _as_index(np.array([idx(slice_key(i + 1, node)) for i in with_t1])) for node in ("t1", "t2", "t3")
             }
             self._fuel_idx = idx(BURNER_FUEL)
+            self._est_usable = np.zeros(len(self.image.inputs), dtype=bool)
         self._cycle = 0
 
     def start(self, t: float) -> None:
@@ -199,6 +213,8 @@ class ThermalTask:
         value = np.asarray(self.image.value)
         quality = np.asarray(self.image.quality, dtype=np.int8)
         self._measured_alarms(t, value, quality)
+        if self._all_running and self._step_all_good(t, dt, value, quality):
+            return
         q_in = np.full(self.n, GOOD, dtype=np.int8)
         fresh = np.ones(self.n, dtype=bool)
         ok_nodes = {}
@@ -239,6 +255,35 @@ class ThermalTask:
                 self._bzt.update_value(float(np.max(self.t1_hat[usable])), t)
         if self.estimation is not None:
             self._estimate(t, dt, value, quality)
+        self._all_running = bool(self._running.all())
+
+    def _step_all_good(self, t: float, dt: float, value: np.ndarray, quality: np.ndarray) -> bool:
+        """compute() once every slice runs, when no observer input is bad: what the general
+        path does then, without its masks (every slice fresh and moving, none new). False
+        (nothing done) when an input is bad."""
+        qs = [quality[self._node_idx[node]] for node in self.nodes]
+        if any((q == BAD).any() for q in qs):
+            return False
+        q_in = np.maximum.reduce(qs) if len(qs) > 1 else qs[0].copy()
+        np.maximum(q_in, GOOD, out=q_in)
+        for node in self.nodes:
+            np.copyto(self.held[node], value[self._node_idx[node]])
+            self.last_good[node].fill(t)
+        gap = t - self._last_fresh
+        self._last_fresh.fill(t)
+        every = self._every
+        t1_hat, q_hat = self.obs.step(self.held, dt, {node: every for node in self.nodes})
+        self.t1_hat = t1_hat.copy()
+        self.q_hat = q_hat.copy()
+        self._quality(t, q_in, gap > self.max_hold_s)
+        self._hottest(value, quality)
+        if self._bzt is not None:
+            usable = self.q_virtual != BAD
+            if usable.any():
+                self._bzt.update_value(float(np.max(self.t1_hat[usable])), t)
+        if self.estimation is not None:
+            self._estimate(t, dt, value, quality)
+        return True
 
     def _quality(self, t: float, q_in: np.ndarray, back: np.ndarray) -> None:
         """Each slice's T1 hat and q hat quality: its inputs' (held: uncertain, held too long:
@@ -309,14 +354,13 @@ class ThermalTask:
         idx = self._est_idx
         estimation = self.estimation
         assert estimation is not None
+        usable = np.not_equal(quality, BAD, out=self._est_usable)  # once over the image
+        usable &= np.isfinite(value)
         t1, t2, t3 = value[idx["t1"]], value[idx["t2"]], value[idx["t3"]]
-        ok1 = (quality[idx["t1"]] != BAD) & np.isfinite(t1)
-        ok2 = (quality[idx["t2"]] != BAD) & np.isfinite(t2)
-        ok3 = (quality[idx["t3"]] != BAD) & np.isfinite(t3)
+        both = usable[idx["t1"]] & usable[idx["t2"]]
         fuel = float(value[self._fuel_idx])
-        fuel_ok = not estimation.needs_fuel or (quality[self._fuel_idx] != BAD and math.isfinite(fuel))
-        both = ok1 & ok2
-        estimation.step(t, t1, t2, t3, fuel, both & fuel_ok, both & ok3)
+        fuel_ok = not estimation.needs_fuel or bool(usable[self._fuel_idx])
+        estimation.step(t, t1, t2, t3, fuel, both if fuel_ok else np.zeros_like(both), both & usable[idx["t3"]])
 
     def write(self, t: float, dt: float) -> None:
         pass  # the thermal task has no outputs yet (burner control is the DCS's)
