@@ -232,15 +232,28 @@ class TwoParameterLeastSquares:
         # minimiser of the LS cost on the bound.  A plain clamp ignores the correlation in P and
         # lets a correlated estimate run away along the bound.
         th1, th2, lo = self._theta_rows[0], self._theta_rows[1], self.theta_min
-        if self._theta_rows.min() >= lo:  # on or inside the bounds (the common case): nothing moves
+        low = self._theta_rows.min()
+        if low >= lo:  # on or inside the bounds (the common case): nothing moves
             return
-        v = np.minimum(th1 - lo, 0.0)
-        th1 -= v
-        th2 -= (self.p12 / self.p11) * v
-        v = np.minimum(th2 - lo, 0.0)
-        th2 -= v
-        th1 -= (self.p12 / self.p22) * v
-        np.maximum(self.theta, lo, out=self.theta)  # both bounds active: the corner
+        if low != low:  # a NaN (only from NaN inputs): it spreads as the whole formula has it
+            v = np.minimum(th1 - lo, 0.0)
+            th1 -= v
+            th2 -= (self.p12 / self.p11) * v
+            v = np.minimum(th2 - lo, 0.0)
+            th2 -= v
+            th1 -= (self.p12 / self.p22) * v
+            np.maximum(self._theta_rows, lo, out=self._theta_rows)
+            return
+        # Only the channels that violate a bound move (the others' v is 0).
+        i = np.flatnonzero(th1 < lo)
+        v = th1[i] - lo
+        th1[i] -= v
+        th2[i] -= (self.p12[i] / self.p11[i]) * v
+        i = np.flatnonzero(th2 < lo)
+        v = th2[i] - lo
+        th2[i] -= v
+        th1[i] -= (self.p12[i] / self.p22[i]) * v
+        np.maximum(self._theta_rows, lo, out=self._theta_rows)  # both bounds active: the corner
 
     def _forget(self, dt: float) -> None:
         # P^-1 decays at the forgetting rate; cap the trace at trace(P0) so P cannot wind up.
