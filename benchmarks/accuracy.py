@@ -40,7 +40,8 @@ from kilnd.algorithms.rc_model import SliceRC
 from kilnd.algorithms.slice_kalman import SliceKalman
 from kilnd.algorithms.thermal_observer import HeatRateObserver, T1Observer
 from kilnd.algorithms.torque_observer import LoadTorqueObserver
-from sim_hardware.plant.drive import AmplifierParams, DrivePlant, MotorParams, lab_kiln_load
+from sim_hardware.plant.drive import DrivePlant
+from sim_hardware.plant.drive_params import AmplifierParams, MotorParams, lab_kiln_load
 from sim_hardware.plant.thermal import ThermalPlant
 
 THESIS = dict(r1=4.0, r2=1.5, r3=0.1, c1=0.4, c2=0.8, c3=0.2, r_air=2.0)

@@ -14,7 +14,8 @@ import numpy as np
 from kilnd.algorithms.profile import Profile
 from kilnd.config.root import KilndConfig
 from sim_hardware.plant.burner import Burner, MassFlowController
-from sim_hardware.plant.drive import AmplifierParams, DrivePlant, KilnLoadParams, MotorParams
+from sim_hardware.plant.drive import DrivePlant
+from sim_hardware.plant.drive_params import AmplifierParams, KilnLoadParams, MotorParams
 from sim_hardware.plant.sensors import CurrentLoop4_20, CurrentSensor, Pyrometer, Thermocouple
 from sim_hardware.plant.thermal import ThermalPlant
 

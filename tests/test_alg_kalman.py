@@ -36,7 +36,8 @@ from kilnd.algorithms.pi import PI, CascadeSpeedController, speed_pi_gains
 from kilnd.algorithms.profile import Profile
 from kilnd.algorithms.rc_model import SliceRC
 from kilnd.algorithms.slice_kalman import SliceKalman
-from sim_hardware.plant.drive import AmplifierParams, DrivePlant, MotorParams, lab_kiln_load
+from sim_hardware.plant.drive import DrivePlant
+from sim_hardware.plant.drive_params import AmplifierParams, MotorParams, lab_kiln_load
 from sim_hardware.plant.sensors import Thermocouple
 from sim_hardware.plant.thermal import ThermalPlant
 

@@ -7,7 +7,8 @@ import math
 import pytest
 
 from kilnd.algorithms.pi import PI, CascadeSpeedController, current_pi_gains, speed_pi_gains
-from sim_hardware.plant.drive import AmplifierParams, DrivePlant, MotorParams, lab_kiln_load
+from sim_hardware.plant.drive import DrivePlant
+from sim_hardware.plant.drive_params import AmplifierParams, MotorParams, lab_kiln_load
 
 J, B, LA, RA, KE, KT = 0.1590, 3.9323e-4, 3.5e-3, 1.65, 3.0291, 3.0291
 

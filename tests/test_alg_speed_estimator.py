@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from kilnd.algorithms.speed_estimator import EncoderSpeedEstimator
-from sim_hardware.plant.drive import AmplifierParams, DrivePlant, MotorParams, lab_kiln_load
+from sim_hardware.plant.drive import DrivePlant
+from sim_hardware.plant.drive_params import AmplifierParams, MotorParams, lab_kiln_load
 
 CPR = 4096
 DT = 1e-3

@@ -11,7 +11,8 @@ from kilnd.algorithms.profile import Profile
 from kilnd.algorithms.rise import critically_damped_gains
 from kilnd.algorithms.speed_estimator import EncoderSpeedEstimator
 from kilnd.algorithms.torque_observer import LoadTorqueObserver
-from sim_hardware.plant.drive import AmplifierParams, DrivePlant, MotorParams, lab_kiln_load
+from sim_hardware.plant.drive import DrivePlant
+from sim_hardware.plant.drive_params import AmplifierParams, MotorParams, lab_kiln_load
 
 DT = 1e-3
 OMEGA = 1.9  # rad/s at the motor: ~1.9 kiln rpm through 112/12

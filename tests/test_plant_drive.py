@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from kilnd.algorithms.profile import Profile
-from sim_hardware.plant.drive import (
+from sim_hardware.plant.drive import DrivePlant
+from sim_hardware.plant.drive_params import (
     AmplifierParams,
-    DrivePlant,
     G,
     KilnLoadParams,
     MotorParams,
