@@ -95,6 +95,28 @@ def test_a_recordings_profiles_preload_the_heat_map(tmp_path):
     assert snap["rev"] == 10 and snap["hot"]
 
 
+def test_the_snapshot_carries_each_keys_update_interval():
+    """A page that connects between two revolutions judges a once-a-revolution key by its own
+    interval (sent as iv), not by the 5 s of the fast signals."""
+    from kilnd.apps.dashboard.state import DashboardState
+    from kilnd.bus.encoding import SignalEncoder
+
+    state = DashboardState("kiln/prod")
+    enc = SignalEncoder("degC")
+    key = "kiln/prod/thermal/section/1/ti_hat"
+    for k, rt in enumerate((100.0, 115.0, 130.0)):  # a revolution every 15 s
+        state.ingest([(key, enc.encode(900.0 + k, "good", rt), False, rt)])
+        state.ingest([("kiln/prod/drive/speed", SignalEncoder("rpm").encode(2.0, "good", rt), False, rt)])
+    snap = state.snapshot()["signals"]
+    assert snap["thermal/section/1/ti_hat"]["iv"] == pytest.approx(15.0)
+    assert snap["thermal/section/1/ti_hat"]["v"] == 902.0
+    state.ingest([(key, enc.encode(903.0, "good", 160.0), False, 160.0)])  # one revolution missed
+    assert state.snapshot()["signals"]["thermal/section/1/ti_hat"]["iv"] == pytest.approx(0.8 * 15.0 + 0.2 * 30.0)
+    first = DashboardState("kiln/prod")
+    first.ingest([(key, enc.encode(900.0, "good", 100.0), False, 100.0)])
+    assert "iv" not in first.snapshot()["signals"]["thermal/section/1/ti_hat"]  # not known from one
+
+
 # -- the page ---------------------------------------------------------------------------------
 @pytest.mark.browser
 @pytest.mark.slow

@@ -12,7 +12,9 @@ once: ``{"v": value, "u": unit, "q": quality, "ts": the sample's own time, "rt":
 server received it (wall s), "std": ..., "h": true when it comes from a recording}``. Ages are
 computed from ``rt`` against the message's ``now``, both this server's clock, so neither the
 daemon's clock nor the browser's needs to agree with it. A signal's ``position_m`` (the burning
-zone's, with ``thermal/bzt_hat``) is sent as ``pos``.
+zone's, with ``thermal/bzt_hat``) is sent as ``pos``; its update interval, once it has been
+received twice, as ``iv`` (s, smoothed), so a page that has just connected can tell a
+once-a-revolution key from a stale one.
 
 Axial profiles (``shell/profile``, ``thermal/profile/ti_hat``) are kept apart, with their heat
 map (:mod:`kilnd.apps.dashboard.profiles`), and sent under ``profiles`` once per revolution.
@@ -142,6 +144,12 @@ class DashboardState:
         pos = _num(obj.get("position_m"))
         if pos is not None:
             entry["pos"] = pos
+        old = self.signals.get(key)
+        if old is not None and not old.get("h") and rt > old["rt"]:
+            # Its update interval (smoothed as the page does): a page that has just connected
+            # judges a once-a-revolution key stale by it, not by the fast signals' 5 s.
+            gap, iv = rt - old["rt"], old.get("iv")
+            entry["iv"] = gap if iv is None else 0.8 * iv + 0.2 * gap
         self.signals[key] = entry
         self._d_signals.add(key)
         trend = self.trends.get(key)

@@ -27,6 +27,7 @@ export function apply(msg) {
     const old = S.signals[k];
     if (old && s.rt < old.rt) continue; // an update older than the snapshot it follows
     if (old && s.rt > old.rt && !old.h) S.iv[k] = S.iv[k] ? 0.8 * S.iv[k] + 0.2 * (s.rt - old.rt) : s.rt - old.rt;
+    else if (!S.iv[k] && s.iv) S.iv[k] = s.iv; // the server's, until this page has seen two
     S.signals[k] = s;
     if (s.ts != null && !s.h && (S.tEnd == null || s.ts > S.tEnd)) S.tEnd = s.ts;
     trendAppend(k, s);
