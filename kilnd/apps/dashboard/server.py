@@ -224,7 +224,6 @@ def _main(args: argparse.Namespace, tool: Tool) -> int:
     from kilnd.loop.logs import setup_logging
     from kilnd.tools.csv_format import load_column_map
 
-    out = sys.stdout
     settings = bus_settings(args)
     if not logging.getLogger().handlers:  # `kilnd dashboard` has set it up already
         setup_logging("INFO")
@@ -247,32 +246,7 @@ def _main(args: argparse.Namespace, tool: Tool) -> int:
             raise ToolError(f"cannot listen on {host}:{port}: {exc.strerror or exc}") from None
         for info in loaded:
             log.info("history %s: %d signals, %d rows", info["path"], info["signals"], info["rows"])
-        dash.start()
-        where = ", ".join(settings.connect) or (f"config {args.zenoh_config}" if args.zenoh_config else "scouting")
-        out.write(
-            f"kilnd dashboard: {dash.url}  (bus {where}, prefix {prefix}{', read-only' if args.read_only else ''})\n"
-        )
-        out.flush()
-        if not dash.http.loopback_only:
-            what = "the page is" if args.read_only else "the page and its alarm acknowledge are"
-            tool.say(
-                f"warning: listening on {args.listen[0]}: {what} reachable from the network without "
-                "authentication (put it behind a reverse proxy with TLS and login"
-                f"{'' if args.read_only else ', or use --read-only'})"
-            )
-
-        def _term(signum: int, frame: Any) -> None:
-            raise KeyboardInterrupt
-
-        old = signal.signal(signal.SIGTERM, _term)
-        try:
-            dash.serve_forever()
-        except KeyboardInterrupt:
-            pass
-        finally:
-            signal.signal(signal.SIGTERM, old)
-            dash.close()
-            history.close()
+        _serve(dash, history, args, tool, settings, f"prefix {prefix}", plural=False)
     finally:
         session.close()
     return 0
@@ -294,32 +268,7 @@ def _plant(args: argparse.Namespace, tool: Tool, settings: Any) -> int:
         except OSError as exc:
             host, port = args.listen
             raise ToolError(f"cannot listen on {host}:{port}: {exc.strerror or exc}") from None
-        dash.start()
-        where = ", ".join(settings.connect) or (f"config {args.zenoh_config}" if args.zenoh_config else "scouting")
-        sys.stdout.write(
-            f"kilnd dashboard: {dash.url}  (bus {where}, kilns {args.kilns}{', read-only' if args.read_only else ''})\n"
-        )
-        sys.stdout.flush()
-        if not dash.http.loopback_only:
-            what = "the pages are" if args.read_only else "the pages and their alarm acknowledge are"
-            tool.say(
-                f"warning: listening on {args.listen[0]}: {what} reachable from the network without "
-                "authentication (put it behind a reverse proxy with TLS and login"
-                f"{'' if args.read_only else ', or use --read-only'})"
-            )
-
-        def _term(signum: int, frame: Any) -> None:
-            raise KeyboardInterrupt
-
-        old = signal.signal(signal.SIGTERM, _term)
-        try:
-            dash.serve_forever()
-        except KeyboardInterrupt:
-            pass
-        finally:
-            signal.signal(signal.SIGTERM, old)
-            dash.close()
-            history.close()
+        _serve(dash, history, args, tool, settings, f"kilns {args.kilns}", plural=True)
     finally:
         session.close()
     return 0
@@ -327,3 +276,39 @@ def _plant(args: argparse.Namespace, tool: Tool, settings: Any) -> int:
 
 if __name__ == "__main__":
     sys.exit(main())
+
+
+def _serve(
+    dash: Any, history: Any, args: argparse.Namespace, tool: Tool, settings: Any, scope: str, plural: bool
+) -> None:
+    """Start the page(s), say where (and warn when the network reaches them without a login),
+    serve until Ctrl-C or SIGTERM, then close them and their history."""
+    dash.start()
+    where = ", ".join(settings.connect) or (f"config {args.zenoh_config}" if args.zenoh_config else "scouting")
+    sys.stdout.write(f"kilnd dashboard: {dash.url}  (bus {where}, {scope}{', read-only' if args.read_only else ''})\n")
+    sys.stdout.flush()
+    if not dash.http.loopback_only:
+        what = {
+            (False, True): "the page is",
+            (False, False): "the page and its alarm acknowledge are",
+            (True, True): "the pages are",
+            (True, False): "the pages and their alarm acknowledge are",
+        }[plural, args.read_only]
+        tool.say(
+            f"warning: listening on {args.listen[0]}: {what} reachable from the network without "
+            "authentication (put it behind a reverse proxy with TLS and login"
+            f"{'' if args.read_only else ', or use --read-only'})"
+        )
+
+    def _term(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGTERM, _term)
+    try:
+        dash.serve_forever()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        signal.signal(signal.SIGTERM, old)
+        dash.close()
+        history.close()
