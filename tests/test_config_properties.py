@@ -48,6 +48,8 @@ def _apply(data, path, op, value):
     for p in path[:-1]:
         parent = parent[p]
     last = path[-1]
+    if not isinstance(parent, (dict, list)):
+        return  # an earlier mutation of the same draw replaced this table: nothing left to mutate
     if op == "set" or isinstance(parent, list):
         parent[last] = value
     elif op == "delete":
