@@ -48,9 +48,26 @@ MODES = ("ok", "silent", "garbage", "truncated", "error")
 
 
 def free_port() -> int:
+    """A TCP port on 127.0.0.1 that was free a moment ago, for a server another process will
+    bind. It is drawn below the kernel's ephemeral range: the source port of any process's
+    outgoing connection comes from that range, so a port from it (bind to port 0) can be taken
+    by a client (a zenoh session connecting) before the server binds it."""
+    import random
     import socket
 
-    with socket.socket() as s:
+    try:
+        low = int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        low = 32768
+    for _ in range(100):
+        port = random.randrange(max(1024, low - 12000), low)
+        with socket.socket() as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                continue
+            return port
+    with socket.socket() as s:  # a machine with no free port below the range: any free one
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
 

@@ -22,6 +22,8 @@ from collections.abc import Callable, Iterator
 
 import pytest
 
+from sim_hardware.bench import free_port as _free_port
+
 TIERS = ("unit", "integration", "hil", "browser")  # in order: a test is in the last that applies
 FIXTURE_TIERS = {
     "free_tcp_port": "integration",
@@ -69,12 +71,6 @@ def _unit_guard(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch)
     except ImportError:
         return
     monkeypatch.setattr(zenoh, "open", _refuse("open a zenoh session"))
-
-
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture

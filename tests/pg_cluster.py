@@ -13,11 +13,12 @@ import atexit
 import glob
 import os
 import shutil
-import socket
 import subprocess
 import tempfile
 import time
 from pathlib import Path
+
+from sim_hardware.bench import free_port as _free_port
 
 __all__ = ["PgCluster", "find_bin", "pg_unavailable"]
 
@@ -55,12 +56,6 @@ def _own(path: Path) -> None:
     if os.geteuid() == 0:
         for p in [path, *path.rglob("*")]:
             shutil.chown(p, "postgres", "postgres")
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _template() -> Path:
