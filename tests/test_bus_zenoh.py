@@ -7,6 +7,7 @@ import math
 import socket
 import threading
 
+import numpy as np
 import pytest
 import zenoh
 from pydantic import ValidationError
@@ -423,9 +424,9 @@ def test_clients_through_a_python_router(zenoh_endpoint, key_prefix, wait_for) -
 
 
 def test_put_many_and_republish_send_what_put_and_put_json_send(zenoh_pair, key_prefix, wait_for) -> None:
-    # A cycle's samples in one put_many (values formatted in one call, one ts) are byte for byte
-    # the payloads one put each gives; a status object republished with a new ts is the one
-    # put_json would send with that ts.
+    # A cycle's samples in one put_many (values formatted in one call, one ts) are the payloads
+    # one put each gives (byte for byte with these values, whose 17 digits are their shortest);
+    # a status object republished with a new ts is the one put_json would send with that ts.
     server, client, _ = zenoh_pair
     inbox = Inbox()
     client.declare_subscriber(f"{key_prefix}/**", inbox)
@@ -460,3 +461,43 @@ def test_put_many_and_republish_send_what_put_and_put_json_send(zenoh_pair, key_
         assert decode(got[1])["quality"] == "bad" and decode(got[1])["value"] is None
         with pytest.raises(ValueError, match="quality"):
             pub.put_many(hs[:1], [1.0], ["fine"], ts)
+
+
+def test_put_many_decodes_as_put_for_every_kind_of_float(zenoh_pair, key_prefix, wait_for) -> None:
+    # put_many's one-format path writes 17 significant digits: each sample decodes to the float
+    # one put gives (the same bits, sign of zero too), the same JSON types (5.0 stays a float),
+    # null and bad for NaN and inf, every field in order; and the handles' sent counts add up.
+    server, client, _ = zenoh_pair
+    inbox = Inbox()
+    client.declare_subscriber(f"{key_prefix}/**", inbox)
+    rng = np.random.default_rng(7)
+    special = [math.nan, math.inf, -math.inf, -0.0, 0.0, 5.0, -3.0, 1e22, 1e-300, 5e-324, 0.1, 1287.4]
+    values = (rng.uniform(-1, 1, 60) * 10.0 ** rng.integers(-30, 30, 60)).tolist()
+    values[::5] = special
+    values = values[:60]
+    quality = [("good", "uncertain", "bad")[k % 3] for k in range(60)]
+    units = ["degC", "W", "100%", "°C", 'a"b']
+    ts = 1765555200.123456
+    with SignalPublisher(server, key_prefix) as pub:
+        hs = [pub.declare(f"s/{k}", units[k % len(units)]) for k in range(60)]
+        assert wait_for(lambda: server.info.peers_zid(), 5.0)
+
+        def arrived() -> bool:
+            with inbox.lock:
+                inbox.samples.clear()
+            assert pub.put_many(hs, values, quality, ts) == 60
+            assert pub.put_many(hs[1:4], values[1:4], quality[1:4], ts) == 3  # all finite, non-integral
+            return wait_for(lambda: len(inbox.samples) == 63, 1.0)
+
+        assert wait_for(arrived, 10.0, poll=0.1)
+        got = {s[0]: s[1] for s in inbox.samples[:60]}
+        for k in range(len(hs)):
+            mine = decode(got[f"{key_prefix}/s/{k}"])
+            one = decode(SignalEncoder(units[k % len(units)]).encode(values[k], quality[k], ts))
+            assert list(mine) == list(one) and mine == one, k
+            assert [type(v) for v in mine.values()] == [type(v) for v in one.values()], k
+            if isinstance(one["value"], float):
+                assert math.copysign(1.0, mine["value"]) == math.copysign(1.0, one["value"]), k
+        assert decode(got[f"{key_prefix}/s/0"])["value"] is None  # NaN
+        sent = [pub.sent(h) for h in hs]
+        assert sent[0] == sent[4] and sent[1] == sent[0] + 1 and sum(sent) == len(hs) * sent[0] + 3

@@ -15,6 +15,13 @@ quality) and encodes with a single bytes ``%`` format: no ``json.dumps``, no dic
 copy. Floats are written with ``repr`` (the shortest text that round-trips exactly); that
 formatting is most of the cost, so a cycle's samples, which share one ``ts``, format it once
 (``ts_text``), and :func:`float_texts` formats a whole list of values in one call.
+
+A cycle's samples put together (``SignalPublisher.put_many``) are formatted by one ``str %`` of
+the templates of all of them (``SignalEncoder.batch``), their values with ``%.17g``: 17
+significant digits also round-trip every double exactly and cost half of ``repr``'s shortest
+text, which they are not always (``1287.4000000000001`` for ``1287.4``). A JSON reader gets the
+same float either way. Integral values (``5.0``, ``-0.0``) keep ``repr`` there, so they stay
+floats for a reader that tells ``5`` from ``5.0``.
 """
 
 from __future__ import annotations
@@ -26,6 +33,10 @@ from typing import Any
 __all__ = ["QUALITIES", "SignalEncoder", "decode", "dumps", "float_texts", "status_head", "ts_text"]
 
 QUALITIES = ("good", "uncertain", "bad")
+# A batch's value slot: 17 significant digits round-trip every double exactly, and '%.17g' is
+# about twice as fast as repr's shortest text. An integral value would lose its '.0' (and JSON
+# would give an int): those go the way of `encode_text`, as does -0.0 (is_integer too).
+BATCH_VALUE = "%.17g"
 _RESERVED = frozenset({"value", "unit", "quality", "ts"})
 
 
@@ -56,7 +67,20 @@ class SignalEncoder:
     programming error and raises ValueError.
     """
 
-    __slots__ = ("unit", "_head", "_closed", "_open", "_bad_null_closed", "_bad_null_open", "_keys", "plain", "null")
+    __slots__ = (
+        "unit",
+        "_head",
+        "_closed",
+        "_open",
+        "_bad_null_closed",
+        "_bad_null_open",
+        "_keys",
+        "plain",
+        "null",
+        "batch",
+        "batch_text",
+        "batch_null",
+    )
 
     def __init__(self, unit: str) -> None:
         if not isinstance(unit, str):
@@ -77,6 +101,13 @@ class SignalEncoder:
         # a sample without extras, `plain[q] % (value_text, ts_text)`; `null % ts_text`.
         self.plain = self._closed
         self.null = self._bad_null_closed
+        # For a batch of samples formatted by one str '%' (SignalPublisher.put_many): the slots are
+        # the value (a finite float, not integral: `BATCH_VALUE`), the quality label, the ts text.
+        us = u.decode("utf-8")
+        self.batch = '{"value":' + BATCH_VALUE + ',"unit":' + us + ',"quality":"%s","ts":%s}'
+        self.batch_text = '{"value":%s,"unit":' + us + ',"quality":"%s","ts":%s}'  # the value's text
+        # No value: null and bad, whatever the value and quality given ('%.0s' prints nothing).
+        self.batch_null = '%.0s%.0s{"value":null,"unit":' + us + ',"quality":"bad","ts":%s}'
         self._keys: dict[str, bytes] = {}  # extra field name -> b',"name":'
 
     def _key(self, name: str) -> bytes:

@@ -17,7 +17,7 @@ from typing import Any
 
 import zenoh
 
-from kilnd.bus.encoding import SignalEncoder, dumps, float_texts, status_head, ts_text
+from kilnd.bus.encoding import QUALITIES, SignalEncoder, dumps, float_texts, status_head, ts_text
 from kilnd.bus.errors import BusError, zenoh_message
 from kilnd.signals.names import check_key
 from kilnd.signals.profiles import Decimals, ProfileEncoder
@@ -27,6 +27,38 @@ __all__ = ["SignalPublisher"]
 log = logging.getLogger(__name__)
 
 _time = time.time
+_QUALITIES = frozenset(QUALITIES)
+_is_integer = float.is_integer
+_MAX_BATCHES = 64  # distinct handle lists kept formatted (a task has a few, one per kind)
+
+
+class _Batch:
+    """The handles of one ``put_many`` call site, formatted together: their publishers, one str
+    template of every sample (NUL between them: JSON escapes control characters, so no payload
+    has one), and how many times it was sent (the handles' `sent` counts, kept lazily)."""
+
+    __slots__ = ("handles", "pubs", "parts", "texts", "nulls", "template", "count")
+
+    def __init__(self, handles: tuple[int, ...], pubs: list[zenoh.Publisher], encoders: list[SignalEncoder]) -> None:
+        self.handles = handles
+        self.pubs = [pubs[h] for h in handles]
+        self.parts = [encoders[h].batch for h in handles]
+        self.texts = [encoders[h].batch_text for h in handles]  # for a value given as text
+        self.nulls = [encoders[h].batch_null for h in handles]  # for a non-finite value
+        self.template = "\0".join(self.parts)
+        self.count = 0
+
+    def special(self, values: list[float]) -> tuple[str, list[Any]]:
+        """The template and values of a cycle with integral or non-finite values among them:
+        those samples as `encode_text` makes them (repr: ``5.0``, ``-0.0``; null and bad)."""
+        parts, vals = self.parts.copy(), list[Any](values)
+        for k, v in enumerate(values):
+            if v - v != 0.0:
+                parts[k] = self.nulls[k]
+            elif _is_integer(v):
+                parts[k] = self.texts[k]
+                vals[k] = repr(v)
+        return "\0".join(parts), vals
 
 
 class SignalPublisher:
@@ -49,7 +81,9 @@ class SignalPublisher:
         self._last_error: list[str | None] = []
         self._heads: list[bytes | None] = []  # a status object's payload up to its ts, to republish
         self._ts: tuple[float, bytes] = (float("nan"), b"")  # the last ts and its text
+        self._ts_str: tuple[float, str] = (float("nan"), "")  # the same as str
         self._profiles: dict[int, ProfileEncoder] = {}  # by handle, made at a profile's first put
+        self._batches: dict[tuple[int, ...], _Batch] = {}  # put_many's, by its handles
         self._closed = False
         self._lock = threading.Lock()  # declare/close only; never taken by put
 
@@ -111,7 +145,15 @@ class SignalPublisher:
             return last[1]
         text = ts_text(ts)
         self._ts = (ts, text)
+        self._ts_str = (ts, text.decode())
         return text
+
+    def _ts_str_of(self, ts: float) -> str:
+        last = self._ts_str
+        if ts is last[0]:
+            return last[1]
+        self._ts_text(ts)
+        return self._ts_str[1]
 
     def put_many(
         self,
@@ -126,6 +168,10 @@ class SignalPublisher:
         list with each sample's value (None: no such field on that sample). The same payloads as
         one `put` each, with the values formatted in one call. Returns how many were handed to
         zenoh (the rest failed and were counted)."""
+        if not extras and values:
+            ok = self._put_batch(handles, values, qualities, ts)
+            if ok >= 0:
+                return ok
         tsb = self._ts_text(ts)
         texts = float_texts(values)
         encoders, pubs, sent = self._encoders, self._pubs, self._sent
@@ -156,6 +202,63 @@ class SignalPublisher:
             sent[h] += 1
             ok += 1
         return ok
+
+    def _put_batch(self, handles: list[int], values: list[float], qualities: list[str], ts: float) -> int:
+        """`put_many` without extras, of floats with known qualities, in one '%' format and one
+        encode; -1 when that is not the case (the caller formats each)."""
+        n = len(values)
+        try:
+            s = sum(values)  # NaN or inf among them (or an overflow) makes it non-finite
+            special = s - s != 0.0 or any(map(_is_integer, values))
+        except TypeError:  # not all floats: formatted one by one
+            return -1
+        if len(handles) != n or len(qualities) != n:
+            raise ValueError("put_many: handles, values and qualities differ in length")
+        if not _QUALITIES.issuperset(qualities):
+            return -1  # the caller's path says which
+        key = tuple(handles)
+        batch = self._batches.get(key)
+        if batch is None:
+            if len(self._batches) >= _MAX_BATCHES:
+                self._fold_batches()
+            batch = self._batches.setdefault(key, _Batch(key, self._pubs, self._encoders))
+        template = batch.template
+        if special:
+            template, values = batch.special(values)
+        args: list[Any] = [self._ts_str_of(ts)] * (3 * n)
+        args[0::3] = values
+        args[1::3] = qualities
+        payloads = (template % tuple(args)).encode().split(b"\0")
+        batch.count += 1
+        k = 0
+        try:
+            for k, pub in enumerate(batch.pubs):
+                pub.put(payloads[k])
+        except Exception as exc:  # the rare failure: count it, send the rest one by one
+            return n - self._batch_failed(batch, payloads, k, str(exc))
+        return n
+
+    def _batch_failed(self, batch: _Batch, payloads: list[bytes], k: int, message: str) -> int:
+        """After the put of ``payloads[k]`` raised: count it, put the rest; the number failed."""
+        failed = 1
+        self._sent[batch.handles[k]] -= 1  # the batch's count includes it
+        self._count(batch.handles[k], message)
+        for j in range(k + 1, len(payloads)):
+            h = batch.handles[j]
+            try:
+                batch.pubs[j].put(payloads[j])
+            except Exception as exc:
+                self._sent[h] -= 1
+                self._count(h, str(exc))
+                failed += 1
+        return failed
+
+    def _fold_batches(self) -> None:
+        """Forget the formatted batches (too many distinct handle lists), their counts kept."""
+        batches, self._batches = self._batches, {}
+        for b in batches.values():
+            for h in b.handles:
+                self._sent[h] += b.count
 
     def put_json(self, handle: int, obj: dict[str, Any]) -> bool:
         """Publish a status object (loop statistics, ...) as compact JSON; NaN becomes null. An
@@ -247,7 +350,11 @@ class SignalPublisher:
 
     def sent(self, handle: int) -> int:
         """Number of samples handed to zenoh on this handle."""
-        return self._sent[handle]
+        n = self._sent[handle]
+        for b in list(self._batches.values()):  # a snapshot: the loop may add one meanwhile
+            if handle in b.handles:
+                n += b.count * b.handles.count(handle)
+        return n
 
     def last_error(self, handle: int) -> str | None:
         return self._last_error[handle]
