@@ -16,12 +16,12 @@ copy. Floats are written with ``repr`` (the shortest text that round-trips exact
 formatting is most of the cost, so a cycle's samples, which share one ``ts``, format it once
 (``ts_text``), and :func:`float_texts` formats a whole list of values in one call.
 
-A cycle's samples put together (``SignalPublisher.put_many``) are formatted by one ``str %`` of
-the templates of all of them (``SignalEncoder.batch``), their values with ``%.17g``: 17
-significant digits also round-trip every double exactly and cost half of ``repr``'s shortest
-text, which they are not always (``1287.4000000000001`` for ``1287.4``). A JSON reader gets the
-same float either way. Integral values (``5.0``, ``-0.0``) keep ``repr`` there, so they stay
-floats for a reader that tells ``5`` from ``5.0``.
+A cycle's values are formatted together by ``orjson`` (:func:`float_texts`): the same shortest
+round-trip digits as ``repr``, ~30 times faster (``repr`` of a full-precision double takes
+~0.6 us). Its text differs from ``repr``'s only in the exponent's form of small numbers
+(``1e-5`` as ``0.00001``, ``1e-08`` as ``1e-8``): a JSON reader gets the same float. The
+samples put together (``SignalPublisher.put_many``) are then made by one ``str %`` of the
+templates of all of them (``SignalEncoder.batch``).
 """
 
 from __future__ import annotations
@@ -30,13 +30,11 @@ import json
 import math
 from typing import Any
 
+import orjson
+
 __all__ = ["QUALITIES", "SignalEncoder", "decode", "dumps", "float_texts", "status_head", "ts_text"]
 
 QUALITIES = ("good", "uncertain", "bad")
-# A batch's value slot: 17 significant digits round-trip every double exactly, and '%.17g' is
-# about twice as fast as repr's shortest text. An integral value would lose its '.0' (and JSON
-# would give an int): those go the way of `encode_text`, as does -0.0 (is_integer too).
-BATCH_VALUE = "%.17g"
 _RESERVED = frozenset({"value", "unit", "quality", "ts"})
 
 
@@ -78,7 +76,6 @@ class SignalEncoder:
         "plain",
         "null",
         "batch",
-        "batch_text",
         "batch_null",
     )
 
@@ -102,10 +99,9 @@ class SignalEncoder:
         self.plain = self._closed
         self.null = self._bad_null_closed
         # For a batch of samples formatted by one str '%' (SignalPublisher.put_many): the slots are
-        # the value (a finite float, not integral: `BATCH_VALUE`), the quality label, the ts text.
+        # the value's text (`float_texts`), the quality label, the ts text.
         us = u.decode("utf-8")
-        self.batch = '{"value":' + BATCH_VALUE + ',"unit":' + us + ',"quality":"%s","ts":%s}'
-        self.batch_text = '{"value":%s,"unit":' + us + ',"quality":"%s","ts":%s}'  # the value's text
+        self.batch = '{"value":%s,"unit":' + us + ',"quality":"%s","ts":%s}'
         # No value: null and bad, whatever the value and quality given ('%.0s' prints nothing).
         self.batch_null = '%.0s%.0s{"value":null,"unit":' + us + ',"quality":"bad","ts":%s}'
         self._keys: dict[str, bytes] = {}  # extra field name -> b',"name":'
@@ -173,13 +169,28 @@ def ts_text(ts: float) -> bytes:
     return b"%r" % ts
 
 
+def values_json(values: list[float]) -> bytes | None:
+    """A list of Python floats as one JSON array (orjson: each the shortest text that
+    round-trips, ``null`` for NaN and +-inf); None when an item is not a float or an int."""
+    try:
+        return orjson.dumps(values)
+    except TypeError:  # orjson.JSONEncodeError: numpy scalars and the like
+        return None
+
+
 def float_texts(values: list[float]) -> list[bytes | None]:
-    """The JSON text of each of a list of floats, formatted in one call (``repr`` of the list:
-    the shortest round-trip text of each); None for NaN and +-inf (no value)."""
+    """The JSON text of each of a list of floats, formatted in one call (`values_json`: the
+    shortest round-trip text of each); None for NaN and +-inf (no value)."""
     if not values:
         return []
-    text = repr(values).encode()
-    out: list[bytes | None] = text[1:-1].split(b", ")  # type: ignore[assignment]
+    text = values_json(values)
+    if text is not None and text.count(b",") == len(values) - 1:  # (not a list among them)
+        out: list[bytes | None] = text[1:-1].split(b",")  # type: ignore[assignment]
+        if b"n" in text:  # null (true and false have no n)
+            out = [None if t == b"null" else t for t in out]
+        return out
+    text = repr(values).encode()  # numpy scalars and the like: what their repr says
+    out = text[1:-1].split(b", ")  # type: ignore[assignment]
     if b"n" in text:  # nan, inf (a float's repr has no other n): no JSON number
         out = [None if t is None or t.endswith((b"nan", b"inf")) else t for t in out]
     return out
@@ -239,7 +250,13 @@ def _finite(o: Any) -> Any:
 
 
 def dumps(obj: Any) -> bytes:
-    """Compact, strictly valid JSON bytes for a status object (NaN/inf become null)."""
+    """Compact, strictly valid JSON bytes for a status object (NaN/inf become null), by orjson
+    (a tenth of the json module's time); what it refuses (a key not a str, an int past 64 bits)
+    the json module's way."""
+    try:
+        return orjson.dumps(obj, default=_default)
+    except TypeError:
+        pass
     try:
         return json.dumps(obj, separators=(",", ":"), allow_nan=False, ensure_ascii=False, default=_default).encode(
             "utf-8"

@@ -17,7 +17,7 @@ from typing import Any
 
 import zenoh
 
-from kilnd.bus.encoding import QUALITIES, SignalEncoder, dumps, float_texts, status_head, ts_text
+from kilnd.bus.encoding import QUALITIES, SignalEncoder, dumps, float_texts, status_head, ts_text, values_json
 from kilnd.bus.errors import BusError, zenoh_message
 from kilnd.signals.names import check_key
 from kilnd.signals.profiles import Decimals, ProfileEncoder
@@ -28,7 +28,6 @@ log = logging.getLogger(__name__)
 
 _time = time.time
 _QUALITIES = frozenset(QUALITIES)
-_is_integer = float.is_integer
 _MAX_BATCHES = 64  # distinct handle lists kept formatted (a task has a few, one per kind)
 
 
@@ -37,28 +36,24 @@ class _Batch:
     template of every sample (NUL between them: JSON escapes control characters, so no payload
     has one), and how many times it was sent (the handles' `sent` counts, kept lazily)."""
 
-    __slots__ = ("handles", "pubs", "parts", "texts", "nulls", "template", "count")
+    __slots__ = ("handles", "pubs", "parts", "nulls", "template", "count")
 
     def __init__(self, handles: tuple[int, ...], pubs: list[zenoh.Publisher], encoders: list[SignalEncoder]) -> None:
         self.handles = handles
         self.pubs = [pubs[h] for h in handles]
         self.parts = [encoders[h].batch for h in handles]
-        self.texts = [encoders[h].batch_text for h in handles]  # for a value given as text
         self.nulls = [encoders[h].batch_null for h in handles]  # for a non-finite value
         self.template = "\0".join(self.parts)
         self.count = 0
 
-    def special(self, values: list[float]) -> tuple[str, list[Any]]:
-        """The template and values of a cycle with integral or non-finite values among them:
-        those samples as `encode_text` makes them (repr: ``5.0``, ``-0.0``; null and bad)."""
-        parts, vals = self.parts.copy(), list[Any](values)
-        for k, v in enumerate(values):
-            if v - v != 0.0:
+    def with_nulls(self, texts: list[str]) -> str:
+        """The template of a cycle with non-finite values (``null``) among them: those samples
+        null and bad, as `SignalEncoder.encode_text` makes them."""
+        parts = self.parts.copy()
+        for k, text in enumerate(texts):
+            if text == "null":
                 parts[k] = self.nulls[k]
-            elif _is_integer(v):
-                parts[k] = self.texts[k]
-                vals[k] = repr(v)
-        return "\0".join(parts), vals
+        return "\0".join(parts)
 
 
 class SignalPublisher:
@@ -207,26 +202,20 @@ class SignalPublisher:
         """`put_many` without extras, of floats with known qualities, in one '%' format and one
         encode; -1 when that is not the case (the caller formats each)."""
         n = len(values)
-        try:
-            s = sum(values)  # NaN or inf among them (or an overflow) makes it non-finite
-            special = s - s != 0.0 or any(map(_is_integer, values))
-        except TypeError:  # not all floats: formatted one by one
-            return -1
         if len(handles) != n or len(qualities) != n:
             raise ValueError("put_many: handles, values and qualities differ in length")
         if not _QUALITIES.issuperset(qualities):
             return -1  # the caller's path says which
-        key = tuple(handles)
-        batch = self._batches.get(key)
-        if batch is None:
-            if len(self._batches) >= _MAX_BATCHES:
-                self._fold_batches()
-            batch = self._batches.setdefault(key, _Batch(key, self._pubs, self._encoders))
-        template = batch.template
-        if special:
-            template, values = batch.special(values)
+        text = values_json(values)
+        if text is None:
+            return -1
+        texts = text.decode()[1:-1].split(",")
+        if len(texts) != n:  # not all numbers (a list among them)
+            return -1
+        batch = self._batch(handles)
+        template = batch.template if b"n" not in text else batch.with_nulls(texts)
         args: list[Any] = [self._ts_str_of(ts)] * (3 * n)
-        args[0::3] = values
+        args[0::3] = texts
         args[1::3] = qualities
         payloads = (template % tuple(args)).encode().split(b"\0")
         batch.count += 1
@@ -237,6 +226,16 @@ class SignalPublisher:
         except Exception as exc:  # the rare failure: count it, send the rest one by one
             return n - self._batch_failed(batch, payloads, k, str(exc))
         return n
+
+    def _batch(self, handles: list[int]) -> _Batch:
+        """The batch of these handles (made at their first put together)."""
+        key = tuple(handles)
+        batch = self._batches.get(key)
+        if batch is None:
+            if len(self._batches) >= _MAX_BATCHES:
+                self._fold_batches()
+            batch = self._batches.setdefault(key, _Batch(key, self._pubs, self._encoders))
+        return batch
 
     def _batch_failed(self, batch: _Batch, payloads: list[bytes], k: int, message: str) -> int:
         """After the put of ``payloads[k]`` raised: count it, put the rest; the number failed."""
@@ -282,10 +281,21 @@ class SignalPublisher:
     def republish_many(self, handles: list[int], ts: float) -> list[int]:
         """`republish` of each handle; returns those that had nothing to send this way."""
         tail = self._ts_text(ts) + b"}"
-        heads, pubs, sent = self._heads, self._pubs, self._sent
+        heads = [self._heads[h] for h in handles]
+        if None not in heads:  # the usual round: every one has its last payload
+            batch = self._batch(handles)
+            batch.count += 1
+            k = 0
+            whole: list[bytes] = heads  # type: ignore[assignment]
+            try:
+                for k, pub in enumerate(batch.pubs):
+                    pub.put(whole[k] + tail)
+            except Exception as exc:
+                self._batch_failed(batch, [head + tail for head in whole], k, str(exc))
+            return []
+        pubs, sent = self._pubs, self._sent
         missing = []
-        for h in handles:
-            head = heads[h]
+        for h, head in zip(handles, heads):
             if head is None:
                 missing.append(h)
                 continue

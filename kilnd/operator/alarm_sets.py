@@ -70,43 +70,38 @@ class AlarmOutput:
     """Declares ``alarms/{name}`` for a board's alarms; publishes the due ones as JSON.
 
     An alarm republished as it was (the every-``republish_s`` round: most alarms are normal and
-    stay so) is sent as its last payload with the new ``ts`` (``Publisher.republish``): no dict,
-    no JSON encoding. Nothing is published when the publisher keeps none of the alarms."""
+    stay so) is sent as its last payload with the new ``ts``, all such of a round in one
+    ``Publisher.republish_many``: no dict, no JSON encoding. Nothing is published when the
+    publisher keeps none of the alarms."""
 
     def __init__(self, board: AlarmBoard, publisher: Publisher) -> None:
         self.board = board
         self.pub = publisher
         self._handles = {a.name: publisher.declare(ALARM_PREFIX + a.name, a.unit) for a in board}
-        self._said: dict[str, tuple] = {}  # what each alarm's last payload said, but its ts
-        self._same: list[tuple[int, Alarm]] = []  # this round's alarms unchanged since then
+        self._items = [(a, self._handles[a.name]) for a in board]
+        self._said: list[tuple | None] = [None] * len(self._items)  # each one's last payload, but its ts
         self._silent = not any(publisher.wants(h) for h in self._handles.values())
-        self._wall_offset = 0.0  # wall - monotonic, to stamp 'since' in wall time
-        self._wall = 0.0
 
     def publish(self, t: float, wall: float) -> None:
         if self._silent:
             return
-        self._wall_offset = wall - t
-        self._wall = wall
-        self._same = []
-        self.board.publish(t, self._emit)
-        if self._same:
-            missing = set(self.pub.republish_many([h for h, _ in self._same], wall))
-            for h, alarm in self._same:
-                if h in missing:
-                    self._put(h, alarm)
-
-    def _emit(self, alarm: Alarm) -> None:
-        handle = self._handles[alarm.name]
-        if self._said.get(alarm.name) == self._key(alarm):
-            self._same.append((handle, alarm))  # as last sent: republished with the new ts
-        else:
-            self._put(handle, alarm)
-
-    def _key(self, alarm: Alarm) -> tuple:
-        since = None if alarm.since is None else alarm.since + self._wall_offset
-        return (alarm.state, alarm.active, alarm.value, since, alarm.limit)
-
-    def _put(self, handle: int, alarm: Alarm) -> None:
-        key = self._said[alarm.name] = self._key(alarm)
-        self.pub.put_json(handle, alarm.to_json(key[3], self._wall))
+        offset = wall - t  # wall - monotonic, to stamp 'since' in wall time
+        every = self.board.round_due(t)
+        said = self._said
+        same: list[int] = []  # this round's alarms as last sent: republished with the new ts
+        for k, (a, h) in enumerate(self._items):
+            if not (every or a.changed):
+                continue
+            a.changed = False
+            since = a.since
+            key = (a.state, a.active, a.value, None if since is None else since + offset, a.limit)
+            if key == said[k]:
+                same.append(h)
+            else:
+                said[k] = key
+                self.pub.put_json(h, a.to_json(key[3], wall))
+        missing = self.pub.republish_many(same, wall) if same else None
+        if missing:  # none of the last payload kept to resend (a publisher without): sent whole
+            for (a, h), last in zip(self._items, said):
+                if h in missing and last is not None:
+                    self.pub.put_json(h, a.to_json(last[3], wall))

@@ -115,12 +115,18 @@ class AlarmBoard:
         a = self.alarms.get(name)
         return [name] if a is not None and a.ack() else []
 
+    def round_due(self, t: float) -> bool:
+        """True when every alarm is to be published now (every ``republish_s``), and the next
+        round is then counted from ``t``; else only the changed ones are."""
+        if t >= self._next_all:
+            self._next_all = t + self.republish_s
+            return True
+        return False
+
     def publish(self, t: float, emit) -> None:
         """Call ``emit(alarm)`` for each alarm to publish now: the changed ones, and all of them
         every ``republish_s``. Allocates nothing when nothing is due."""
-        every = t >= self._next_all
-        if every:
-            self._next_all = t + self.republish_s
+        every = self.round_due(t)
         for a in self._list:
             if every or a.changed:
                 a.changed = False
