@@ -424,9 +424,9 @@ def test_clients_through_a_python_router(zenoh_endpoint, key_prefix, wait_for) -
 
 
 def test_put_many_and_republish_send_what_put_and_put_json_send(zenoh_pair, key_prefix, wait_for) -> None:
-    # A cycle's samples in one put_many (values formatted in one call, one ts) are the payloads
-    # one put each gives (byte for byte with these values, whose 17 digits are their shortest);
-    # a status object republished with a new ts is the one put_json would send with that ts.
+    # A cycle's samples in one put_many (values formatted in one call, one ts) are byte for byte
+    # the payloads one put each gives (with these values: below 1e-4 the exponent's form may
+    # differ); a status object republished with a new ts is the one put_json would send with that ts.
     server, client, _ = zenoh_pair
     inbox = Inbox()
     client.declare_subscriber(f"{key_prefix}/**", inbox)
@@ -464,7 +464,7 @@ def test_put_many_and_republish_send_what_put_and_put_json_send(zenoh_pair, key_
 
 
 def test_put_many_decodes_as_put_for_every_kind_of_float(zenoh_pair, key_prefix, wait_for) -> None:
-    # put_many's one-format path writes 17 significant digits: each sample decodes to the float
+    # put_many's one-format path (orjson's text of the values): each sample decodes to the float
     # one put gives (the same bits, sign of zero too), the same JSON types (5.0 stays a float),
     # null and bad for NaN and inf, every field in order; and the handles' sent counts add up.
     server, client, _ = zenoh_pair
@@ -487,13 +487,20 @@ def test_put_many_decodes_as_put_for_every_kind_of_float(zenoh_pair, key_prefix,
                 inbox.samples.clear()
             assert pub.put_many(hs, values, quality, ts) == 60
             assert pub.put_many(hs[1:4], values[1:4], quality[1:4], ts) == 3  # all finite, non-integral
-            return wait_for(lambda: len(inbox.samples) == 63, 1.0)
+            assert pub.put_many(hs, values, quality, ts, extras) == 60
+            return wait_for(lambda: len(inbox.samples) == 123, 1.0)
 
+        extras = {"std": values[::-1], "source": [f"é,{k % 2}" if k % 7 == 0 else "x" for k in range(60)]}
         assert wait_for(arrived, 10.0, poll=0.1)
         got = {s[0]: s[1] for s in inbox.samples[:60]}
+        with_extras = {s[0]: s[1] for s in inbox.samples[63:]}
         for k in range(len(hs)):
+            enc = SignalEncoder(units[k % len(units)])
+            mine = decode(with_extras[f"{key_prefix}/s/{k}"])
+            one = decode(enc.encode(values[k], quality[k], ts, **{n: c[k] for n, c in extras.items()}))
+            assert list(mine) == list(one) and json.dumps(mine) == json.dumps(one), k  # (NaN std: null)
             mine = decode(got[f"{key_prefix}/s/{k}"])
-            one = decode(SignalEncoder(units[k % len(units)]).encode(values[k], quality[k], ts))
+            one = decode(enc.encode(values[k], quality[k], ts))
             assert list(mine) == list(one) and mine == one, k
             assert [type(v) for v in mine.values()] == [type(v) for v in one.values()], k
             if isinstance(one["value"], float):
@@ -501,3 +508,4 @@ def test_put_many_decodes_as_put_for_every_kind_of_float(zenoh_pair, key_prefix,
         assert decode(got[f"{key_prefix}/s/0"])["value"] is None  # NaN
         sent = [pub.sent(h) for h in hs]
         assert sent[0] == sent[4] and sent[1] == sent[0] + 1 and sum(sent) == len(hs) * sent[0] + 3
+        assert sent[0] % 2 == 0  # as many with extras as without

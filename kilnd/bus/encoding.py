@@ -75,8 +75,6 @@ class SignalEncoder:
         "_keys",
         "plain",
         "null",
-        "batch",
-        "batch_null",
     )
 
     def __init__(self, unit: str) -> None:
@@ -98,13 +96,19 @@ class SignalEncoder:
         # a sample without extras, `plain[q] % (value_text, ts_text)`; `null % ts_text`.
         self.plain = self._closed
         self.null = self._bad_null_closed
-        # For a batch of samples formatted by one str '%' (SignalPublisher.put_many): the slots are
-        # the value's text (`float_texts`), the quality label, the ts text.
-        us = u.decode("utf-8")
-        self.batch = '{"value":%s,"unit":' + us + ',"quality":"%s","ts":%s}'
-        # No value: null and bad, whatever the value and quality given ('%.0s' prints nothing).
-        self.batch_null = '%.0s%.0s{"value":null,"unit":' + us + ',"quality":"bad","ts":%s}'
         self._keys: dict[str, bytes] = {}  # extra field name -> b',"name":'
+
+    def batch_templates(self, names: tuple[str, ...] = ()) -> tuple[str, str]:
+        """For samples formatted by one str '%' (SignalPublisher.put_many): the template of a
+        sample whose slots are the value's JSON text, the quality label, the ts text and each
+        extra field's JSON text, in ``names``' order; and that of a sample without a value
+        (null and bad, whatever value and quality it is given: '%.0s' prints nothing)."""
+        unit = _quote(self.unit).decode("utf-8")
+        tail = "".join(self._key(n).decode("utf-8") + "%s" for n in names) + "}"
+        return (
+            '{"value":%s,"unit":' + unit + ',"quality":"%s","ts":%s' + tail,
+            '%.0s%.0s{"value":null,"unit":' + unit + ',"quality":"bad","ts":%s' + tail,
+        )
 
     def _key(self, name: str) -> bytes:
         frag = self._keys.get(name)

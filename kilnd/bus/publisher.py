@@ -32,17 +32,25 @@ _MAX_BATCHES = 64  # distinct handle lists kept formatted (a task has a few, one
 
 
 class _Batch:
-    """The handles of one ``put_many`` call site, formatted together: their publishers, one str
-    template of every sample (NUL between them: JSON escapes control characters, so no payload
-    has one), and how many times it was sent (the handles' `sent` counts, kept lazily)."""
+    """The handles of one ``put_many`` call site (with its extra fields), formatted together:
+    their publishers, one str template of every sample (NUL between them: JSON escapes control
+    characters, so no payload has one), and how many times it was sent (the handles' `sent`
+    counts, kept lazily)."""
 
     __slots__ = ("handles", "pubs", "parts", "nulls", "template", "count")
 
-    def __init__(self, handles: tuple[int, ...], pubs: list[zenoh.Publisher], encoders: list[SignalEncoder]) -> None:
+    def __init__(
+        self,
+        handles: tuple[int, ...],
+        names: tuple[str, ...],
+        pubs: list[zenoh.Publisher],
+        encoders: list[SignalEncoder],
+    ) -> None:
         self.handles = handles
         self.pubs = [pubs[h] for h in handles]
-        self.parts = [encoders[h].batch for h in handles]
-        self.nulls = [encoders[h].batch_null for h in handles]  # for a non-finite value
+        templates = [encoders[h].batch_templates(names) for h in handles]
+        self.parts = [t for t, _ in templates]
+        self.nulls = [t for _, t in templates]  # for a non-finite value
         self.template = "\0".join(self.parts)
         self.count = 0
 
@@ -54,6 +62,16 @@ class _Batch:
             if text == "null":
                 parts[k] = self.nulls[k]
         return "\0".join(parts)
+
+
+def _json_items(items: list[Any], n: int) -> list[str] | None:
+    """The JSON text of each of ``n`` items (`values_json`: floats, ints, bools, strings); None
+    when they are not all such, or a string among them has a comma."""
+    text = values_json(items)
+    if text is None:
+        return None
+    texts = text.decode()[1:-1].split(",")
+    return texts if len(texts) == n else None
 
 
 class SignalPublisher:
@@ -78,7 +96,7 @@ class SignalPublisher:
         self._ts: tuple[float, bytes] = (float("nan"), b"")  # the last ts and its text
         self._ts_str: tuple[float, str] = (float("nan"), "")  # the same as str
         self._profiles: dict[int, ProfileEncoder] = {}  # by handle, made at a profile's first put
-        self._batches: dict[tuple[int, ...], _Batch] = {}  # put_many's, by its handles
+        self._batches: dict[tuple[int | str, ...], _Batch] = {}  # put_many's, by handles and extras
         self._closed = False
         self._lock = threading.Lock()  # declare/close only; never taken by put
 
@@ -163,8 +181,8 @@ class SignalPublisher:
         list with each sample's value (None: no such field on that sample). The same payloads as
         one `put` each, with the values formatted in one call. Returns how many were handed to
         zenoh (the rest failed and were counted)."""
-        if not extras and values:
-            ok = self._put_batch(handles, values, qualities, ts)
+        if values:
+            ok = self._put_batch(handles, values, qualities, ts, extras)
             if ok >= 0:
                 return ok
         tsb = self._ts_text(ts)
@@ -198,25 +216,43 @@ class SignalPublisher:
             ok += 1
         return ok
 
-    def _put_batch(self, handles: list[int], values: list[float], qualities: list[str], ts: float) -> int:
-        """`put_many` without extras, of floats with known qualities, in one '%' format and one
-        encode; -1 when that is not the case (the caller formats each)."""
+    def _put_batch(
+        self,
+        handles: list[int],
+        values: list[float],
+        qualities: list[str],
+        ts: float,
+        extras: dict[str, list[Any]] | None,
+    ) -> int:
+        """`put_many` of floats with known qualities (and extra fields of numbers or strings,
+        one for every sample) in one '%' format and one encode; -1 when that is not the case
+        (the caller formats each)."""
         n = len(values)
         if len(handles) != n or len(qualities) != n:
             raise ValueError("put_many: handles, values and qualities differ in length")
         if not _QUALITIES.issuperset(qualities):
             return -1  # the caller's path says which
-        text = values_json(values)
-        if text is None:
+        texts = _json_items(values, n)
+        if texts is None:
             return -1
-        texts = text.decode()[1:-1].split(",")
-        if len(texts) != n:  # not all numbers (a list among them)
-            return -1
-        batch = self._batch(handles)
-        template = batch.template if b"n" not in text else batch.with_nulls(texts)
-        args: list[Any] = [self._ts_str_of(ts)] * (3 * n)
-        args[0::3] = texts
-        args[1::3] = qualities
+        names: tuple[str, ...] = ()
+        columns = []
+        if extras:
+            names = tuple(extras)
+            for name in names:
+                column = extras[name]
+                items = None if len(column) != n or None in column else _json_items(column, n)
+                if items is None:  # a sample without this field, or not numbers nor strings
+                    return -1
+                columns.append(items)
+        batch = self._batch(handles, names)
+        template = batch.template if "null" not in texts else batch.with_nulls(texts)
+        stride = 3 + len(names)
+        args: list[Any] = [self._ts_str_of(ts)] * (stride * n)
+        args[0::stride] = texts
+        args[1::stride] = qualities
+        for j, items in enumerate(columns):
+            args[3 + j :: stride] = items
         payloads = (template % tuple(args)).encode().split(b"\0")
         batch.count += 1
         k = 0
@@ -227,14 +263,14 @@ class SignalPublisher:
             return n - self._batch_failed(batch, payloads, k, str(exc))
         return n
 
-    def _batch(self, handles: list[int]) -> _Batch:
-        """The batch of these handles (made at their first put together)."""
-        key = tuple(handles)
+    def _batch(self, handles: list[int], names: tuple[str, ...] = ()) -> _Batch:
+        """The batch of these handles and extra fields (made at their first put together)."""
+        key: tuple[int | str, ...] = (*handles, *names)  # (names str, handles int: a key is one batch's)
         batch = self._batches.get(key)
         if batch is None:
             if len(self._batches) >= _MAX_BATCHES:
                 self._fold_batches()
-            batch = self._batches.setdefault(key, _Batch(key, self._pubs, self._encoders))
+            batch = self._batches.setdefault(key, _Batch(tuple(handles), names, self._pubs, self._encoders))
         return batch
 
     def _batch_failed(self, batch: _Batch, payloads: list[bytes], k: int, message: str) -> int:
