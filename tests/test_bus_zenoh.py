@@ -482,18 +482,23 @@ def test_put_many_decodes_as_put_for_every_kind_of_float(zenoh_pair, key_prefix,
         hs = [pub.declare(f"s/{k}", units[k % len(units)]) for k in range(60)]
         assert wait_for(lambda: server.info.peers_zid(), 5.0)
 
+        rounds = []
+
         def arrived() -> bool:
             with inbox.lock:
                 inbox.samples.clear()
+            rounds.append(1)
             assert pub.put_many(hs, values, quality, ts) == 60
             assert pub.put_many(hs[1:4], values[1:4], quality[1:4], ts) == 3  # all finite, non-integral
             assert pub.put_many(hs, values, quality, ts, extras) == 60
-            return wait_for(lambda: len(inbox.samples) == 123, 1.0)
+            return wait_for(lambda: len(inbox.samples) >= 123, 1.0)
 
         extras = {"std": values[::-1], "source": [f"é,{k % 2}" if k % 7 == 0 else "x" for k in range(60)]}
         assert wait_for(arrived, 10.0, poll=0.1)
-        got = {s[0]: s[1] for s in inbox.samples[:60]}
-        with_extras = {s[0]: s[1] for s in inbox.samples[63:]}
+        with inbox.lock:
+            samples = list(inbox.samples)
+        got = {key: p for key, p, _, _ in samples if b'"std"' not in p}
+        with_extras = {key: p for key, p, _, _ in samples if b'"std"' in p}
         for k in range(len(hs)):
             enc = SignalEncoder(units[k % len(units)])
             mine = decode(with_extras[f"{key_prefix}/s/{k}"])
@@ -507,5 +512,5 @@ def test_put_many_decodes_as_put_for_every_kind_of_float(zenoh_pair, key_prefix,
                 assert math.copysign(1.0, mine["value"]) == math.copysign(1.0, one["value"]), k
         assert decode(got[f"{key_prefix}/s/0"])["value"] is None  # NaN
         sent = [pub.sent(h) for h in hs]
-        assert sent[0] == sent[4] and sent[1] == sent[0] + 1 and sum(sent) == len(hs) * sent[0] + 3
-        assert sent[0] % 2 == 0  # as many with extras as without
+        n = len(rounds)
+        assert sent[0] == sent[4] == 2 * n and sent[1] == 3 * n and sum(sent) == 123 * n

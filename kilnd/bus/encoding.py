@@ -16,12 +16,12 @@ copy. Floats are written with ``repr`` (the shortest text that round-trips exact
 formatting is most of the cost, so a cycle's samples, which share one ``ts``, format it once
 (``ts_text``), and :func:`float_texts` formats a whole list of values in one call.
 
-A cycle's values are formatted together by ``orjson`` (:func:`float_texts`): the same shortest
-round-trip digits as ``repr``, ~30 times faster (``repr`` of a full-precision double takes
-~0.6 us). Its text differs from ``repr``'s only in the exponent's form of small numbers
-(``1e-5`` as ``0.00001``, ``1e-08`` as ``1e-8``): a JSON reader gets the same float. The
-samples put together (``SignalPublisher.put_many``) are then made by one ``str %`` of the
-templates of all of them (``SignalEncoder.batch``).
+A cycle's values are formatted together by ``orjson`` (:func:`values_json`), ~30 times faster
+than ``repr`` (~0.6 us for a full-precision double) and the same text: the shortest digits that
+round-trip, but for magnitudes below 1e-4 (``0.00005`` for ``5e-05``, ``1e-8`` for ``1e-08``),
+which are seen in its text and formatted by ``repr`` instead, so that the bytes stay those of
+``repr`` and of ``json.dumps``. The samples put together (``SignalPublisher.put_many``) are then
+made by one ``str %`` of the templates of all of them (``SignalEncoder.batch_templates``).
 """
 
 from __future__ import annotations
@@ -173,13 +173,23 @@ def ts_text(ts: float) -> bytes:
     return b"%r" % ts
 
 
+def repr_like(text: bytes) -> bool:
+    """Whether orjson's ``text`` of numbers is what ``repr`` (and ``json.dumps``) writes: it is
+    unless a magnitude below 1e-4 is among them, which orjson writes ``0.00005`` or ``1e-8``
+    where ``repr`` has ``5e-05`` and ``1e-08`` (a false alarm, as in ``10.00001``, only costs
+    the slower way)."""
+    return b"e-" not in text and b"0.0000" not in text
+
+
 def values_json(values: list[float]) -> bytes | None:
-    """A list of Python floats as one JSON array (orjson: each the shortest text that
-    round-trips, ``null`` for NaN and +-inf); None when an item is not a float or an int."""
+    """A list of Python floats as one JSON array (orjson: each the text ``repr`` gives,
+    ``null`` for NaN and +-inf); None when an item is not a float or an int, or orjson's text
+    is not ``repr``'s (`repr_like`)."""
     try:
-        return orjson.dumps(values)
+        text = orjson.dumps(values)
     except TypeError:  # orjson.JSONEncodeError: numpy scalars and the like
         return None
+    return text if repr_like(text) else None
 
 
 def float_texts(values: list[float]) -> list[bytes | None]:
@@ -255,10 +265,12 @@ def _finite(o: Any) -> Any:
 
 def dumps(obj: Any) -> bytes:
     """Compact, strictly valid JSON bytes for a status object (NaN/inf become null), by orjson
-    (a tenth of the json module's time); what it refuses (a key not a str, an int past 64 bits)
-    the json module's way."""
+    (a tenth of the json module's time, the same bytes); what it refuses (a key not a str, an
+    int past 64 bits) or writes otherwise (`repr_like`) the json module's way."""
     try:
-        return orjson.dumps(obj, default=_default)
+        text = orjson.dumps(obj, default=_default)
+        if repr_like(text):
+            return text
     except TypeError:
         pass
     try:

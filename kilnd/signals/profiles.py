@@ -29,6 +29,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+import orjson
 
 from kilnd.signals.quality import LABELS, Quality
 
@@ -138,67 +139,25 @@ def profile_payload(
 # ---------------------------------------------------------------------------------------------
 # the bus encoding, in bulk
 # ---------------------------------------------------------------------------------------------
-_MAX_DECIMALS = 4  # beyond, repr() of a small rounded value may use an exponent (1e-05)
-_BULK_MIN = 256  # fewer values: repr() of each is quicker than the matrix's fixed cost
-_LIMIT = 1e15 - 1  # |k| below: at most 15 digits, a decimal repr() gives back as it is
-_POW10 = 10 ** np.arange(16, dtype=np.int64)
-_ZERO, _MINUS, _DOT, _COMMA = b"0-.,"
-_NULL = np.frombuffer(b"null", dtype=np.uint8)
+_NUMPY = orjson.OPT_SERIALIZE_NUMPY
 
 
 def json_numbers(values: Sequence[float] | np.ndarray, decimals: int | None) -> bytes:
     """``v1,v2,...``: the JSON numbers of ``values`` rounded as ``np.round(values, decimals)``
     rounds them (None: as they are), each the text ``repr()`` gives (``231.5``, ``231.0``,
-    ``-0.0``), ``null`` where not finite. With 0-4 decimals, magnitudes below
-    ``1e15 / 10**decimals`` and 256 values or more, made for all values at once
-    (:func:`_fixed`), else per value."""
+    ``-0.0``), ``null`` where not finite: by orjson, all at once (~30 ns a value), unless a
+    magnitude below 1e-4 is among them, which orjson writes otherwise (``0.00005``, ``1e-8``):
+    then per value."""
     v = np.asarray(values, dtype=float).ravel()
     if decimals is not None:
-        if 0 <= decimals <= _MAX_DECIMALS and v.size >= _BULK_MIN:
-            finite = np.isfinite(v)
-            x = np.where(finite, v, 0.0)
-            if np.abs(x).max() < _LIMIT / 10**decimals:
-                return _fixed(np.rint(x * float(10**decimals)), finite, decimals)  # np.round's k
         with np.errstate(over="ignore"):  # 1e308 rounded overflows: inf, no value
             v = np.round(v, decimals)
-    if np.isfinite(v).all():
-        return ",".join(map(repr, v.tolist())).encode()
+    if not v.size:
+        return b""
+    text = orjson.dumps(np.ascontiguousarray(v), option=_NUMPY)
+    if b"e-" not in text and b"0.0000" not in text:  # what repr writes (kilnd.bus.encoding.repr_like)
+        return text[1:-1]
     return ",".join(repr(x) if x - x == 0.0 else "null" for x in v.tolist()).encode()
-
-
-def _fixed(k: np.ndarray, finite: np.ndarray, d: int) -> bytes:
-    """The text of ``k / 10**d`` (k integral, ``|k| < 1e15``) as repr() writes it, from one
-    character matrix: a row per number of sign, integer digits, dot, fraction (d = 0 writes
-    ".0") and comma, of which each row keeps its minus sign or first integer digit to its last
-    non-zero fraction digit (one at least), and the comma."""
-    n = k.size
-    a = np.abs(k).astype(np.int64)
-    nd = np.searchsorted(_POW10, a, side="right")  # the digits of a (0 for 0)
-    ni = max(int(nd.max()) - d, 1)  # integer columns
-    dot = 1 + ni
-    cols = dot + max(d, 1) + 2
-    m = np.full((n, cols), _ZERO, dtype=np.uint8)
-    rest = a
-    for c in [*range(dot + d, dot, -1), *range(ni, 0, -1)]:  # the digits, last first
-        rest, digit = np.divmod(rest, 10)
-        m[:, c] = digit + _ZERO
-    m[:, dot] = _DOT
-    m[:, -1] = _COMMA
-    neg = np.signbit(k)  # -0.0 too: repr(np.round(-0.04, 1)) is '-0.0'
-    first = dot - np.maximum(nd - d, 1) - neg
-    rows = np.flatnonzero(neg)
-    m[rows, first[rows]] = _MINUS
-    last = np.full(n, dot + max(d, 1))
-    for j in range(1, d):  # the fraction's trailing zeros go, one digit stays
-        last -= a % _POW10[j] == 0
-    if not finite.all():
-        rows = np.flatnonzero(~finite)
-        m[rows, :4] = _NULL
-        first[rows], last[rows] = 0, 3
-    c = np.arange(cols)
-    keep = (c >= first[:, None]) & (c <= last[:, None])
-    keep[:, -1] = True
-    return m[keep].tobytes()[:-1]
 
 
 def _label_cells() -> tuple[np.ndarray, np.ndarray]:
