@@ -189,8 +189,8 @@ class ProfileEncoder:
     """The bus payload of one profile signal, as JSON bytes: ``encode(...)`` gives the bytes of
     ``json.dumps(profile_payload(..., decimals), separators=(",", ":"))`` (kilnd.bus.encoding's
     form). The positions' text is kept while the positions do not change (a scanner's points, a
-    task's section centres), the quality labels' while they do not; with ``decimals`` the values
-    are formatted in bulk (:func:`json_numbers`). Positions that are not finite and increasing
+    task's section centres), the quality labels' while they do not; the values are formatted in
+    bulk (:func:`json_numbers`). Positions that are not finite and increasing
     once rounded (what :func:`parse_profile` refuses) raise ValueError. Not thread-safe: one
     encoder per publishing thread and signal."""
 
