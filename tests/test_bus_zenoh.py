@@ -514,3 +514,20 @@ def test_put_many_decodes_as_put_for_every_kind_of_float(zenoh_pair, key_prefix,
         sent = [pub.sent(h) for h in hs]
         n = len(rounds)
         assert sent[0] == sent[4] == 2 * n and sent[1] == 3 * n and sum(sent) == 123 * n
+
+
+def test_put_many_counts_every_sample_past_the_kept_call_sites(zenoh_pair, key_prefix) -> None:
+    # A publisher keeps the formatting of a few dozen call sites; a put with yet another handle
+    # list is formatted for the call, and every sample handed to zenoh is counted either way.
+    server, _, _ = zenoh_pair
+    with SignalPublisher(server, key_prefix) as pub:
+        hs = [pub.declare(f"c/{k}", "degC") for k in range(80)]
+        for k in range(1, 81):  # 80 handle lists
+            assert pub.put_many(hs[:k], [1.5] * k, ["good"] * k, 1.0) == k
+        assert pub.put_many(hs[:2], [2.5, 3.5], ["good", "bad"], 2.0) == 2
+        st = [pub.declare(f"st/{k}") for k in range(3)]
+        for h in st:
+            assert pub.put_json(h, {"n": h, "ts": 1.0})
+        assert pub.republish_many(st, 2.0) == [] and pub.republish_many(st[:1], 3.0) == []
+        assert [pub.sent(h) for h in hs] == [80 - k + (k < 2) for k in range(80)]
+        assert [pub.sent(h) for h in st] == [3, 2, 2] and pub.total_errors == 0

@@ -65,17 +65,7 @@ class SignalEncoder:
     programming error and raises ValueError.
     """
 
-    __slots__ = (
-        "unit",
-        "_head",
-        "_closed",
-        "_open",
-        "_bad_null_closed",
-        "_bad_null_open",
-        "_keys",
-        "plain",
-        "null",
-    )
+    __slots__ = ("unit", "_head", "_closed", "_open", "_bad_null_closed", "_bad_null_open", "_keys", "plain", "null")
 
     def __init__(self, unit: str) -> None:
         if not isinstance(unit, str):

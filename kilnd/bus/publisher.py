@@ -28,31 +28,33 @@ log = logging.getLogger(__name__)
 
 _time = time.time
 _QUALITIES = frozenset(QUALITIES)
-_MAX_BATCHES = 64  # distinct handle lists kept formatted (a task has a few, one per kind)
+_MAX_BATCHES = 64  # handle lists kept (a task has a few call sites; beyond, each call makes its own)
 
 
 class _Batch:
-    """The handles of one ``put_many`` call site (with its extra fields), formatted together:
-    their publishers, one str template of every sample (NUL between them: JSON escapes control
-    characters, so no payload has one), and how many times it was sent (the handles' `sent`
-    counts, kept lazily)."""
+    """The handles of one ``put_many`` call site (with its extra fields) or one round of
+    republished status objects: their publishers, for ``put_many`` one str template of every
+    sample (NUL between them: JSON escapes control characters, so no payload has one), and how
+    many times it was sent (the handles' `sent` counts, kept lazily while it is kept)."""
 
-    __slots__ = ("handles", "pubs", "parts", "nulls", "template", "count")
+    __slots__ = ("handles", "pubs", "parts", "nulls", "template", "count", "kept")
 
     def __init__(
         self,
         handles: tuple[int, ...],
-        names: tuple[str, ...],
+        names: tuple[str, ...] | None,
         pubs: list[zenoh.Publisher],
         encoders: list[SignalEncoder],
+        kept: bool,
     ) -> None:
         self.handles = handles
         self.pubs = [pubs[h] for h in handles]
-        templates = [encoders[h].batch_templates(names) for h in handles]
+        templates = [] if names is None else [encoders[h].batch_templates(names) for h in handles]
         self.parts = [t for t, _ in templates]
         self.nulls = [t for _, t in templates]  # for a non-finite value
         self.template = "\0".join(self.parts)
         self.count = 0
+        self.kept = kept
 
     def with_nulls(self, texts: list[str]) -> str:
         """The template of a cycle with non-finite values (``null``) among them: those samples
@@ -96,7 +98,7 @@ class SignalPublisher:
         self._ts: tuple[float, bytes] = (float("nan"), b"")  # the last ts and its text
         self._ts_str: tuple[float, str] = (float("nan"), "")  # the same as str
         self._profiles: dict[int, ProfileEncoder] = {}  # by handle, made at a profile's first put
-        self._batches: dict[tuple[int | str, ...], _Batch] = {}  # put_many's, by handles and extras
+        self._batches: dict[tuple[int | str | None, ...], _Batch] = {}  # by handles and extras
         self._closed = False
         self._lock = threading.Lock()  # declare/close only; never taken by put
 
@@ -162,11 +164,10 @@ class SignalPublisher:
         return text
 
     def _ts_str_of(self, ts: float) -> str:
-        last = self._ts_str
+        last = self._ts_str  # (a task's thread may replace it meanwhile: read once)
         if ts is last[0]:
             return last[1]
-        self._ts_text(ts)
-        return self._ts_str[1]
+        return self._ts_text(ts).decode()
 
     def put_many(
         self,
@@ -254,7 +255,7 @@ class SignalPublisher:
         for j, items in enumerate(columns):
             args[3 + j :: stride] = items
         payloads = (template % tuple(args)).encode().split(b"\0")
-        batch.count += 1
+        self._count_sent(batch)
         k = 0
         try:
             for k, pub in enumerate(batch.pubs):
@@ -263,15 +264,25 @@ class SignalPublisher:
             return n - self._batch_failed(batch, payloads, k, str(exc))
         return n
 
-    def _batch(self, handles: list[int], names: tuple[str, ...] = ()) -> _Batch:
-        """The batch of these handles and extra fields (made at their first put together)."""
-        key: tuple[int | str, ...] = (*handles, *names)  # (names str, handles int: a key is one batch's)
-        batch = self._batches.get(key)
+    def _batch(self, handles: list[int], names: tuple[str, ...] | None = ()) -> _Batch:
+        """The batch of these handles and extra fields (None: a republish round), made at their
+        first put together; once `_MAX_BATCHES` are kept, made for the one call."""
+        key: tuple[int | str | None, ...] = (*handles, *(names if names is not None else (None,)))
+        batch = self._batches.get(key)  # (names str, handles int: a key is one batch's)
         if batch is None:
-            if len(self._batches) >= _MAX_BATCHES:
-                self._fold_batches()
-            batch = self._batches.setdefault(key, _Batch(tuple(handles), names, self._pubs, self._encoders))
+            kept = len(self._batches) < _MAX_BATCHES
+            batch = _Batch(tuple(handles), names, self._pubs, self._encoders, kept)
+            if kept:
+                batch = self._batches.setdefault(key, batch)
         return batch
+
+    def _count_sent(self, batch: _Batch) -> None:
+        """One more sample of each of the batch's handles (a failed put takes its own back)."""
+        if batch.kept:
+            batch.count += 1
+        else:
+            for h in batch.handles:
+                self._sent[h] += 1
 
     def _batch_failed(self, batch: _Batch, payloads: list[bytes], k: int, message: str) -> int:
         """After the put of ``payloads[k]`` raised: count it, put the rest; the number failed."""
@@ -287,13 +298,6 @@ class SignalPublisher:
                 self._count(h, str(exc))
                 failed += 1
         return failed
-
-    def _fold_batches(self) -> None:
-        """Forget the formatted batches (too many distinct handle lists), their counts kept."""
-        batches, self._batches = self._batches, {}
-        for b in batches.values():
-            for h in b.handles:
-                self._sent[h] += b.count
 
     def put_json(self, handle: int, obj: dict[str, Any]) -> bool:
         """Publish a status object (loop statistics, ...) as compact JSON; NaN becomes null. An
@@ -319,8 +323,8 @@ class SignalPublisher:
         tail = self._ts_text(ts) + b"}"
         heads = [self._heads[h] for h in handles]
         if None not in heads:  # the usual round: every one has its last payload
-            batch = self._batch(handles)
-            batch.count += 1
+            batch = self._batch(handles, None)
+            self._count_sent(batch)
             k = 0
             whole: list[bytes] = heads  # type: ignore[assignment]
             try:
