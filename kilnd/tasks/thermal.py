@@ -190,6 +190,8 @@ class ThermalTask:
         ]
         self._pub_heat = wants(self._heat_handle)
         self._truth = [(h, read) for h, read in self._truth if wants(h)]
+        self._truth_handles = [h for h, _ in self._truth]
+        self._truth_good = ["good"] * len(self._truth)
         # A sim backend can give every truth value at once, in the order of hw.truth.
         truth_values = getattr(self.hw, "truth_values", None)
         all_truth = self.publish_truth and len(self._truth) == len(getattr(self.hw, "truth", ()))
@@ -409,5 +411,5 @@ class ThermalTask:
             pub.put(self._heat_handle, float(value[fuel_i]) * self.heating_value, LABELS[q], wall)
         if self._truth:
             truth = self._truth_values() if self._truth_values is not None else [read() for _, read in self._truth]
-            pub.put_many([h for h, _ in self._truth], truth, ["good"] * len(truth), wall)
+            pub.put_many(self._truth_handles, truth, self._truth_good, wall)
         self._alarm_out.publish(t, wall)
