@@ -7,6 +7,7 @@ import math
 import socket
 import threading
 
+import numpy as np
 import pytest
 import zenoh
 from pydantic import ValidationError
@@ -424,8 +425,8 @@ def test_clients_through_a_python_router(zenoh_endpoint, key_prefix, wait_for) -
 
 def test_put_many_and_republish_send_what_put_and_put_json_send(zenoh_pair, key_prefix, wait_for) -> None:
     # A cycle's samples in one put_many (values formatted in one call, one ts) are byte for byte
-    # the payloads one put each gives; a status object republished with a new ts is the one
-    # put_json would send with that ts.
+    # the payloads one put each gives (with these values: below 1e-4 the exponent's form may
+    # differ); a status object republished with a new ts is the one put_json would send with that ts.
     server, client, _ = zenoh_pair
     inbox = Inbox()
     client.declare_subscriber(f"{key_prefix}/**", inbox)
@@ -460,3 +461,73 @@ def test_put_many_and_republish_send_what_put_and_put_json_send(zenoh_pair, key_
         assert decode(got[1])["quality"] == "bad" and decode(got[1])["value"] is None
         with pytest.raises(ValueError, match="quality"):
             pub.put_many(hs[:1], [1.0], ["fine"], ts)
+
+
+def test_put_many_decodes_as_put_for_every_kind_of_float(zenoh_pair, key_prefix, wait_for) -> None:
+    # put_many's one-format path (orjson's text of the values): each sample decodes to the float
+    # one put gives (the same bits, sign of zero too), the same JSON types (5.0 stays a float),
+    # null and bad for NaN and inf, every field in order; and the handles' sent counts add up.
+    server, client, _ = zenoh_pair
+    inbox = Inbox()
+    client.declare_subscriber(f"{key_prefix}/**", inbox)
+    rng = np.random.default_rng(7)
+    special = [math.nan, math.inf, -math.inf, -0.0, 0.0, 5.0, -3.0, 1e22, 1e-300, 5e-324, 0.1, 1287.4]
+    values = (rng.uniform(-1, 1, 60) * 10.0 ** rng.integers(-30, 30, 60)).tolist()
+    values[::5] = special
+    values = values[:60]
+    quality = [("good", "uncertain", "bad")[k % 3] for k in range(60)]
+    units = ["degC", "W", "100%", "°C", 'a"b']
+    ts = 1765555200.123456
+    with SignalPublisher(server, key_prefix) as pub:
+        hs = [pub.declare(f"s/{k}", units[k % len(units)]) for k in range(60)]
+        assert wait_for(lambda: server.info.peers_zid(), 5.0)
+
+        rounds = []
+
+        def arrived() -> bool:
+            with inbox.lock:
+                inbox.samples.clear()
+            rounds.append(1)
+            assert pub.put_many(hs, values, quality, ts) == 60
+            assert pub.put_many(hs[1:4], values[1:4], quality[1:4], ts) == 3  # all finite, non-integral
+            assert pub.put_many(hs, values, quality, ts, extras) == 60
+            return wait_for(lambda: len(inbox.samples) >= 123, 1.0)
+
+        extras = {"std": values[::-1], "source": [f"é,{k % 2}" if k % 7 == 0 else "x" for k in range(60)]}
+        assert wait_for(arrived, 10.0, poll=0.1)
+        with inbox.lock:
+            samples = list(inbox.samples)
+        got = {key: p for key, p, _, _ in samples if b'"std"' not in p}
+        with_extras = {key: p for key, p, _, _ in samples if b'"std"' in p}
+        for k in range(len(hs)):
+            enc = SignalEncoder(units[k % len(units)])
+            mine = decode(with_extras[f"{key_prefix}/s/{k}"])
+            one = decode(enc.encode(values[k], quality[k], ts, **{n: c[k] for n, c in extras.items()}))
+            assert list(mine) == list(one) and json.dumps(mine) == json.dumps(one), k  # (NaN std: null)
+            mine = decode(got[f"{key_prefix}/s/{k}"])
+            one = decode(enc.encode(values[k], quality[k], ts))
+            assert list(mine) == list(one) and mine == one, k
+            assert [type(v) for v in mine.values()] == [type(v) for v in one.values()], k
+            if isinstance(one["value"], float):
+                assert math.copysign(1.0, mine["value"]) == math.copysign(1.0, one["value"]), k
+        assert decode(got[f"{key_prefix}/s/0"])["value"] is None  # NaN
+        sent = [pub.sent(h) for h in hs]
+        n = len(rounds)
+        assert sent[0] == sent[4] == 2 * n and sent[1] == 3 * n and sum(sent) == 123 * n
+
+
+def test_put_many_counts_every_sample_past_the_kept_call_sites(zenoh_pair, key_prefix) -> None:
+    # A publisher keeps the formatting of a few dozen call sites; a put with yet another handle
+    # list is formatted for the call, and every sample handed to zenoh is counted either way.
+    server, _, _ = zenoh_pair
+    with SignalPublisher(server, key_prefix) as pub:
+        hs = [pub.declare(f"c/{k}", "degC") for k in range(80)]
+        for k in range(1, 81):  # 80 handle lists
+            assert pub.put_many(hs[:k], [1.5] * k, ["good"] * k, 1.0) == k
+        assert pub.put_many(hs[:2], [2.5, 3.5], ["good", "bad"], 2.0) == 2
+        st = [pub.declare(f"st/{k}") for k in range(3)]
+        for h in st:
+            assert pub.put_json(h, {"n": h, "ts": 1.0})
+        assert pub.republish_many(st, 2.0) == [] and pub.republish_many(st[:1], 3.0) == []
+        assert [pub.sent(h) for h in hs] == [80 - k + (k < 2) for k in range(80)]
+        assert [pub.sent(h) for h in st] == [3, 2, 2] and pub.total_errors == 0
