@@ -64,7 +64,7 @@ def local_errors(seconds: float) -> None:
                         self.omega_m - r.omega_m,
                         self.i_a - r.i_a,
                         self.theta_m - r.theta_m,
-                        self.current_pi.integral - r.current_pi.integral,
+                        self.pi_integral - r.pi_integral,
                         self.load_torque - r.load_torque,
                     )
                 )

@@ -27,6 +27,8 @@ from kilnd.runtime.backends import BackendError
 from kilnd.signals.names import slice_key
 from kilnd.signals.points import Point
 from sim_hardware.kiln import SimDrive, SimThermal
+from sim_hardware.plant import drive_kernels as dk
+from sim_hardware.plant.drive import DrivePlant
 from sim_hardware.sensor_faults import SensorFaultError, SensorFaults
 from sim_hardware.wiring import Source, Wiring
 
@@ -194,8 +196,10 @@ _ENCODER, _LEM, _OTHER = 0, 1, 2
 class SimDriveHardware:
     """The drive task's inputs and output. While no sensor fault is set, the sources are read
     without the fault table's wrapper and the encoder and the LEM sensor inline (what the
-    wiring's sources and kilnd.io.scaling compute, in the same float operations); the command
-    goes to the drive as the wiring's sink would take it. The same values, fewer calls at 1 kHz."""
+    wiring's sources and kilnd.io.scaling compute, in the same float operations); for the usual
+    two inputs an exact plant step and both readings are one kernel call
+    (drive_kernels.step_and_sense). The command goes to the drive as the wiring's sink would take
+    it. The same values, fewer calls at 1 kHz."""
 
     def __init__(self, wiring: Wiring, inputs: list[Point], outputs: list[Point], gear: float) -> None:
         self.sim = wiring.drive
@@ -217,6 +221,10 @@ class SimDriveHardware:
         if sorted(kinds) == [_ENCODER, _LEM]:
             (ie, _, _, cpr, _), (il, _, _, a, b) = sorted(self._direct, key=lambda d: d[1])
             self._pair = (ie, cpr, il, a, b)
+            lem = self.sim.current_sensor  # its parameters are fixed from here on
+            r = math.inf if lem.range_a is None else lem.range_a
+            self._sense = dk.new_vector(dk.SENSOR_SIZE)
+            self._sense[:] = [float(cpr), lem.gain, lem.offset_a, lem.noise_std_a, r, float(a), float(b)]
         self._sinks = []
         for p in outputs:
             sink = wiring.sink(p.device, p.channel)
@@ -247,7 +255,41 @@ class SimDriveHardware:
         last, self._t_last = self._t_last, t  # lockstep: the plant advances to the read's time
         if last is not None and t > last:
             sim = self.sim
-            sim.plant.step(t - last, sim.command)
+            plant = sim.plant
+            pair = self._pair
+            if pair is not None and self._faults.none_set and type(plant) is DrivePlant:
+                # an exact step and both readings in one call; a substep falls through
+                g = sim.current_sensor._gauss
+                gi = g._i
+                noise = g._arr if dk.ENABLED else g._buf
+                code, count, amps = dk.step_and_sense(
+                    plant.x, plant.maps, self._sense, noise, gi, sim.command, t - last
+                )
+                while code < 0:
+                    if code == dk.NEED_SENSOR_NOISE:  # the plant draws before the sensor, as below
+                        if plant.kiln.load_noise_std_nm > 0.0 and plant.x[dk.NOISE_I] >= dk.NOISE_BLOCK:
+                            plant.prepare(dk.NEED_NOISE, t - last)
+                        g._refill()
+                    else:
+                        plant.prepare(code, t - last)
+                    gi = g._i
+                    noise = g._arr if dk.ENABLED else g._buf
+                    code, count, amps = dk.step_and_sense(
+                        plant.x, plant.maps, self._sense, noise, gi, sim.command, t - last
+                    )
+                if code:
+                    g._i = gi + 1
+                    plant.command = sim.command
+                    ie, _, il, _, _ = pair
+                    value, quality, stamp = image.value, image.quality, image.stamp
+                    value[ie] = count
+                    quality[ie] = GOOD
+                    stamp[ie] = t
+                    value[il] = amps
+                    quality[il] = GOOD if amps == amps else scaling.BAD
+                    stamp[il] = t
+                    return
+            plant.step(t - last, sim.command)
         value, quality, stamp = image.value, image.quality, image.stamp
         if not self._faults.none_set:
             for i, src in enumerate(self._sources):

@@ -304,7 +304,7 @@ def test_exact_steps_on_a_jittering_clock():
         exact.step(float(dt), 0.12)
         sub.step(float(dt), 0.12)
     assert exact.time_s - t0 == pytest.approx(float(dts.sum()), rel=1e-12)
-    assert len(exact._maps) <= 122  # 1 ms +- 60 us on a 1 us grid (and the 1 ms made up front)
+    assert exact.maps_made <= 122  # 1 ms +- 60 us on a 1 us grid (and the 1 ms made up front)
     assert abs(exact._carry) <= 0.5e-6
     # closed to nothing: the same reference open loop, so the speeds drift apart only by the
     # substeps' own error accumulated over 3 s

@@ -60,14 +60,27 @@ import numpy as np
 
 from kilnd.algorithms.linalg import discretize
 from kilnd.algorithms.pi import PI, current_pi_gains
+from sim_hardware.plant import drive_kernels as dk
 from sim_hardware.plant.drive_params import AmplifierParams, G, KilnLoadParams, MotorParams
 
 __all__ = ["DrivePlant"]
 
 _TWO_PI = 2.0 * math.pi
 _RPM = 60.0 / _TWO_PI  # rad/s -> rpm
-_GRID_PER_S = 1_000_000  # exact maps are kept per step length on a 1 us grid
+_GRID_PER_S = dk.GRID_PER_S  # exact maps are kept per step length on a 1 us grid
 DISCRETISATIONS = ("exact", "substep")
+
+
+def _in_x(i: int) -> property:
+    """An attribute kept in DrivePlant.x[i], read as a Python float."""
+
+    def get(self: DrivePlant) -> float:
+        return float(self.x[i])
+
+    def set_(self: DrivePlant, value: float) -> None:
+        self.x[i] = value
+
+    return property(get, set_)
 
 
 class DrivePlant:
@@ -83,12 +96,10 @@ class DrivePlant:
     """
 
     __slots__ = (
-        "motor", "kiln", "amplifier", "rng", "j_eq", "current_mode", "current_pi", "enabled", "command",
-        "omega_m", "theta_m", "i_a", "v_a", "time_s", "load_noise_nm", "burden_kg", "w_lin",
-        "max_exact_step_s", "exact_steps", "substepped_steps",
-        "_max_substep_s", "_discretisation", "_exact_ok", "_w_eps", "_w_s", "_unb", "_inv_n", "_coef",
-        "_noise_buf", "_noise_i", "_maps", "_grid_map", "_imax", "_vmax", "_ke", "_unb_phase", "_carry",
-        "_burden_from", "_burden_until", "_tc",
+        "motor", "kiln", "amplifier", "rng", "j_eq", "current_mode", "current_pi", "_enabled", "command",
+        "burden_kg", "w_lin", "substepped_steps", "x", "maps",
+        "_max_substep_s", "_discretisation", "_w_eps", "_w_s", "_unb", "_inv_n", "_coef",
+        "_grid_map", "_imax", "_vmax", "_ke",
     )  # fmt: skip
 
     def __init__(
@@ -116,6 +127,10 @@ class DrivePlant:
         self.kiln = kiln
         self.amplifier = amplifier
         self.rng = rng
+        # The state and what the exact step needs in one vector (layout: drive_kernels), read
+        # and written through the properties below.
+        self.x = dk.new_vector(dk.STATE_SIZE)
+        self.x[dk.NOISE_I] = dk.NOISE_BLOCK  # the noise block is drawn at the first use
         self._max_substep_s = float(max_substep_s)
         self.j_eq = kiln.j_eq(motor.j_m)
         self.current_mode = amplifier.mode == "current"
@@ -126,42 +141,95 @@ class DrivePlant:
         self._unb = kiln.unbalance_kg_m * G / kiln.gear_ratio
         self._inv_n = 1.0 / kiln.gear_ratio
         self._coef: dict[float, tuple[int, float, float, float]] = {}
-        self._noise_buf: list[float] = []
-        self._noise_i = 0
         # The exact steps: where they apply (|w| > w_lin: tanh and the Stribeck term are flat to
-        # 1e-12 there), and their maps by step length in grid steps.
+        # 1e-12 there), and their maps by step length in grid steps (a table, rows made on use).
         self._discretisation = discretisation
-        self.max_exact_step_s = float(max_exact_step_s)
-        self._exact_ok = self.current_mode and discretisation == "exact"
         w_lin = 14.0 * self._w_eps
         if kiln.breakaway_ratio != 1.0:
             w_lin = max(w_lin, 5.3 * self._w_s)
         self.w_lin = w_lin
-        self._maps: dict[int, tuple[float, ...]] = {}
         self._imax, self._vmax, self._ke = amplifier.i_max, amplifier.v_max, motor.k_e
-        self._unb_phase = kiln.unbalance_phase_rad
         self._grid_map: np.ndarray | None = None
-        self.exact_steps = 0
+        x = self.x
+        x[dk.UNB], x[dk.INV_N], x[dk.PHASE] = self._unb, self._inv_n, kiln.unbalance_phase_rad
+        x[dk.KP], x[dk.KE], x[dk.VMAX], x[dk.IMAX], x[dk.W_LIN] = (
+            self.current_pi.kp, self._ke, self._vmax, self._imax, w_lin,
+        )  # fmt: skip
+        self.max_exact_step_s = max_exact_step_s  # (allocates the table)
         self.substepped_steps = 0
-        self.enabled = True
+        self._enabled = True
+        self._exact_on()
         self.command = 0.0
         self.reset(omega0=omega0, theta0=theta0)
         self._coefficients(1e-3)
-        if self._exact_ok:
+        if self.x[dk.EXACT_ON]:
             self._exact_map(round(1e-3 * _GRID_PER_S))
 
     # ----------------------------------------------------------------------------- state
     def reset(self, *, omega0: float = 0.0, theta0: float = 0.0, i0: float = 0.0) -> None:
-        self.omega_m = float(omega0)
-        self.theta_m = float(theta0)
-        self.i_a = float(i0)
-        self.v_a = 0.0
-        self.time_s = 0.0
-        self.load_noise_nm = 0.0
-        self._carry = 0.0  # time the exact steps' grid has not integrated yet (< 0.5 us)
+        x = self.x
+        x[dk.OMEGA] = omega0
+        x[dk.THETA] = theta0
+        x[dk.I_A] = i0
+        x[dk.V_A] = 0.0
+        x[dk.TIME] = 0.0
+        x[dk.LOAD_NOISE] = 0.0
+        x[dk.CARRY] = 0.0  # time the exact steps' grid has not integrated yet (< 0.5 us)
         self.current_pi.reset(0.0)
-        self._burden_from, self._burden_until = math.inf, -math.inf  # burden_kg holds in between
+        x[dk.INTEGRAL] = self.current_pi.integral
+        x[dk.BURDEN_FROM], x[dk.BURDEN_UNTIL] = math.inf, -math.inf  # burden_kg holds in between
         self._set_burden(self.kiln.burden_at(0.0))
+
+    # The state, in x
+    omega_m = _in_x(dk.OMEGA)
+    theta_m = _in_x(dk.THETA)
+    i_a = _in_x(dk.I_A)
+    v_a = _in_x(dk.V_A)
+    time_s = _in_x(dk.TIME)
+    load_noise_nm = _in_x(dk.LOAD_NOISE)
+    _carry = _in_x(dk.CARRY)
+    _tc = _in_x(dk.TC)
+    _burden_from = _in_x(dk.BURDEN_FROM)
+    _burden_until = _in_x(dk.BURDEN_UNTIL)
+
+    @property
+    def pi_integral(self) -> float:
+        """The amplifier's current PI integral (V): the exact steps keep it in x."""
+        return float(self.x[dk.INTEGRAL])
+
+    @property
+    def exact_steps(self) -> int:
+        return int(self.x[dk.EXACT_STEPS])
+
+    @property
+    def maps_made(self) -> int:
+        """How many step lengths have their exact map."""
+        return sum(1 for row in self.maps if row[dk.MAP_MADE])
+
+    @property
+    def enabled(self) -> bool:
+        return self._enabled
+
+    @enabled.setter
+    def enabled(self, on: bool) -> None:
+        self._enabled = bool(on)
+        self._exact_on()
+
+    @property
+    def max_exact_step_s(self) -> float:
+        return float(self.x[dk.MAX_EXACT])
+
+    @max_exact_step_s.setter
+    def max_exact_step_s(self, s: float) -> None:
+        if not s >= 0.0:
+            raise ValueError("max_exact_step_s must be >= 0")
+        self.x[dk.MAX_EXACT] = s
+        # every k that 0 < dt <= s with a carry below half a grid step rounds to
+        self.maps = dk.new_table(int(s * _GRID_PER_S) + 2, dk.MAP_SIZE)
+
+    def _exact_on(self) -> None:
+        on = self.current_mode and self._discretisation == "exact" and self._enabled
+        self.x[dk.EXACT_ON] = 1.0 if on else 0.0
 
     @property
     def discretisation(self) -> str:
@@ -172,7 +240,7 @@ class DrivePlant:
         if mode not in DISCRETISATIONS:
             raise ValueError(f"discretisation must be one of {DISCRETISATIONS}, got {mode!r}")
         self._discretisation = mode
-        self._exact_ok = self.current_mode and mode == "exact"
+        self._exact_on()
 
     @property
     def max_substep_s(self) -> float:
@@ -196,18 +264,19 @@ class DrivePlant:
 
     def _set_burden(self, m: float) -> None:
         self.burden_kg = m
-        self._tc = self.kiln.coulomb_torque_motor_nm(m)
+        self.x[dk.TC] = self.kiln.coulomb_torque_motor_nm(m)
 
     def _update_burden(self, t: float) -> None:
         """The burden profile's value at t; it is looked up again only once it may change."""
         prof = self.kiln.burden_profile
+        x = self.x
         if prof is None:
-            self._burden_from, self._burden_until = -math.inf, math.inf
+            x[dk.BURDEN_FROM], x[dk.BURDEN_UNTIL] = -math.inf, math.inf
             return
         m = self.kiln.burden_at(t)
         if m != self.burden_kg:
             self._set_burden(m)
-        self._burden_from, self._burden_until = prof.held_over(t)
+        x[dk.BURDEN_FROM], x[dk.BURDEN_UNTIL] = prof.held_over(t)
 
     def _load(self, w: float, theta: float) -> tuple[float, float]:
         """(T_load, dT_load/dw clipped at >= 0) with the current burden and noise."""
@@ -234,15 +303,18 @@ class DrivePlant:
             self._coef[dt] = c
         return c
 
+    def _refill_noise(self) -> None:
+        self.x[dk.NOISE0 :] = self.rng.standard_normal(dk.NOISE_BLOCK).tolist()  # type: ignore[union-attr]
+        self.x[dk.NOISE_I] = 0.0
+
     def _noise_step(self, dt: float) -> None:
-        k = self.kiln
-        i = self._noise_i
-        if i >= len(self._noise_buf):
-            self._noise_buf = self.rng.standard_normal(1024).tolist()
-            i = 0
-        self._noise_i = i + 1
+        k, x = self.kiln, self.x
+        if x[dk.NOISE_I] >= dk.NOISE_BLOCK:
+            self._refill_noise()
+        i = int(x[dk.NOISE_I])
+        x[dk.NOISE_I] = i + 1
         a = math.exp(-dt / k.load_noise_tau_s)
-        self.load_noise_nm = a * self.load_noise_nm + k.load_noise_std_nm * math.sqrt(1.0 - a * a) * self._noise_buf[i]
+        x[dk.LOAD_NOISE] = a * x[dk.LOAD_NOISE] + k.load_noise_std_nm * math.sqrt(1.0 - a * a) * float(x[dk.NOISE0 + i])
 
     # ----------------------------------------------------------------------------- exact steps
     def _continuous(self) -> tuple[np.ndarray, np.ndarray]:
@@ -262,13 +334,12 @@ class DrivePlant:
         b = np.array([[kp / la, 0.0], [ki, 0.0], [0.0, -1.0 / j], [0.0, 0.0]])
         return a, b
 
-    def _exact_map(self, k: int) -> tuple[float, ...]:
-        """The step of k grid steps: rows i, I, w, delta theta over columns i, I, w, i_ref,
-        T_load, flat, then the burden noise's coefficients, the step and its half. The map of one
-        grid step raised to the k-th power (the ZOH map of k*dt with the inputs held is the k-th
-        power of that of dt)."""
-        c = self._maps.get(k)
-        if c is None:
+    def _exact_map(self, k: int) -> None:
+        """Row k of the table, the step of k grid steps (layout: drive_kernels): rows i, I, w,
+        delta theta over columns i, I, w, i_ref, T_load, flat, then the burden noise's
+        coefficients, the step and its half. The map of one grid step raised to the k-th power
+        (the ZOH map of k*dt with the inputs held is the k-th power of that of dt)."""
+        if not self.maps[k][dk.MAP_MADE]:
             if self._grid_map is None:
                 f, g = discretize(*self._continuous(), 1.0 / _GRID_PER_S)
                 aug = np.eye(6)
@@ -278,73 +349,35 @@ class DrivePlant:
             kiln, h = self.kiln, k / _GRID_PER_S
             a = math.exp(-h / kiln.load_noise_tau_s)  # the burden noise over the step: a x + b N(0, 1)
             b = kiln.load_noise_std_nm * math.sqrt(1.0 - a * a)
-            c = (*e[:4][:, [0, 1, 2, 4, 5]].ravel().tolist(), a, b, h, 0.5 * h)
-            self._maps[k] = c  # at most max_exact_step_s * 1e6 of them
-        return c
+            self.maps[k][:] = [*e[:4][:, [0, 1, 2, 4, 5]].ravel().tolist(), a, b, h, 0.5 * h, 1.0]
 
     # ----------------------------------------------------------------------------- stepping
     def step(self, dt: float, command: float) -> None:
         """Advance by dt (s) with `command` held: armature current reference (A) in current mode,
         armature voltage (V) in voltage mode."""
         command = float(command)
-        if self._exact_ok and self.enabled and 0.0 < dt <= self.max_exact_step_s:
-            # An exact step if the drive is in the linear regime (module docstring); where it is
-            # not, nothing below has been changed that the substeps do not redo.
-            w = self.omega_m
-            wl = self.w_lin
-            carry = self._carry + dt
-            k = round(carry * _GRID_PER_S)
-            if (w > wl or w < -wl) and k >= 1:
-                c = self._maps.get(k)
-                if c is None:
-                    c = self._exact_map(k)
-                imax = self._imax
-                iref = -imax if command < -imax else (imax if command > imax else command)
-                t = self.time_s
-                if not self._burden_from <= t < self._burden_until:
-                    self._update_burden(t)
-                (
-                    f00, f01, f02, f03, f04, f10, f11, f12, f13, f14,
-                    f20, f21, f22, f23, f24, f30, f31, f32, f33, f34,
-                    na, nb, h, half,
-                ) = c  # fmt: skip
-                tn = self.load_noise_nm
-                noise_i = self._noise_i
-                if nb:  # burden avalanche noise: one draw per step
-                    if noise_i >= len(self._noise_buf):
-                        self._noise_buf = self.rng.standard_normal(1024).tolist()  # type: ignore[union-attr]
-                        self._noise_i = noise_i = 0
-                    tn = na * tn + nb * self._noise_buf[noise_i]
-                    noise_i += 1
-                # T_load held over the step: +-T_c, the noise, the eccentric term at mid-step.
-                tl = (self._tc if w > 0.0 else -self._tc) + tn
-                th = self.theta_m
-                if self._unb:
-                    tl += self._unb * math.sin((th + half * w) * self._inv_n + self._unb_phase)
-                pi = self.current_pi
-                kp, ke, vmax = pi.kp, self._ke, self._vmax
-                i, ii = self.i_a, pi.integral
-                w1 = f20 * i + f21 * ii + f22 * w + f23 * iref + f24 * tl
-                # the amplifier off its rails at both ends (so all through), and w1 still beyond
-                # the friction's steep zone (not stopping, not reversing)
-                if -vmax < kp * (iref - i) + ii + ke * w < vmax and (w1 > wl if w > 0.0 else w1 < -wl):
-                    i1 = f00 * i + f01 * ii + f02 * w + f03 * iref + f04 * tl
-                    ii1 = f10 * i + f11 * ii + f12 * w + f13 * iref + f14 * tl
-                    v1 = kp * (iref - i1) + ii1 + ke * w1
-                    if -vmax < v1 < vmax:
-                        self.theta_m = th + (f30 * i + f31 * ii + f32 * w + f33 * iref + f34 * tl)
-                        self.omega_m = w1
-                        self.i_a = i1
-                        self.v_a = v1
-                        pi.integral = ii1  # (its output and saturated flag are the substeps' business)
-                        self.load_noise_nm = tn
-                        self._noise_i = noise_i
-                        self._carry = carry - h
-                        self.time_s = t + dt
-                        self.command = command
-                        self.exact_steps += 1
-                        return
+        # An exact step if the drive is in the linear regime (module docstring); where it is not,
+        # the kernel has changed nothing and the substeps run.
+        code = dk.exact_step(self.x, self.maps, command, dt)
+        while code < 0:
+            self.prepare(code, dt)
+            code = dk.exact_step(self.x, self.maps, command, dt)
+        if code:
+            self.command = command
+            return
         self._substeps(dt, command)
+
+    def prepare(self, code: int, dt: float) -> None:
+        """What a kernel's NEED_* code asks for before the step of dt is tried again."""
+        x = self.x
+        if code == dk.NEED_MAP:
+            self._exact_map(round((float(x[dk.CARRY]) + dt) * _GRID_PER_S))
+        elif code == dk.NEED_BURDEN:
+            self._update_burden(float(x[dk.TIME]))
+        elif code == dk.NEED_NOISE:
+            self._refill_noise()
+        else:
+            raise ValueError(f"no preparation for code {code}")
 
     def _substeps(self, dt: float, command: float) -> None:
         if not dt > 0.0:
@@ -354,6 +387,7 @@ class DrivePlant:
         self.command = command
         self.substepped_steps += 1
         n, h, a, bi = self._coefficients(dt)
+        self.current_pi.integral = float(self.x[dk.INTEGRAL])  # the exact steps move it in x
         kiln = self.kiln
         t = self.time_s
         if not self._burden_from <= t < self._burden_until:
@@ -443,11 +477,13 @@ class DrivePlant:
                 th += half_h * (w + w_new)
                 w = w_new
 
-        self.omega_m = w
-        self.theta_m = th
-        self.i_a = i
-        self.v_a = v
-        self.time_s += dt
+        x = self.x
+        x[dk.OMEGA] = w
+        x[dk.THETA] = th
+        x[dk.I_A] = i
+        x[dk.V_A] = v
+        x[dk.TIME] += dt
+        x[dk.INTEGRAL] = self.current_pi.integral
 
     # ----------------------------------------------------------------------------- outputs
     @property
