@@ -223,8 +223,19 @@ class SimDriveHardware:
             self._pair = (ie, cpr, il, a, b)
             lem = self.sim.current_sensor  # its parameters are fixed from here on
             r = math.inf if lem.range_a is None else lem.range_a
-            self._sense = dk.new_vector(dk.SENSOR_SIZE)
-            self._sense[:] = [float(cpr), lem.gain, lem.offset_a, lem.noise_std_a, r, float(a), float(b)]
+            self._sense = dk.new_vector(dk.S_NOISE0 + lem._gauss._block)
+            self._sense[: dk.S_NOISE0] = [
+                float(cpr),
+                lem.gain,
+                lem.offset_a,
+                lem.noise_std_a,
+                r,
+                float(a),
+                float(b),
+                0.0,
+            ]
+            self._sensed_block: object = None  # the LEM noise block copied into _sense
+            dk.step_and_sense(self.sim.plant.x, self._sense, 0, 0.0, 0.0)  # compiled now, not in the loop
         self._sinks = []
         for p in outputs:
             sink = wiring.sink(p.device, p.channel)
@@ -260,25 +271,20 @@ class SimDriveHardware:
             if pair is not None and self._faults.none_set and type(plant) is DrivePlant:
                 # an exact step and both readings in one call; a substep falls through
                 g = sim.current_sensor._gauss
-                gi = g._i
-                noise = g._arr if dk.ENABLED else g._buf
-                code, count, amps = dk.step_and_sense(
-                    plant.x, plant.maps, self._sense, noise, gi, sim.command, t - last
-                )
+                if g._arr is not self._sensed_block:
+                    self._copy_noise(g)
+                code, count, amps = dk.step_and_sense(plant.x, self._sense, g._i, sim.command, t - last)
                 while code < 0:
                     if code == dk.NEED_SENSOR_NOISE:  # the plant draws before the sensor, as below
                         if plant.kiln.load_noise_std_nm > 0.0 and plant.x[dk.NOISE_I] >= dk.NOISE_BLOCK:
                             plant.prepare(dk.NEED_NOISE, t - last)
                         g._refill()
+                        self._copy_noise(g)
                     else:
                         plant.prepare(code, t - last)
-                    gi = g._i
-                    noise = g._arr if dk.ENABLED else g._buf
-                    code, count, amps = dk.step_and_sense(
-                        plant.x, plant.maps, self._sense, noise, gi, sim.command, t - last
-                    )
+                    code, count, amps = dk.step_and_sense(plant.x, self._sense, g._i, sim.command, t - last)
                 if code:
-                    g._i = gi + 1
+                    g._i += 1
                     plant.command = sim.command
                     ie, _, il, _, _ = pair
                     value, quality, stamp = image.value, image.quality, image.stamp
@@ -326,6 +332,15 @@ class SimDriveHardware:
             else:
                 value[i], quality[i] = _scaled(self._sources[i], raw())  # type: ignore[misc]
             stamp[i] = t
+
+    def _copy_noise(self, g) -> None:
+        """The LEM's noise block into the sensor vector (once per block: a kernel call with one
+        array fewer is ~130 ns cheaper)."""
+        n = len(g._buf)  # 0 before the first block, then its block length
+        s = self._sense
+        s[dk.S_NOISE0 : dk.S_NOISE0 + n] = g._buf
+        s[dk.S_NOISE_N] = n
+        self._sensed_block = g._arr
 
     def write(self, t: float, dt: float, image: IOImage) -> None:
         out = image.out

@@ -97,7 +97,7 @@ class DrivePlant:
 
     __slots__ = (
         "motor", "kiln", "amplifier", "rng", "j_eq", "current_mode", "current_pi", "_enabled", "command",
-        "burden_kg", "w_lin", "substepped_steps", "x", "maps",
+        "burden_kg", "w_lin", "substepped_steps", "x",
         "_max_substep_s", "_discretisation", "_w_eps", "_w_s", "_unb", "_inv_n", "_coef",
         "_grid_map", "_imax", "_vmax", "_ke",
     )  # fmt: skip
@@ -128,8 +128,8 @@ class DrivePlant:
         self.amplifier = amplifier
         self.rng = rng
         # The state and what the exact step needs in one vector (layout: drive_kernels), read
-        # and written through the properties below.
-        self.x = dk.new_vector(dk.STATE_SIZE)
+        # and written through the properties below; max_exact_step_s sizes its table of maps.
+        self.x = dk.new_vector(dk.MAPS0)
         self.x[dk.NOISE_I] = dk.NOISE_BLOCK  # the noise block is drawn at the first use
         self._max_substep_s = float(max_substep_s)
         self.j_eq = kiln.j_eq(motor.j_m)
@@ -155,7 +155,7 @@ class DrivePlant:
         x[dk.KP], x[dk.KE], x[dk.VMAX], x[dk.IMAX], x[dk.W_LIN] = (
             self.current_pi.kp, self._ke, self._vmax, self._imax, w_lin,
         )  # fmt: skip
-        self.max_exact_step_s = max_exact_step_s  # (allocates the table)
+        self.max_exact_step_s = max_exact_step_s  # (allocates the table of maps)
         self.substepped_steps = 0
         self._enabled = True
         self._exact_on()
@@ -164,6 +164,7 @@ class DrivePlant:
         self._coefficients(1e-3)
         if self.x[dk.EXACT_ON]:
             self._exact_map(round(1e-3 * _GRID_PER_S))
+        dk.exact_step(self.x, 0.0, 0.0)  # compiled (or loaded from the cache) now, not in the loop
 
     # ----------------------------------------------------------------------------- state
     def reset(self, *, omega0: float = 0.0, theta0: float = 0.0, i0: float = 0.0) -> None:
@@ -204,7 +205,8 @@ class DrivePlant:
     @property
     def maps_made(self) -> int:
         """How many step lengths have their exact map."""
-        return sum(1 for row in self.maps if row[dk.MAP_MADE])
+        x = self.x
+        return sum(1 for k in range(int(x[dk.MAP_ROWS])) if x[dk.MAPS0 + k * dk.MAP_SIZE + dk.MAP_MADE])
 
     @property
     def enabled(self) -> bool:
@@ -223,9 +225,13 @@ class DrivePlant:
     def max_exact_step_s(self, s: float) -> None:
         if not s >= 0.0:
             raise ValueError("max_exact_step_s must be >= 0")
-        self.x[dk.MAX_EXACT] = s
-        # every k that 0 < dt <= s with a carry below half a grid step rounds to
-        self.maps = dk.new_table(int(s * _GRID_PER_S) + 2, dk.MAP_SIZE)
+        # rows for every k that 0 < dt <= s with a carry below half a grid step rounds to; the
+        # maps made so far are dropped
+        rows = int(s * _GRID_PER_S) + 2
+        x = dk.new_vector(dk.MAPS0 + rows * dk.MAP_SIZE)
+        x[: dk.MAPS0] = self.x[: dk.MAPS0]
+        x[dk.MAX_EXACT], x[dk.MAP_ROWS] = s, rows
+        self.x = x
 
     def _exact_on(self) -> None:
         on = self.current_mode and self._discretisation == "exact" and self._enabled
@@ -304,7 +310,7 @@ class DrivePlant:
         return c
 
     def _refill_noise(self) -> None:
-        self.x[dk.NOISE0 :] = self.rng.standard_normal(dk.NOISE_BLOCK).tolist()  # type: ignore[union-attr]
+        self.x[dk.NOISE0 : dk.MAPS0] = self.rng.standard_normal(dk.NOISE_BLOCK).tolist()  # type: ignore[union-attr]
         self.x[dk.NOISE_I] = 0.0
 
     def _noise_step(self, dt: float) -> None:
@@ -339,7 +345,8 @@ class DrivePlant:
         delta theta over columns i, I, w, i_ref, T_load, flat, then the burden noise's
         coefficients, the step and its half. The map of one grid step raised to the k-th power
         (the ZOH map of k*dt with the inputs held is the k-th power of that of dt)."""
-        if not self.maps[k][dk.MAP_MADE]:
+        at = dk.MAPS0 + k * dk.MAP_SIZE
+        if not self.x[at + dk.MAP_MADE]:
             if self._grid_map is None:
                 f, g = discretize(*self._continuous(), 1.0 / _GRID_PER_S)
                 aug = np.eye(6)
@@ -349,7 +356,7 @@ class DrivePlant:
             kiln, h = self.kiln, k / _GRID_PER_S
             a = math.exp(-h / kiln.load_noise_tau_s)  # the burden noise over the step: a x + b N(0, 1)
             b = kiln.load_noise_std_nm * math.sqrt(1.0 - a * a)
-            self.maps[k][:] = [*e[:4][:, [0, 1, 2, 4, 5]].ravel().tolist(), a, b, h, 0.5 * h, 1.0]
+            self.x[at : at + dk.MAP_SIZE] = [*e[:4][:, [0, 1, 2, 4, 5]].ravel().tolist(), a, b, h, 0.5 * h, 1.0]
 
     # ----------------------------------------------------------------------------- stepping
     def step(self, dt: float, command: float) -> None:
@@ -358,10 +365,10 @@ class DrivePlant:
         command = float(command)
         # An exact step if the drive is in the linear regime (module docstring); where it is not,
         # the kernel has changed nothing and the substeps run.
-        code = dk.exact_step(self.x, self.maps, command, dt)
+        code = dk.exact_step(self.x, command, dt)
         while code < 0:
             self.prepare(code, dt)
-            code = dk.exact_step(self.x, self.maps, command, dt)
+            code = dk.exact_step(self.x, command, dt)
         if code:
             self.command = command
             return

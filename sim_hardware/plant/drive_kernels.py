@@ -3,13 +3,14 @@ where it is installed, else the same functions run as Python.
 
 `exact_step` is DrivePlant's exact (zero-order-hold) step, `step_and_sense` that step followed by
 what the simulated drive I/O reads after it: the encoder's count and the LEM current sensor with
-its noise. They work on the plant's state vector (DrivePlant.x, the layout below) and the table of
-exact maps by step length, so a call passes three or four arrays and a few floats instead of
-twenty attributes (numba's dispatch costs ~30 ns per float argument and ~100 ns per array,
-measured). A kernel changes nothing and returns a negative code when Python has to act first
-(make a map, look the burden profile up, refill a noise block), 0 where the step is not an exact
-one (the caller substeps), 1 when it has stepped. The simulation is the only user: the daemon's
-control law stays Python.
+its noise. They work on the plant's vector (DrivePlant.x, the layout below: the state, the
+parameters, the burden noise block and the table of exact maps by step length) and the sensors'
+vector, so a call passes one or two arrays and a few floats instead of twenty attributes
+(numba's dispatch costs ~30 ns per float argument and ~130 ns per array, measured). A kernel
+changes nothing and returns a negative code when Python has to act first (make a map, look the
+burden profile up, refill a noise block), 0 where the step is not an exact one (the caller
+substeps), 1 when it has stepped. The simulation is the only user: the daemon's control law stays
+Python.
 """
 
 from __future__ import annotations
@@ -20,16 +21,17 @@ import numpy as np
 
 from kilnd.algorithms.jit import ENABLED, kernel
 
-# DrivePlant.x: the state, then the parameters the exact step needs, then the burden noise block.
+# DrivePlant.x: the state, the parameters the exact step needs, the burden noise block, then
+# MAP_ROWS rows of MAP_SIZE: row k the exact map of a step of k grid steps.
 I_A, INTEGRAL, OMEGA, THETA, LOAD_NOISE, V_A, TIME, CARRY = range(8)
 TC, UNB, INV_N, PHASE, KP, KE, VMAX, IMAX, W_LIN = range(8, 17)
-EXACT_ON, MAX_EXACT, BURDEN_FROM, BURDEN_UNTIL, NOISE_I, EXACT_STEPS = range(17, 23)
+EXACT_ON, MAX_EXACT, BURDEN_FROM, BURDEN_UNTIL, NOISE_I, EXACT_STEPS, MAP_ROWS = range(17, 24)
 NOISE0 = 24
 NOISE_BLOCK = 1024
-STATE_SIZE = NOISE0 + NOISE_BLOCK
+MAPS0 = NOISE0 + NOISE_BLOCK
 
-# A row of the exact-map table: rows i, I, w, delta theta over columns i, I, w, i_ref, T_load
-# (flat, 20), the burden noise's a and b, the step and its half, and 1.0 once the row is made.
+# A row of the exact maps: rows i, I, w, delta theta over columns i, I, w, i_ref, T_load (flat,
+# 20), the burden noise's a and b, the step and its half, and 1.0 once the row is made.
 MAP_NA, MAP_NB, MAP_H, MAP_HALF, MAP_MADE = 20, 21, 22, 23, 24
 MAP_SIZE = 25
 GRID_PER_S = 1_000_000  # exact maps are kept per step length on a 1 us grid
@@ -46,13 +48,8 @@ def new_vector(n: int) -> list[float] | np.ndarray:
     return np.zeros(n) if ENABLED else [0.0] * n
 
 
-def new_table(rows: int, n: int) -> list[list[float]] | np.ndarray:
-    """rows vectors of n zeros, as new_vector."""
-    return np.zeros((rows, n)) if ENABLED else [[0.0] * n for _ in range(rows)]
-
-
 @kernel
-def exact_step(x: np.ndarray, maps: np.ndarray, command: float, dt: float) -> int:
+def exact_step(x: np.ndarray, command: float, dt: float) -> int:
     """One exact step of dt with the current reference `command` held, if the drive is in the
     linear regime (drive.py's docstring) at both ends: STEPPED; else SUBSTEP, or a NEED_* code,
     with x unchanged."""
@@ -62,79 +59,78 @@ def exact_step(x: np.ndarray, maps: np.ndarray, command: float, dt: float) -> in
     wl = x[W_LIN]
     carry = x[CARRY] + dt
     k = round(carry * GRID_PER_S)
-    if not ((w > wl or w < -wl) and 1 <= k < len(maps)):
+    if not ((w > wl or w < -wl) and 1 <= k < x[MAP_ROWS]):
         return SUBSTEP
-    if maps[k][MAP_MADE] == 0.0:
+    c = MAPS0 + k * MAP_SIZE  # row k
+    if x[c + MAP_MADE] == 0.0:
         return NEED_MAP
     t = x[TIME]
     if not x[BURDEN_FROM] <= t < x[BURDEN_UNTIL]:
         return NEED_BURDEN
     imax = x[IMAX]
     iref = -imax if command < -imax else (imax if command > imax else command)
-    c = maps[k]
     tn = x[LOAD_NOISE]
     noise_i = x[NOISE_I]
-    nb = c[MAP_NB]
+    nb = x[c + MAP_NB]
     if nb != 0.0:  # burden avalanche noise: one draw per step
         if noise_i >= NOISE_BLOCK:
             return NEED_NOISE
-        tn = c[MAP_NA] * tn + nb * x[NOISE0 + int(noise_i)]
+        tn = x[c + MAP_NA] * tn + nb * x[NOISE0 + int(noise_i)]
         noise_i += 1.0
     # T_load held over the step: +-T_c, the noise, the eccentric term at mid-step.
     tl = (x[TC] if w > 0.0 else -x[TC]) + tn
     th = x[THETA]
     unb = x[UNB]
     if unb != 0.0:
-        tl += unb * math.sin((th + c[MAP_HALF] * w) * x[INV_N] + x[PHASE])
+        tl += unb * math.sin((th + x[c + MAP_HALF] * w) * x[INV_N] + x[PHASE])
     kp, ke, vmax = x[KP], x[KE], x[VMAX]
     i, ii = x[I_A], x[INTEGRAL]
-    w1 = c[10] * i + c[11] * ii + c[12] * w + c[13] * iref + c[14] * tl
+    w1 = x[c + 10] * i + x[c + 11] * ii + x[c + 12] * w + x[c + 13] * iref + x[c + 14] * tl
     # the amplifier off its rails at both ends (so all through), and w1 still beyond the
     # friction's steep zone (not stopping, not reversing)
     if not -vmax < kp * (iref - i) + ii + ke * w < vmax:
         return SUBSTEP
     if not (w1 > wl if w > 0.0 else w1 < -wl):
         return SUBSTEP
-    i1 = c[0] * i + c[1] * ii + c[2] * w + c[3] * iref + c[4] * tl
-    ii1 = c[5] * i + c[6] * ii + c[7] * w + c[8] * iref + c[9] * tl
+    i1 = x[c + 0] * i + x[c + 1] * ii + x[c + 2] * w + x[c + 3] * iref + x[c + 4] * tl
+    ii1 = x[c + 5] * i + x[c + 6] * ii + x[c + 7] * w + x[c + 8] * iref + x[c + 9] * tl
     v1 = kp * (iref - i1) + ii1 + ke * w1
     if not -vmax < v1 < vmax:
         return SUBSTEP
-    x[THETA] = th + (c[15] * i + c[16] * ii + c[17] * w + c[18] * iref + c[19] * tl)
+    x[THETA] = th + (x[c + 15] * i + x[c + 16] * ii + x[c + 17] * w + x[c + 18] * iref + x[c + 19] * tl)
     x[OMEGA] = w1
     x[I_A] = i1
     x[V_A] = v1
     x[INTEGRAL] = ii1  # (the amplifier PI's output and saturated flag are the substeps' business)
     x[LOAD_NOISE] = tn
     x[NOISE_I] = noise_i
-    x[CARRY] = carry - c[MAP_H]
+    x[CARRY] = carry - x[c + MAP_H]
     x[TIME] = t + dt
     x[EXACT_STEPS] += 1.0
     return STEPPED
 
 
 # SimDriveHardware's sensor vector: encoder counts per revolution, then the LEM sensor (gain,
-# offset A, noise std A, range A or inf) and the analog input's scaling (scale, offset V).
-S_CPR, S_GAIN, S_OFFSET, S_STD, S_RANGE, S_SCALE, S_OFFSET_V = range(7)
-SENSOR_SIZE = 7
+# offset A, noise std A, range A or inf), the analog input's scaling (scale, offset V), and a copy
+# of the LEM noise block now in use (its length, then the block).
+S_CPR, S_GAIN, S_OFFSET, S_STD, S_RANGE, S_SCALE, S_OFFSET_V, S_NOISE_N = range(8)
+S_NOISE0 = 8
 
 
 @kernel
-def step_and_sense(
-    x: np.ndarray, maps: np.ndarray, s: np.ndarray, noise: np.ndarray, noise_i: int, command: float, dt: float
-) -> tuple[int, float, float]:
+def step_and_sense(x: np.ndarray, s: np.ndarray, noise_i: int, command: float, dt: float) -> tuple[int, float, float]:
     """exact_step, then the encoder's count and the LEM sensor's reading in amperes (NaN: not
     finite, BAD) after it, as SimDriveHardware reads them (DrivePlant.encoder_count,
-    CurrentSensor.read with noise[noise_i], kilnd.io.scaling.analog of its volts):
+    CurrentSensor.read with the block's sample noise_i, kilnd.io.scaling.analog of its volts):
     (STEPPED, count, current); else (code, 0, 0) with nothing changed."""
-    if noise_i >= len(noise):
+    if noise_i >= s[S_NOISE_N]:
         return NEED_SENSOR_NOISE, 0.0, 0.0
-    code = exact_step(x, maps, command, dt)
+    code = exact_step(x, command, dt)
     if code != STEPPED:
         return code, 0.0, 0.0
     c = math.floor(x[THETA] * s[S_CPR] / _TWO_PI)
     count = float(((c + 0x8000_0000) & 0xFFFF_FFFF) - 0x8000_0000)
-    v = s[S_GAIN] * x[I_A] + s[S_OFFSET] + s[S_STD] * noise[noise_i]
+    v = s[S_GAIN] * x[I_A] + s[S_OFFSET] + s[S_STD] * s[S_NOISE0 + noise_i]
     r = s[S_RANGE]
     if -r > v:  # min(max(v, -r), r), NaN kept
         v = -r
