@@ -221,7 +221,9 @@ class SimDriveHardware:
         if sorted(kinds) == [_ENCODER, _LEM]:
             (ie, _, _, cpr, _), (il, _, _, a, b) = sorted(self._direct, key=lambda d: d[1])
             self._pair = (ie, cpr, il, a, b)
+            self._ie, self._il = ie, il
             lem = self.sim.current_sensor  # its parameters are fixed from here on
+            self._gauss = lem._gauss
             r = math.inf if lem.range_a is None else lem.range_a
             self._sense = dk.new_vector(dk.S_NOISE0 + lem._gauss._block)
             self._sense[: dk.S_NOISE0] = [
@@ -270,7 +272,7 @@ class SimDriveHardware:
             pair = self._pair
             if pair is not None and self._faults.none_set and type(plant) is DrivePlant:
                 # an exact step and both readings in one call; a substep falls through
-                g = sim.current_sensor._gauss
+                g = self._gauss
                 if g._arr is not self._sensed_block:
                     self._copy_noise(g)
                 code, count, amps = dk.step_and_sense(plant.x, self._sense, g._i, sim.command, t - last)
@@ -286,7 +288,7 @@ class SimDriveHardware:
                 if code:
                     g._i += 1
                     plant.command = sim.command
-                    ie, _, il, _, _ = pair
+                    ie, il = self._ie, self._il
                     value, quality, stamp = image.value, image.quality, image.stamp
                     value[ie] = count
                     quality[ie] = GOOD
@@ -350,11 +352,10 @@ class SimDriveHardware:
             value = out[i]
             if value - value == 0.0:
                 v = value / fs * fs_v
+                # zero + v within +-fs_v is already within the input's range: no second clamp
                 volts = zero + (fs_v if v > fs_v else (-fs_v if v < -fs_v else v))
             else:
                 volts = zero
-            lo, hi = zero - fs_v, zero + fs_v
-            volts = hi if volts > hi else (lo if volts < lo else volts)
             self.sim.command = (volts - zero) / fs_v * fs
             image.out_quality[i] = GOOD
 

@@ -266,7 +266,8 @@ class DrivePlant:
     @property
     def load_torque(self) -> float:
         """T_load now (burden, noise and angle of the last step), N m at the motor shaft."""
-        return self._load(self.omega_m, self.theta_m)[0]
+        x = self.x
+        return self._load(float(x[dk.OMEGA]), float(x[dk.THETA]))[0]
 
     def _set_burden(self, m: float) -> None:
         self.burden_kg = m
@@ -286,11 +287,12 @@ class DrivePlant:
 
     def _load(self, w: float, theta: float) -> tuple[float, float]:
         """(T_load, dT_load/dw clipped at >= 0) with the current burden and noise."""
-        tc = self._tc
+        x = self.x
+        tc = float(x[dk.TC])
         if self.kiln.breakaway_ratio != 1.0:
             tc *= 1.0 + (self.kiln.breakaway_ratio - 1.0) * math.exp(-((w / self._w_s) ** 2))
         th = math.tanh(w / self._w_eps)
-        t = tc * th + self.load_noise_nm
+        t = tc * th + float(x[dk.LOAD_NOISE])
         if self._unb:
             t += self._unb * math.sin(theta * self._inv_n + self.kiln.unbalance_phase_rad)
         return t, tc * (1.0 - th * th) / self._w_eps
