@@ -237,7 +237,8 @@ class SimDriveHardware:
                 0.0,
             ]
             self._sensed_block: object = None  # the LEM noise block copied into _sense
-            dk.step_and_sense(self.sim.plant.x, self._sense, 0, 0.0, 0.0)  # compiled now, not in the loop
+            # compiled (or loaded) now, not in the loop; called without numba's type dispatch
+            self._step_and_sense = dk.direct(dk.step_and_sense, self.sim.plant.x, self._sense, 0, 0.0, 0.0)
         self._sinks = []
         for p in outputs:
             sink = wiring.sink(p.device, p.channel)
@@ -275,7 +276,7 @@ class SimDriveHardware:
                 g = self._gauss
                 if g._arr is not self._sensed_block:
                     self._copy_noise(g)
-                code, count, amps = dk.step_and_sense(plant.x, self._sense, g._i, sim.command, t - last)
+                code, count, amps = self._step_and_sense(plant.x, self._sense, g._i, sim.command, t - last)
                 while code < 0:
                     if code == dk.NEED_SENSOR_NOISE:  # the plant draws before the sensor, as below
                         if plant.kiln.load_noise_std_nm > 0.0 and plant.x[dk.NOISE_I] >= dk.NOISE_BLOCK:
@@ -284,7 +285,7 @@ class SimDriveHardware:
                         self._copy_noise(g)
                     else:
                         plant.prepare(code, t - last)
-                    code, count, amps = dk.step_and_sense(plant.x, self._sense, g._i, sim.command, t - last)
+                    code, count, amps = self._step_and_sense(plant.x, self._sense, g._i, sim.command, t - last)
                 if code:
                     g._i += 1
                     plant.command = sim.command

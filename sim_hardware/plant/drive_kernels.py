@@ -16,6 +16,8 @@ Python.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -40,6 +42,19 @@ NEED_MAP, NEED_BURDEN, NEED_NOISE, NEED_SENSOR_NOISE = -1, -2, -3, -4
 SUBSTEP, STEPPED = 0, 1
 
 _TWO_PI = 2.0 * math.pi
+
+
+def direct(fn: Callable[..., Any], *example: Any) -> Callable[..., Any]:
+    """fn's compiled entry point for the argument types of `example` (compiled or loaded now),
+    which takes only arguments of those types: numba's dispatcher works out the types of every
+    call's arguments, ~150 ns of the ~450 ns a call of step_and_sense costs (measured). fn itself
+    where it is not compiled."""
+    fn(*example)
+    overloads = getattr(fn, "overloads", None)
+    if not overloads:
+        return fn
+    types = tuple(fn.typeof_pyval(a) for a in example)  # type: ignore[attr-defined]
+    return overloads[types].entry_point  # type: ignore[no-any-return]
 
 
 def new_vector(n: int) -> list[float] | np.ndarray:
