@@ -96,7 +96,7 @@ def test_drive_truth_values_are_the_truth_reads():
 
 
 def test_a_virtual_run_is_the_same_with_the_drive_cycle_in_one_call():
-    # TaskRunner.cycle_virtual uses DriveTask.cycle (read, compute, write, publish in one call)
+    # TaskRunner.run_virtual uses DriveTask.cycle (read, compute, write, publish in one call)
     # where the task has it: the same samples as the four phases called one by one.
     from kilnd.bus.memory import MemoryPublisher
     from kilnd.loop.clock import VirtualClock

@@ -3,18 +3,19 @@
 An exception out of a task phase is a bug, not a device fault (drivers turn those into signal
 quality). It is counted and logged at a limited rate and the loop goes on with the next cycle.
 
-`cycle_virtual` is `cycle` for a clock that stands still within a cycle (a VirtualClock whose
-tasks never advance it, as the daemon's and the replay's): every phase takes no time, so it
-reads the clock twice instead of nine times and adds the cycles to the statistics in one go at
-each report. `spin_to_deadline` busy-waits the last ``spin_s`` before a deadline (real time).
+`run_virtual` is `cycle` for a clock that stands still within a cycle (a VirtualClock whose
+tasks never advance it, as the daemon's and the replay's), run up to a bound: every phase takes
+no time, so it reads no clock and adds the cycles to the statistics in one go at each report.
+`spin_to_deadline` busy-waits the last ``spin_s`` before a deadline (real time).
 """
 
 from __future__ import annotations
 
 import logging
+import threading
 from collections.abc import Callable
 
-from kilnd.loop.clock import Clock
+from kilnd.loop.clock import Clock, VirtualClock
 from kilnd.loop.grid import Grid
 from kilnd.loop.stats import LoopStats
 from kilnd.loop.task import CyclicTask
@@ -70,7 +71,7 @@ class TaskRunner:
         self.cpu = cpu
         self.spin_s = float(spin_s)
         self.phase_s = float(phase_s)  # this task's grid starts so long after the common t0
-        self._zero_cycles = 0  # cycle_virtual's, not yet in the statistics
+        self._zero_cycles = 0  # run_virtual's, not yet in the statistics
         self._fused = getattr(task, "cycle", None)  # all four phases in one call (CyclicTask)
         # Real time: called between phases to step aside for a faster task (kilnd.loop.slack);
         # returns the seconds it slept.
@@ -165,36 +166,60 @@ class TaskRunner:
             if self._error_log.ready(now):
                 log.exception("%s: publishing loop statistics failed", self.task.name)
 
-    def cycle_virtual(self, t0: float, wall: float) -> None:
-        """`cycle` at t0 (wall: its wall time) on a clock that stands still within the cycle: the
-        same task calls, grid and reports, with every phase and the latency 0. The scheduler
-        has set the clock to t0 and checks that no task moved it."""
+    def run_virtual(self, clock: VirtualClock, bound: float, first: bool, end: float, stop: threading.Event) -> None:
+        """`cycle` at each deadline up to `bound` (at it too if `first`) and `end`, on a clock that
+        stands still within a cycle: the clock is set to each deadline here (it only moves
+        forward: deadlines do) and must not move within a cycle; the same task calls, grid and
+        reports, with every phase and the latency 0; a stop request is seen within 16 cycles.
+        The loop keeps the grid and the last wake in locals (a virtual run does little else per
+        cycle) and writes them back before a report and at the end."""
         task, grid = self.task, self.grid
         assert grid is not None, "start() before cycle()"
+        fused, offset = self._fused, clock.wall_offset
         last = self._last_wake
-        dt = task.period if last is None else t0 - last
-        self._last_wake = t0
+        start, period, slot = grid.start, grid.period, grid.slot
+        dl = grid.deadline
+        next_stats = self._next_stats
+        n = 0
         try:
-            fused = self._fused
-            if fused is not None:
-                fused(t0, dt, wall)
-            else:
-                task.read(t0, dt)
-                task.compute(t0, dt)
-                task.write(t0, dt)
-                task.publish(t0, wall)
-            self.last_healthy = t0
-        except Exception:
-            self.stats.errors += 1
-            if self._error_log.ready(t0):
-                log.exception("%s: cycle failed (%d errors so far)", task.name, self.stats.errors)
-        self._zero_cycles += 1
-        # Grid.advance(t0): a cycle that ends at its own deadline is never an overrun.
+            while not (dl > bound or (dl == bound and not first) or dl > end):
+                clock._t = dl
+                dt = task.period if last is None else dl - last
+                last = dl
+                try:
+                    if fused is not None:
+                        fused(dl, dt, dl + offset)
+                    else:
+                        task.read(dl, dt)
+                        task.compute(dl, dt)
+                        task.write(dl, dt)
+                        task.publish(dl, dl + offset)
+                    self.last_healthy = dl
+                except Exception:
+                    self.stats.errors += 1
+                    if self._error_log.ready(dl):
+                        log.exception("%s: cycle failed (%d errors so far)", task.name, self.stats.errors)
+                if clock._t != dl:
+                    raise RuntimeError(f"{task.name}: a task moved the virtual clock; use still_clock=False")
+                n += 1
+                # Grid.advance(dl): a cycle that ends at its own deadline is never an overrun.
+                slot += 1
+                t0, dl = dl, start + slot * period
+                if t0 >= next_stats:
+                    self._write_back(grid, slot, dl, last, n)
+                    n = 0
+                    self._report(t0)
+                    next_stats = self._next_stats
+                if not n & 15 and stop.is_set():
+                    break
+        finally:
+            self._write_back(grid, slot, dl, last, n)
+
+    def _write_back(self, grid: Grid, slot: int, deadline: float, last: float | None, cycles: int) -> None:
         grid.consecutive = 0
-        slot = grid.slot = grid.slot + 1
-        grid.deadline = grid.start + slot * grid.period
-        if t0 >= self._next_stats:
-            self._report(t0)
+        grid.slot, grid.deadline = slot, deadline
+        self._last_wake = last
+        self._zero_cycles += cycles
 
     def spin_to_deadline(self) -> None:
         """Busy-wait until the deadline (the scheduler slept until spin_s before it); the time

@@ -119,7 +119,7 @@ class VirtualScheduler:
     earliest runs a batch of cycles up to the next deadline of another, so the order is that of
     picking the earliest before every cycle without doing so. ``still_clock=True``: no task
     advances the clock within a cycle (the daemon's, the replay's), so the runners use
-    `TaskRunner.cycle_virtual`; tests whose tasks spend virtual time leave it False."""
+    `TaskRunner.run_virtual`; tests whose tasks spend virtual time leave it False."""
 
     def __init__(self, runners: list[TaskRunner], clock: VirtualClock, still_clock: bool = False) -> None:
         for r in runners:
@@ -156,7 +156,7 @@ class VirtualScheduler:
                 grid = runner.grid
                 assert grid is not None
                 if self.still_clock:
-                    self._batch_still(runner, grid, bound, first, end)
+                    runner.run_virtual(clock, bound, first, end, stop)
                     continue
                 while True:
                     dl = grid.deadline
@@ -169,25 +169,6 @@ class VirtualScheduler:
         finally:
             for r in runners:
                 r.stop()
-
-    def _batch_still(self, runner: TaskRunner, grid, bound: float, first: bool, end: float) -> None:
-        """The batch of `run` with `TaskRunner.cycle_virtual`: the clock is set here (it only
-        moves forward: deadlines do) and must not move within a cycle; a stop request is seen
-        within 16 cycles."""
-        clock, stop = self.clock, self.stop_event
-        cycle, offset = runner.cycle_virtual, clock.wall_offset
-        k = 0
-        while True:
-            dl = grid.deadline
-            if dl > bound or (dl == bound and not first) or dl > end:
-                break
-            clock._t = dl
-            cycle(dl, dl + offset)
-            if clock._t != dl:
-                raise RuntimeError(f"{runner.task.name}: a task moved the virtual clock; use still_clock=False")
-            k += 1
-            if not k & 15 and stop.is_set():
-                break
 
     def request_stop(self) -> None:
         self.stop_event.set()

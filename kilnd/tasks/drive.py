@@ -385,7 +385,7 @@ class DriveTask:
 
     def cycle(self, t: float, dt: float, wall: float) -> None:
         """read, compute, write and publish in one call, for a runner that times no phase (on a
-        clock that stands still within a cycle: TaskRunner.cycle_virtual)."""
+        clock that stands still within a cycle: TaskRunner.run_virtual)."""
         self.hw.read(t, dt, self.image)
         self.validator.apply(t)
         self.compute(t, dt)
