@@ -341,7 +341,7 @@ class SimDriveHardware:
         array fewer is ~130 ns cheaper)."""
         n = len(g._buf)  # 0 before the first block, then its block length
         s = self._sense
-        s[dk.S_NOISE0 : dk.S_NOISE0 + n] = g._buf
+        s[dk.S_NOISE0 : dk.S_NOISE0 + n] = g._arr if dk.ENABLED else g._buf
         s[dk.S_NOISE_N] = n
         self._sensed_block = g._arr
 

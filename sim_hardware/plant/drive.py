@@ -312,7 +312,8 @@ class DrivePlant:
         return c
 
     def _refill_noise(self) -> None:
-        self.x[dk.NOISE0 : dk.MAPS0] = self.rng.standard_normal(dk.NOISE_BLOCK).tolist()  # type: ignore[union-attr]
+        block = self.rng.standard_normal(dk.NOISE_BLOCK)  # type: ignore[union-attr]
+        self.x[dk.NOISE0 : dk.MAPS0] = block if dk.ENABLED else block.tolist()
         self.x[dk.NOISE_I] = 0.0
 
     def _noise_step(self, dt: float) -> None:
