@@ -50,6 +50,11 @@ from the map of one grid step by a matrix power (~20 us, once per distinct lengt
 real-time dt never recomputes an exponential in the loop. The exact step is the continuous model
 the substeps approximate: against 50 us substeps it differs by their own discretisation error
 (about 1e-5 A and 1e-6 rad/s per step; docs/benchmarks.md, benchmarks/plant_discretisation.py).
+
+State. The state, the parameters of the exact step, the burden noise block and the table of
+maps live in one vector, `x` (layout: drive_kernels.py), which the attributes below read and
+write; the exact step is `drive_kernels.exact_step` on it, compiled by numba where the `jit`
+extra is installed, else the same function as Python (x a list then).
 """
 
 from __future__ import annotations
