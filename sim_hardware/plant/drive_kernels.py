@@ -48,13 +48,14 @@ def direct(fn: Callable[..., Any], *example: Any) -> Callable[..., Any]:
     """fn's compiled entry point for the argument types of `example` (compiled or loaded now),
     which takes only arguments of those types: numba's dispatcher works out the types of every
     call's arguments, ~150 ns of the ~450 ns a call of step_and_sense costs (measured). fn itself
-    where it is not compiled."""
+    where it is not compiled, or where this numba keeps its compiled code otherwise (the
+    dispatcher's `overloads` by argument types is not a documented interface)."""
     fn(*example)
-    overloads = getattr(fn, "overloads", None)
-    if not overloads:
+    try:
+        types = tuple(fn.typeof_pyval(a) for a in example)  # type: ignore[attr-defined]
+        return fn.overloads[types].entry_point  # type: ignore[attr-defined, no-any-return]
+    except (AttributeError, KeyError, TypeError):
         return fn
-    types = tuple(fn.typeof_pyval(a) for a in example)  # type: ignore[attr-defined]
-    return overloads[types].entry_point  # type: ignore[no-any-return]
 
 
 def new_vector(n: int) -> list[float] | np.ndarray:
