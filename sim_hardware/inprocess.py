@@ -27,6 +27,8 @@ from kilnd.runtime.backends import BackendError
 from kilnd.signals.names import slice_key
 from kilnd.signals.points import Point
 from sim_hardware.kiln import SimDrive, SimThermal
+from sim_hardware.plant import drive_kernels as dk
+from sim_hardware.plant.drive import DrivePlant
 from sim_hardware.sensor_faults import SensorFaultError, SensorFaults
 from sim_hardware.wiring import Source, Wiring
 
@@ -194,8 +196,10 @@ _ENCODER, _LEM, _OTHER = 0, 1, 2
 class SimDriveHardware:
     """The drive task's inputs and output. While no sensor fault is set, the sources are read
     without the fault table's wrapper and the encoder and the LEM sensor inline (what the
-    wiring's sources and kilnd.io.scaling compute, in the same float operations); the command
-    goes to the drive as the wiring's sink would take it. The same values, fewer calls at 1 kHz."""
+    wiring's sources and kilnd.io.scaling compute, in the same float operations); for the usual
+    two inputs an exact plant step and both readings are one kernel call
+    (drive_kernels.step_and_sense). The command goes to the drive as the wiring's sink would take
+    it. The same values, fewer calls at 1 kHz."""
 
     def __init__(self, wiring: Wiring, inputs: list[Point], outputs: list[Point], gear: float) -> None:
         self.sim = wiring.drive
@@ -217,6 +221,24 @@ class SimDriveHardware:
         if sorted(kinds) == [_ENCODER, _LEM]:
             (ie, _, _, cpr, _), (il, _, _, a, b) = sorted(self._direct, key=lambda d: d[1])
             self._pair = (ie, cpr, il, a, b)
+            self._ie, self._il = ie, il
+            lem = self.sim.current_sensor  # its parameters are fixed from here on
+            self._gauss = lem._gauss
+            r = math.inf if lem.range_a is None else lem.range_a
+            self._sense = dk.new_vector(dk.S_NOISE0 + lem._gauss._block)
+            self._sense[: dk.S_NOISE0] = [
+                float(cpr),
+                lem.gain,
+                lem.offset_a,
+                lem.noise_std_a,
+                r,
+                float(a),
+                float(b),
+                0.0,
+            ]
+            self._sensed_block: object = None  # the LEM noise block copied into _sense
+            # compiled (or loaded) now, not in the loop; called without numba's type dispatch
+            self._step_and_sense = dk.direct(dk.step_and_sense, self.sim.plant.x, self._sense, 0, 0.0, 0.0)
         self._sinks = []
         for p in outputs:
             sink = wiring.sink(p.device, p.channel)
@@ -247,7 +269,36 @@ class SimDriveHardware:
         last, self._t_last = self._t_last, t  # lockstep: the plant advances to the read's time
         if last is not None and t > last:
             sim = self.sim
-            sim.plant.step(t - last, sim.command)
+            plant = sim.plant
+            pair = self._pair
+            if pair is not None and self._faults.none_set and type(plant) is DrivePlant:
+                # an exact step and both readings in one call; a substep falls through
+                g = self._gauss
+                if g._arr is not self._sensed_block:
+                    self._copy_noise(g)
+                code, count, amps = self._step_and_sense(plant.x, self._sense, g._i, sim.command, t - last)
+                while code < 0:
+                    if code == dk.NEED_SENSOR_NOISE:  # the plant draws before the sensor, as below
+                        if plant.kiln.load_noise_std_nm > 0.0 and plant.x[dk.NOISE_I] >= dk.NOISE_BLOCK:
+                            plant.prepare(dk.NEED_NOISE, t - last)
+                        g._refill()
+                        self._copy_noise(g)
+                    else:
+                        plant.prepare(code, t - last)
+                    code, count, amps = self._step_and_sense(plant.x, self._sense, g._i, sim.command, t - last)
+                if code:
+                    g._i += 1
+                    plant.command = sim.command
+                    ie, il = self._ie, self._il
+                    value, quality, stamp = image.value, image.quality, image.stamp
+                    value[ie] = count
+                    quality[ie] = GOOD
+                    stamp[ie] = t
+                    value[il] = amps
+                    quality[il] = GOOD if amps == amps else scaling.BAD
+                    stamp[il] = t
+                    return
+            plant.step(t - last, sim.command)
         value, quality, stamp = image.value, image.quality, image.stamp
         if not self._faults.none_set:
             for i, src in enumerate(self._sources):
@@ -285,6 +336,15 @@ class SimDriveHardware:
                 value[i], quality[i] = _scaled(self._sources[i], raw())  # type: ignore[misc]
             stamp[i] = t
 
+    def _copy_noise(self, g) -> None:
+        """The LEM's noise block into the sensor vector (once per block: a kernel call with one
+        array fewer is ~130 ns cheaper)."""
+        n = len(g._buf)  # 0 before the first block, then its block length
+        s = self._sense
+        s[dk.S_NOISE0 : dk.S_NOISE0 + n] = g._arr if dk.ENABLED else g._buf
+        s[dk.S_NOISE_N] = n
+        self._sensed_block = g._arr
+
     def write(self, t: float, dt: float, image: IOImage) -> None:
         out = image.out
         for i, (_sink, fs, fs_v, zero) in enumerate(self._sinks):
@@ -293,11 +353,10 @@ class SimDriveHardware:
             value = out[i]
             if value - value == 0.0:
                 v = value / fs * fs_v
+                # zero + v within +-fs_v is already within the input's range: no second clamp
                 volts = zero + (fs_v if v > fs_v else (-fs_v if v < -fs_v else v))
             else:
                 volts = zero
-            lo, hi = zero - fs_v, zero + fs_v
-            volts = hi if volts > hi else (lo if volts < lo else volts)
             self.sim.command = (volts - zero) / fs_v * fs
             image.out_quality[i] = GOOD
 
