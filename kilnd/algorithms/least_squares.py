@@ -37,8 +37,16 @@ import math
 
 import numpy as np
 
+from kilnd.algorithms.slice_kernels import ls_update
+
 _RIDGE = 1e-12  # relative ridge on F_log: far below any real excitation, far above round-off
 _TINY = float(np.finfo(float).tiny)
+
+
+def _c(x) -> np.ndarray:
+    """x as a C-contiguous float array (a kernel's argument type; a copy only if it is not)."""
+    x = np.asarray(x, dtype=float)
+    return x if x.flags.c_contiguous else np.ascontiguousarray(x)
 
 
 def _foh_coefficients(beta: float, dt):
@@ -59,7 +67,18 @@ class TwoParameterLeastSquares:
     """Normalised continuous LS for y' = w1 theta1 + w2 theta2 on N channels (state in place)."""
 
     def __init__(
-        self, n, beta, gamma, k_ls, p0, theta0, theta_min=1e-9, info_window=None, forgetting=0.0, zoh=(False, False)
+        self,
+        n,
+        beta,
+        gamma,
+        k_ls,
+        p0,
+        theta0,
+        theta_min=1e-9,
+        info_window=None,
+        forgetting=0.0,
+        zoh=(False, False),
+        kernels: bool = False,
     ) -> None:
         if not (beta > 0.0 and gamma >= 0.0 and k_ls > 0.0 and theta_min > 0.0 and forgetting >= 0.0):
             raise ValueError("need beta > 0, gamma >= 0, k_ls > 0, theta_min > 0, forgetting >= 0")
@@ -74,16 +93,15 @@ class TwoParameterLeastSquares:
         self._theta0 = np.broadcast_to(np.asarray(theta0, dtype=float), (self.n, 2)).copy()
         if np.any(self._p0 <= 0.0) or np.any(self._theta0 < self.theta_min):
             raise ValueError("p0 must be > 0 and theta0 >= theta_min")
-        # theta (N, 2) is a view of (2, N) rows: each parameter's column is contiguous.
-        self._theta_rows = np.zeros((2, self.n))
+        # The state is one (13, N) array (slice_kernels.LS_ROWS), each quantity a contiguous row:
+        # theta (N, 2) is a view of its first two rows; P and F as their three distinct entries
+        # (cheaper and clearer than (N, 2, 2) einsums).
+        self._state = np.zeros((13, self.n))
+        self._theta_rows = self._state[0:2]
         self.theta = self._theta_rows.T
-        # P and F as their three distinct entries: cheaper and clearer than (N, 2, 2) einsums.
-        self.p11, self.p12, self.p22 = (np.zeros(self.n) for _ in range(3))
-        self.f11, self.f12, self.f22 = (np.zeros(self.n) for _ in range(3))
-        self.z = np.zeros(self.n)
-        self.wf1, self.wf2 = np.zeros(self.n), np.zeros(self.n)
-        self.a_f = np.zeros(self.n)
-        self.eps = np.zeros(self.n)
+        self.p11, self.p12, self.p22 = self._state[2:5]
+        self.f11, self.f12, self.f22 = self._state[5:8]
+        self.z, self.wf1, self.wf2, self.a_f, self.eps = self._state[8:13]
         self._prev = np.zeros((3, self.n))  # y, w1, w2 at the last sample
         # A regressor flagged zoh is an input held over the step that ends at the sample it comes
         # with (a heat input applied by an actuator); the others are interpolated linearly.
@@ -94,6 +112,21 @@ class TwoParameterLeastSquares:
         # P W_f^T (q1, q2), W_f P W_f^T (s), the gains w and g, g P W_f^T (gq1, gq2).
         self._tmp = np.zeros((9, self.n))
         self._inside = np.zeros(self.n, dtype=bool)
+        # kernels: the step as slice_kernels.ls_update (one pass over the channels, same results)
+        self.kernels = bool(kernels)
+        self._par = np.array(
+            [
+                self.beta,
+                self.gamma,
+                self.k_ls,
+                self.theta_min,
+                self.forgetting,
+                float(self._p0.sum()),
+                info_window or 0.0,
+            ]
+        )
+        self._c0s = np.zeros(5)
+        self._c_dt = math.nan
         self.reset_filters(np.zeros(self.n))
         self.reset_estimate()
 
@@ -125,6 +158,8 @@ class TwoParameterLeastSquares:
         """Advance by dt (a float, or one per channel: the time since its last update) with the
         new samples; returns thetahat (N, 2), internal array. With a bool mask (N,) only those
         channels move: the others keep every part of their state (their samples are not read)."""
+        if self.kernels:
+            return self._update_kernel(y, w1, w2, dt, mask)
         if mask is not None or not (isinstance(dt, float | int) or np.ndim(dt) == 0):
             return self._update_masked(y, w1, w2, dt, mask)
         if dt <= 0.0:
@@ -200,6 +235,49 @@ class TwoParameterLeastSquares:
         np.multiply(dt, f2, out=t)
         t *= f2
         self.f22 += t
+        return self.theta
+
+    def coefficients(self, dt: float) -> np.ndarray:
+        """(alpha, c1, c0, grow, decay) of a step over dt as the numpy step computes them (the
+        kernels' common dt; cached for the last dt)."""
+        if dt != self._c_dt:
+            ok = dt > 0.0
+            alpha, c1, c0 = _foh_coefficients(self.beta, dt) if ok else (math.nan,) * 3
+            grow = float(np.exp(self.forgetting * dt)) if ok and self.forgetting > 0.0 else 1.0
+            decay = float(np.exp(-dt / self.info_window)) if ok and self.info_window is not None else 1.0
+            self._c0s[:] = alpha, c1, c0, grow, decay
+            self._c_dt = dt
+        return self._c0s
+
+    def _update_kernel(self, y, w1, w2, dt, mask) -> np.ndarray:
+        if mask is None and (isinstance(dt, float | int) or np.ndim(dt) == 0):
+            if dt <= 0.0:
+                return self.theta
+            dt0, dts, move, masked = float(dt), self._tmp[0], self._inside, False
+        else:
+            dts = np.ascontiguousarray(np.broadcast_to(np.asarray(dt, dtype=float), (self.n,)))
+            move = dts > 0.0 if mask is None else np.asarray(mask, dtype=bool) & (dts > 0.0)
+            if not move.any():
+                return self.theta
+            dt0, masked = math.nan, True
+        ls_update(
+            self._state,
+            self._prev,
+            self._fresh,
+            _c(y),
+            _c(w1),
+            _c(w2),
+            dts,
+            move,
+            masked,
+            dt0,
+            self.coefficients(dt0),
+            self._par,
+            self._zoh[0],
+            self._zoh[1],
+        )
+        if self._any_fresh:
+            self._any_fresh = bool(self._fresh.any())
         return self.theta
 
     _STATE = ("theta", "p11", "p12", "p22", "f11", "f12", "f22", "z", "wf1", "wf2", "a_f", "eps")

@@ -36,6 +36,7 @@ from __future__ import annotations
 import numpy as np
 
 from kilnd.algorithms.least_squares import TwoParameterLeastSquares
+from kilnd.algorithms.slice_kernels import estimation_outputs, estimation_step
 
 PARAMS = ("c1", "r1", "c2", "r2")  # the columns of parameters(), excitation(), the reports
 _SIGMA_FLOOR = 1e-4  # residual taken as at least this fraction of the regressor terms
@@ -59,6 +60,7 @@ class SliceEstimation:
         q_w_held: bool = True,
         max_gap_s: float | None = None,
         keep_residuals: bool = False,
+        kernels: bool = False,
     ) -> None:
         self.n = int(n)
         theta0 = np.broadcast_to(np.asarray(theta0, dtype=float), (self.n, 4))
@@ -71,17 +73,27 @@ class SliceEstimation:
         self.ls2 = TwoParameterLeastSquares(self.n, beta, gamma, float(k2), p0, theta0[:, 2:], theta_min)
         self.max_gap_s = 0.5 / beta if max_gap_s is None else float(max_gap_s)
         self._last = np.full((2, self.n), np.nan)  # time of each estimator's last step (NaN: not started)
-        self.steps = np.zeros((2, self.n), dtype=int)
-        self.skipped = np.zeros((2, self.n), dtype=int)  # samples not used once started
-        self.restarts = np.zeros((2, self.n), dtype=int)
+        self._counts = np.zeros((3, 2, self.n), dtype=np.int64)
+        self.steps, self.skipped, self.restarts = self._counts  # skipped: samples not used once started
         self._w = np.zeros((4, self.n))
         self._sync = [False, False]  # every slice of the estimator last stepped at the same time
         self._keep = keep_residuals
         self._hist: tuple[list[tuple], list[tuple]] = ([], [])
+        # kernels: a step as slice_kernels.estimation_step (one pass over the slices, the same
+        # results); not with keep_residuals (the offline tool's history of every step)
+        self.kernels = bool(kernels) and not keep_residuals
+        self._scale_c = np.ascontiguousarray(self.scale, dtype=float)
+        self._dt0 = np.zeros(2)
+        self._c0s = np.zeros((2, 5))
+        self._in = np.zeros((4, self.n))
+        self._ok = np.zeros((2, self.n), dtype=bool)
 
     def step(self, t: float, t1, t2, t3, q_w, ok3, ok4) -> None:
         """Take the samples at time t (s): T1, T2, T3 (degC) and q_w (W) per slice (N,), and
         which slices have the inputs of eq 3 (T1, T2, q_w) and of eq 4 (T1, T2, T3) usable."""
+        if self.kernels:
+            self._step_kernel(float(t), t1, t2, t3, q_w, ok3, ok4)
+            return
         w = self._w
         np.copyto(w[0], q_w)
         np.subtract(t2, t1, out=w[1])
@@ -119,6 +131,63 @@ class SliceEstimation:
                 self._hist[k].append((ls.wf1.copy(), ls.wf2.copy(), ls.a_f.copy(), move))
         last[ok] = t
         self._sync[k] = bool(np.isfinite(last[0]) and np.all(last == last[0]))
+
+    def _step_kernel(self, t: float, t1, t2, t3, q_w, ok3, ok4) -> None:
+        x = [_contiguous(v, self._in[j]) for j, v in enumerate((t1, t2, t3, q_w))]
+        ok = [_contiguous(v, self._ok[j]) for j, v in enumerate((ok3, ok4))]
+        self._kernel_call(t, x, ok, self.ls1._state, self.ls2._state, self._last, self._counts)
+
+    def _kernel_call(self, t, x, ok, s1, s2, last, counts, prev=None, fresh=None) -> None:
+        ls1, ls2 = self.ls1, self.ls2
+        for k, ls in enumerate((ls1, ls2)):
+            self._dt0[k] = dt0 = t - last[k, 0]
+            self._c0s[k] = ls.coefficients(dt0)
+        p1, p2 = (ls1._prev, ls2._prev) if prev is None else prev
+        f1, f2 = (ls1._fresh, ls2._fresh) if fresh is None else fresh
+        estimation_step(
+            s1, p1, f1, s2, p2, f2, last, counts, t, x[0], x[1], x[2], x[3], ok[0], ok[1],
+            self._scale_c, self._scaled, self.max_gap_s, self._dt0, self._c0s, ls1._par, ls2._par, ls1._zoh[0],
+        )  # fmt: skip
+        if fresh is None:
+            for ls in (ls1, ls2):
+                if ls._any_fresh:
+                    ls._any_fresh = bool(ls._fresh.any())
+
+    def warm_up(self) -> None:
+        """Compile the kernels (or load them from numba's cache) on scratch copies of the state:
+        the first step then runs at full speed. Nothing of the estimate changes."""
+        if not self.kernels:
+            return
+        x = [np.zeros(self.n) for _ in range(4)]
+        ok = [np.zeros(self.n, dtype=bool) for _ in range(2)]
+        ls1, ls2 = self.ls1, self.ls2
+        prev = (ls1._prev.copy(), ls2._prev.copy())
+        fresh = (ls1._fresh.copy(), ls2._fresh.copy())
+        self._kernel_call(
+            0.0, x, ok, ls1._state.copy(), ls2._state.copy(), self._last.copy(), self._counts.copy(), prev, fresh
+        )
+        out = np.zeros((4, self.n)).T
+        estimation_outputs(
+            ls1._state.copy(), ls2._state.copy(), self._scale_c, self._scaled, 0.0, out, out > 0.0, out.copy()
+        )
+
+    def outputs(self, threshold: float, info: np.ndarray, identified: np.ndarray, values: np.ndarray) -> None:
+        """excitation(), identified(threshold) and parameters() into info, identified and
+        values (each (N, 4)), values NaN where not identified: at once, in one pass with the
+        kernels."""
+        if self.kernels:
+            estimation_outputs(
+                self.ls1._state, self.ls2._state, self._scale_c, self._scaled, threshold, info, identified, values
+            )
+            return
+        self.excitation(out=info)
+        ok = self.identified(threshold, info=info, out=identified)
+        self.parameters(out=values)  # then null where not identified
+        if not ok.all():
+            if ok.any():
+                np.copyto(values, np.nan, where=~ok)
+            else:
+                values.fill(np.nan)
 
     # -- results ----------------------------------------------------------------------------
     def parameters(self, out: np.ndarray | None = None) -> np.ndarray:
@@ -194,6 +263,15 @@ class SliceEstimation:
             rel_se = np.where(np.isfinite(noise)[:, None], np.sqrt(noise[:, None] / info), np.inf)
             identified = np.isfinite(noise)[:, None] & (info > (noise / rel_err**2)[:, None])
         return identified, rel_se
+
+
+def _contiguous(x, buf: np.ndarray) -> np.ndarray:
+    """x as a C-contiguous array of buf's dtype: itself, or copied into buf (a kernel takes one
+    layout, and no allocation per step)."""
+    if isinstance(x, np.ndarray) and x.dtype == buf.dtype and x.flags.c_contiguous:
+        return x
+    np.copyto(buf, x)
+    return buf
 
 
 def corr_time(r: np.ndarray, dt: float) -> float:

@@ -65,11 +65,4 @@ class OnlineEstimation:
             self._t0 = t
         ls = self.ls
         ls.step(t, t1, t2, t3, self.heat(t, fuel_flow), ok3, ok4)
-        ls.excitation(out=self.info)
-        ok = ls.identified(self.threshold, info=self.info, out=self._identified)
-        ls.parameters(out=self.values)  # then null where not identified
-        if not ok.all():
-            if ok.any():
-                np.copyto(self.values, np.nan, where=~ok)
-            else:
-                self.values.fill(np.nan)
+        ls.outputs(self.threshold, self.info, self._identified, self.values)
