@@ -163,6 +163,16 @@ class OutputFilter:
         else:
             np.copyto(self.y, v, where=np.asarray(mask, dtype=bool))
 
+    def gain(self, dt) -> np.ndarray:
+        """1 - exp(-wf dt) per slice (1 where wf = 0) over dt (s, or (N,) per slice); for a
+        float dt the array is kept for the next step with the same dt."""
+        if np.ndim(dt):
+            return np.where(self.rad_s > 0.0, -np.expm1(-self.rad_s * np.asarray(dt, dtype=float)), 1.0)
+        if dt != self._dt:
+            self._dt = dt
+            self._alpha = np.where(self.rad_s > 0.0, -np.expm1(-self.rad_s * dt), 1.0)
+        return self._alpha
+
     def step(self, x: np.ndarray, dt, mask: np.ndarray | None = None) -> np.ndarray:
         """Filter x (N,) over dt (s, or (N,) per slice); with a bool mask only those slices
         move (the others hold)."""
@@ -172,14 +182,7 @@ class OutputFilter:
             else:
                 np.copyto(self.y, x, where=np.asarray(mask, dtype=bool))
             return self.y
-        if np.ndim(dt):
-            alpha = np.where(self.rad_s > 0.0, -np.expm1(-self.rad_s * np.asarray(dt, dtype=float)), 1.0)
-        else:
-            if dt != self._dt:
-                self._dt = dt
-                self._alpha = np.where(self.rad_s > 0.0, -np.expm1(-self.rad_s * dt), 1.0)
-            alpha = self._alpha
-        d = (x - self.y) * alpha
+        d = (x - self.y) * self.gain(dt)
         if mask is not None:
             d *= np.asarray(mask, dtype=bool)
         self.y += d

@@ -37,7 +37,7 @@ import math
 
 import numpy as np
 
-from kilnd.algorithms.slice_kernels import ls_update
+from kilnd.algorithms import slice_kernels
 
 _RIDGE = 1e-12  # relative ridge on F_log: far below any real excitation, far above round-off
 _TINY = float(np.finfo(float).tiny)
@@ -260,7 +260,7 @@ class TwoParameterLeastSquares:
             if not move.any():
                 return self.theta
             dt0, masked = math.nan, True
-        ls_update(
+        slice_kernels.ls_update(
             self._state,
             self._prev,
             self._fresh,

@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from kilnd.algorithms import slice_kernels
 from kilnd.algorithms.gains import OutputFilter
 from kilnd.algorithms.rc_model import SliceRC
 from kilnd.algorithms.rise import convergence_time
@@ -49,11 +50,16 @@ FILTER_SETTLE = float(np.log(20.0))  # a first-order lag is within 5 % after ln(
 SUBSTEP_POLE_FRACTION = 0.1  # substep h <= this / the fastest pole of the error dynamics
 
 
+def _c(x) -> np.ndarray:
+    x = np.asarray(x, dtype=float)
+    return x if x.flags.c_contiguous else np.ascontiguousarray(x)
+
+
 class RiseSliceObservers:
     """T1 hat and q hat of N slices; gains (k1, k2, tau) per observer, scalars or (N,); the
     output filter's corner `filter_rad_s` (0: none), scalar or (N,)."""
 
-    def __init__(self, rc: SliceRC, t1_gains, q_gains, dt: float, filter_rad_s=0.0) -> None:
+    def __init__(self, rc: SliceRC, t1_gains, q_gains, dt: float, filter_rad_s=0.0, kernels: bool = False) -> None:
         if not dt > 0.0:
             raise ValueError("dt must be > 0")
         self.rc = rc
@@ -64,7 +70,32 @@ class RiseSliceObservers:
         self._pending = np.zeros(rc.n)  # time since each slice last moved
         self.gap = np.zeros(rc.n)  # at the last step: the time each moving slice was blind for
         self.restarted = np.zeros(rc.n, dtype=bool)  # at the last step
+        # kernels: a step as slice_kernels.rise_prepare + rise_step (one pass over the slices,
+        # the same results); the state of both observers and the filter is one array for it.
+        self.kernels = bool(kernels)
+        self._pack()
+        self._moving = np.zeros(rc.n, dtype=bool)
         self._derive()
+
+    def _pack(self) -> None:
+        """The observers' state as rows of one (15, N) array, their held inputs as rows of
+        (4, N) ones (the layout of slice_kernels' RISE kernels); the numpy path runs on the
+        same arrays."""
+        n = self.rc.n
+        t1c, qc = self.t1._core, self.q._core
+        core = ("e", "u", "_e0", "_u0", "_int_e", "_int_sgn")
+        owners = [(self.t1, "t2_hat"), *((t1c, k) for k in core), (self.q, "t1_model"), *((qc, k) for k in core)]
+        owners.append((self.t1_filter, "y"))
+        self._state = np.zeros((len(owners), n))
+        for row, (obj, name) in zip(self._state, owners):
+            row[:] = getattr(obj, name)
+            setattr(obj, name, row)
+        self._prev = np.zeros((4, n))
+        self._primed = np.zeros((4, n), dtype=bool)
+        for j, held in enumerate((self.t1._in, self.q._in)):
+            self._prev[2 * j : 2 * j + 2] = held.prev
+            self._primed[2 * j : 2 * j + 2] = held.primed
+            held.prev, held.primed = self._prev[2 * j : 2 * j + 2], self._primed[2 * j : 2 * j + 2]
 
     def _derive(self) -> None:
         """Convergence times and substeps from the gains (again after a change of gains)."""
@@ -81,6 +112,12 @@ class RiseSliceObservers:
         self.convergence_q = self.convergence_t1 + times[1]
         self.restart_after = RESTART_AFTER * self.convergence_q
         self.substep = np.maximum(self.dt, SUBSTEP_POLE_FRACTION / np.maximum(rates[0], rates[1]))
+        t1, q = self.t1, self.q
+        consts = []
+        for obs, k1, k2 in ((t1, t1._inv_r1c2, t1._inv_r2c2), (q, q._inv_c1, q._inv_r1c1)):
+            c = obs._core
+            consts += [k1, k2, c.scale, c.a, c.k2, c.inv_tau]
+        self._consts = np.stack([np.broadcast_to(np.asarray(v, dtype=float), (self.rc.n,)) for v in consts])
 
     @property
     def t1_hat(self) -> np.ndarray:
@@ -111,6 +148,8 @@ class RiseSliceObservers:
         """Advance by dt; slices not `moving` (bool (N,): their inputs are bad) are frozen, the
         others integrate over the time since they last moved.  Returns (t1_hat, q_hat),
         internal arrays."""
+        if self.kernels:
+            return self._step_kernel(t2, t3, float(dt), moving)
         self._pending += dt
         moving = np.asarray(moving, dtype=bool)
         elapsed = self._pending
@@ -131,6 +170,44 @@ class RiseSliceObservers:
             t1_hat, q_hat = self._bridge(t2, t3, elapsed, moving, n_sub)
         self._pending[moving | self.restarted] = 0.0
         return t1_hat, q_hat
+
+    def _step_kernel(self, t2, t3, dt: float, moving) -> tuple[np.ndarray, np.ndarray]:
+        t2, t3 = _c(t2), _c(t3)
+        moving = np.asarray(moving, dtype=bool)
+        moving = moving if moving.flags.c_contiguous else np.ascontiguousarray(moving)
+        mv = self._moving
+        restarts, bridge, uniform = slice_kernels.rise_prepare(
+            self._pending, self.gap, self.restarted, moving, mv, dt, self.restart_after, self.substep
+        )
+        if restarts:
+            self.reset(t2, t3, mask=self.restarted)
+        if bridge:  # a gap longer than a substep: the numpy bridge on the same state (rare)
+            n_sub = np.where(mv, np.ceil(self._pending / self.substep - 1e-9), 0).astype(int)
+            out = self._bridge(t2, t3, self._pending, mv.copy(), n_sub)
+            self._pending[mv | self.restarted] = 0.0
+            return out
+        f = self.t1_filter
+        f_alpha = f.gain(dt) if uniform else f.gain(self._pending)
+        slice_kernels.rise_step(
+            self._state, self._prev, self._primed, self._consts, t2, t3, dt, self._pending, mv, not uniform,
+            f_alpha, f.active, self._pending,
+        )  # fmt: skip
+        return self.t1_filter.y, self.q.q_hat
+
+    def warm_up(self) -> None:
+        """Compile the kernels (or load them from numba's cache) on scratch copies of the state."""
+        if not self.kernels:
+            return
+        n = self.rc.n
+        flags = [np.zeros(n, dtype=bool) for _ in range(3)]
+        pending = self._pending.copy()
+        slice_kernels.rise_prepare(
+            pending, pending.copy(), flags[0], flags[1], flags[2], self.dt, self.restart_after, self.substep
+        )
+        slice_kernels.rise_step(
+            self._state.copy(), self._prev.copy(), self._primed.copy(), self._consts, pending, pending, self.dt,
+            pending, flags[1], True, self.t1_filter.gain(self.dt).copy(), self.t1_filter.active, pending.copy(),
+        )  # fmt: skip
 
     def _bridge(self, t2, t3, elapsed, moving, n_sub) -> tuple[np.ndarray, np.ndarray]:
         """Substeps over each moving slice's gap, its inputs linear from the last sample before

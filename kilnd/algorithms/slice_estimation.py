@@ -35,8 +35,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from kilnd.algorithms import slice_kernels
 from kilnd.algorithms.least_squares import TwoParameterLeastSquares
-from kilnd.algorithms.slice_kernels import estimation_outputs, estimation_step
 
 PARAMS = ("c1", "r1", "c2", "r2")  # the columns of parameters(), excitation(), the reports
 _SIGMA_FLOOR = 1e-4  # residual taken as at least this fraction of the regressor terms
@@ -144,7 +144,7 @@ class SliceEstimation:
             self._c0s[k] = ls.coefficients(dt0)
         p1, p2 = (ls1._prev, ls2._prev) if prev is None else prev
         f1, f2 = (ls1._fresh, ls2._fresh) if fresh is None else fresh
-        estimation_step(
+        slice_kernels.estimation_step(
             s1, p1, f1, s2, p2, f2, last, counts, t, x[0], x[1], x[2], x[3], ok[0], ok[1],
             self._scale_c, self._scaled, self.max_gap_s, self._dt0, self._c0s, ls1._par, ls2._par, ls1._zoh[0],
         )  # fmt: skip
@@ -167,7 +167,7 @@ class SliceEstimation:
             0.0, x, ok, ls1._state.copy(), ls2._state.copy(), self._last.copy(), self._counts.copy(), prev, fresh
         )
         out = np.zeros((4, self.n)).T
-        estimation_outputs(
+        slice_kernels.estimation_outputs(
             ls1._state.copy(), ls2._state.copy(), self._scale_c, self._scaled, 0.0, out, out > 0.0, out.copy()
         )
 
@@ -176,7 +176,7 @@ class SliceEstimation:
         values (each (N, 4)), values NaN where not identified: at once, in one pass with the
         kernels."""
         if self.kernels:
-            estimation_outputs(
+            slice_kernels.estimation_outputs(
                 self.ls1._state, self.ls2._state, self._scale_c, self._scaled, threshold, info, identified, values
             )
             return

@@ -270,6 +270,32 @@ def estimation_outputs(s1, s2, scale, scaled, threshold, info, identified, value
             values[i, j] = v[j] if ok[j] else _NAN
 
 
+@kernel
+def rise_prepare(pending, gap, restarted, moving, mv, dt, restart_after, substep):
+    """The start of RiseSliceObservers.step: dt added to each slice's pending time (its gap);
+    which moving slices restart (blind for longer than restart_after) and which move (mv).
+    Returns (restarts, whether a slice needs substeps (a bridge), whether every slice moves
+    over dt (the unmasked step))."""
+    restarts = 0
+    bridge = False
+    uniform = True
+    for i in range(pending.shape[0]):
+        pending[i] += dt
+        e = pending[i]
+        gap[i] = e
+        r = moving[i] and e > restart_after[i]
+        restarted[i] = r
+        m = moving[i] and not r
+        mv[i] = m
+        if r:
+            restarts += 1
+        if m and math.ceil(e / substep[i] - 1e-9) > 1.0:
+            bridge = True
+        if not m or e != dt:
+            uniform = False
+    return restarts, bridge, uniform
+
+
 # -- RISE ---------------------------------------------------------------------------------------
 # Observer state: (15, N) rows. T1 observer: t2_hat, then its core's e, u, e0, u0, int_e, int_sgn;
 # heat-rate observer: t1_model, core e, u, e0, u0, int_e, int_sgn; the filter's y.
@@ -319,10 +345,11 @@ def _advance(prev, primed, j, i, x, masked, mv):
 
 
 @kernel
-def rise_step(st, prev, primed, c, t2, t3, dt0, elapsed, moving, masked, f_alpha, f_active):
+def rise_step(st, prev, primed, c, t2, t3, dt0, elapsed, moving, masked, f_alpha, f_active, pending):
     """RiseSliceObservers.step of every slice in one step (no bridge): over dt0 (masked False),
     or each moving slice over its elapsed time and the others frozen (their last inputs again
-    over a step of zero length). f_alpha (N,): the output filter's gain over the step."""
+    over a step of zero length). f_alpha (N,): the output filter's gain over the step. A slice
+    that moved has nothing pending."""
     for i in range(st.shape[1]):
         mv = moving[i]
         if masked:
@@ -360,3 +387,5 @@ def rise_step(st, prev, primed, c, t2, t3, dt0, elapsed, moving, masked, f_alpha
         _advance(prev, primed, 2, i, x1, masked, mv)
         _advance(prev, primed, 3, i, x2q, masked, mv)
         _core(st, c, 8, 8, i, x1 - st[7, i], dt, frozen)
+        if not frozen:  # (after: elapsed may be pending itself)
+            pending[i] = 0.0

@@ -7,6 +7,7 @@ from typing import Annotated, Literal
 import numpy as np
 from pydantic import Field, model_validator
 
+from kilnd.algorithms import jit
 from kilnd.algorithms.gains import RiseDesign, default_q_gains, default_t1_gains
 from kilnd.algorithms.rc_model import SliceRC
 from kilnd.config.base import Finite, PositiveFloat, Strict, ThermocoupleInput
@@ -166,6 +167,18 @@ class Thermal(Strict):
     method: Literal["rise", "kalman"] = "rise"
     kalman: SliceKalmanSettings | None = None
     estimator: Estimator = Estimator()
+    # The per-slice step: "numpy" (whole-array operations), "compiled" (numba kernels, one pass
+    # over the slices: the jit extra), "auto": compiled where numba is installed and the kiln has
+    # jit.CROSSOVER_SLICES slices or more. Same results either way (docs/benchmarks.md).
+    kernels: Literal["auto", "numpy", "compiled"] = "auto"
+
+    @model_validator(mode="after")
+    def _kernels_available(self) -> Thermal:
+        if self.kernels == "compiled" and not jit.ENABLED:
+            raise ValueError(
+                f"kernels = 'compiled' needs the compiled kernels, which are off here ({jit.off_reason()})"
+            )
+        return self
 
     @model_validator(mode="after")
     def _kalman_settings(self) -> Thermal:

@@ -26,7 +26,13 @@ PARAMS = (("c1_hat", "J/K"), ("r1_hat", "K/W"), ("c2_hat", "J/K"), ("r2_hat", "K
 
 class OnlineEstimation:
     def __init__(
-        self, e: Estimator, slices: list[Slice], burner: Burner, rc: SliceRC, slices_with_t1: list[int]
+        self,
+        e: Estimator,
+        slices: list[Slice],
+        burner: Burner,
+        rc: SliceRC,
+        slices_with_t1: list[int],
+        kernels: bool = False,
     ) -> None:
         self.idx = np.array(slices_with_t1, dtype=int)  # 0-based slice indices
         n = len(self.idx)
@@ -37,7 +43,7 @@ class OnlineEstimation:
         self.profile = Profile(e.q_profile) if e.q_source == "profile" and e.q_profile else None
         r1, c1, r2, c2 = (getattr(rc, k)[self.idx] for k in ("r1", "c1", "r2", "c2"))
         theta0 = np.stack([1.0 / c1, 1.0 / (r1 * c1), 1.0 / (r1 * c2), 1.0 / (r2 * c2)], axis=1)
-        self.ls = SliceEstimation(n, e.beta, e.gamma, e.k_ls, e.p0, theta0)
+        self.ls = SliceEstimation(n, e.beta, e.gamma, e.k_ls, e.p0, theta0, kernels=kernels)
         # Residual noise of the filtered derivative ~ sigma * beta over a correlation time 1/beta.
         self.threshold = (e.sigma_tc_c**2) * e.beta / e.rel_err**2
         self._t0: float | None = None
@@ -53,6 +59,9 @@ class OnlineEstimation:
         t0 = t if self._t0 is None else self._t0
         total = self.profile.value(t - t0) if self.profile is not None else fuel_flow * self.wall
         return np.multiply(total, self.share, out=self._heat)
+
+    def warm_up(self) -> None:
+        self.ls.warm_up()
 
     @property
     def needs_fuel(self) -> bool:

@@ -32,12 +32,15 @@ class RiseSlices:
     inputs = ("t2", "t3")  # T4 does not enter the RISE observers
     t1_std = q_std = None
 
-    def __init__(self, rc: SliceRC, cfg: Thermal, dt: float) -> None:
+    def __init__(self, rc: SliceRC, cfg: Thermal, dt: float, kernels: bool = False) -> None:
         g1, gq = cfg.observer_gains(rc, dt)  # as configured, or derived per slice
         self.rc = rc
         self.obs = RiseSliceObservers(
-            rc, (g1.k1, g1.k2, g1.tau), (gq.k1, gq.k2, gq.tau), dt, filter_rad_s=g1.filter_rad_s
+            rc, (g1.k1, g1.k2, g1.tau), (gq.k1, gq.k2, gq.tau), dt, filter_rad_s=g1.filter_rad_s, kernels=kernels
         )
+
+    def warm_up(self) -> None:
+        self.obs.warm_up()
 
     @property
     def convergence_t1(self) -> np.ndarray:
@@ -67,10 +70,13 @@ class RiseSlices:
 class KalmanSlices:
     inputs = ("t2", "t3", "t4")
 
-    def __init__(self, rc: SliceRC, cfg: Thermal, dt: float) -> None:
+    def __init__(self, rc: SliceRC, cfg: Thermal, dt: float, kernels: bool = False) -> None:
         k = cfg.kalman
         assert k is not None  # method = "kalman" requires the table (validated)
         self.kf = SliceKalman(rc, dt, k.sigma_tc_c, model=k.model, q_t1=k.q_t1, q_rate=k.q_rate, q_heat=k.q_heat)
+
+    def warm_up(self) -> None:
+        pass  # no compiled kernel of its own: its steady step is a few BLAS products
 
     @property
     def t1_std(self) -> np.ndarray:
@@ -97,5 +103,5 @@ class KalmanSlices:
         return self.kf.step(x["t2"], x["t3"], x["t4"], dt, valid=valid, input_valid=ok["t4"])
 
 
-def slice_observers(rc: SliceRC, cfg: Thermal, dt: float) -> RiseSlices | KalmanSlices:
-    return KalmanSlices(rc, cfg, dt) if cfg.method == "kalman" else RiseSlices(rc, cfg, dt)
+def slice_observers(rc: SliceRC, cfg: Thermal, dt: float, kernels: bool = False) -> RiseSlices | KalmanSlices:
+    return KalmanSlices(rc, cfg, dt, kernels) if cfg.method == "kalman" else RiseSlices(rc, cfg, dt, kernels)

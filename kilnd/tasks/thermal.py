@@ -23,9 +23,11 @@ from __future__ import annotations
 
 import logging
 import math
+import time
 
 import numpy as np
 
+from kilnd.algorithms import jit
 from kilnd.config.parts import ThermalPart
 from kilnd.io.hardware import Hardware, TruthSignal
 from kilnd.io.image import IOImage
@@ -107,7 +109,12 @@ class ThermalTask:
         self.hottest_c = math.nan
         self.commands = commands
         self.command_log = command_log
-        self.obs = slice_observers(self.rc, th, self.period)
+        # The per-slice step in numpy or compiled kernels (thermal.kernels; compiled or loaded
+        # from numba's cache at start(), not in a cycle).
+        self.kernels, self.kernels_line = jit.choose(th.kernels, n)
+        if self.kernels:
+            jit.compile_kernels()
+        self.obs = slice_observers(self.rc, th, self.period, self.kernels)
         if isinstance(self.obs, RiseSlices) and self.settle_s < float(np.max(self.obs.convergence_t1)):
             log.info(
                 "thermal: settle_s %.0f s is shorter than the RISE observers' convergence time "
@@ -141,7 +148,7 @@ class ThermalTask:
         self._every = np.ones(n, dtype=bool)
         with_t1 = [i for i, sl in enumerate(th.slices) if sl.t1 is not None]
         self.estimation = (
-            OnlineEstimation(th.estimator, th.slices, part.burner, self.rc, with_t1)
+            OnlineEstimation(th.estimator, th.slices, part.burner, self.rc, with_t1, self.kernels)
             if th.estimator.enabled and with_t1
             else None
         )
@@ -172,7 +179,19 @@ class ThermalTask:
         self._truth = [(pub.declare(truth_key(ts.signal), ts.unit), ts.read) for ts in truth]
         self._alarm_out = AlarmOutput(self.alarms, pub)
         self._plan_publish()
+        self._warm_up()
         self.hw.open()
+
+    def _warm_up(self) -> None:
+        """The compiled kernels compiled, or loaded from the cache, before the first cycle."""
+        if not self.kernels:
+            log.info("%s", self.kernels_line)
+            return
+        t0 = time.perf_counter()
+        self.obs.warm_up()
+        if self.estimation is not None:
+            self.estimation.warm_up()
+        log.info("%s; compiled or loaded in %.2f s", self.kernels_line, time.perf_counter() - t0)
 
     def _plan_publish(self) -> None:
         """What publish() puts, once: the handles the publisher keeps (a replay's keep only its

@@ -1,6 +1,6 @@
 """``kilnd check-config [CONFIG]``: validate a config, print every error with its field path
 (exit 2), or what it derives: the slices' (or a production kiln's sections') R and C, each
-observer's gains (as configured or derived) and noise gain, the Kalman filter's steady T1 std,
+observer's gains (as configured or derived) and noise gain, which kernels the thermal step runs, the Kalman filter's steady T1 std,
 the speed loop's margins."""
 
 from __future__ import annotations
@@ -10,6 +10,7 @@ import sys
 
 import numpy as np
 
+from kilnd.algorithms import jit
 from kilnd.config import DEFAULT_CONFIG
 from kilnd.config.checks import noise_gains
 from kilnd.config.root import KilndConfig
@@ -51,6 +52,7 @@ def _main(args: argparse.Namespace, tool: Tool) -> int:
         f"prefix '{cfg.zenoh.prefix}'\n"
     )
     th = cfg.thermal
+    out.write(f"  {jit.choose(th.kernels, rc.n)[1]}\n")
     noise = noise_gains(cfg)
     t1, q = th.observer_gains(rc, 1.0 / cfg.loop.thermal.rate_hz)
     kalman = _kalman_std(cfg, rc) if th.method == "kalman" else None
