@@ -62,10 +62,15 @@ def compile_kernels() -> None:
 
     for (module, name), fn in _python.items():
         if (module, name) not in _compiled:
+            # Without numba's reference counting (_nrt): a kernel allocates nothing, and counting
+            # the references of the arrays it hands a helper is an atomic operation per call and
+            # slice (2-3x the whole step). A helper (a private name) is inlined in numba's IR.
+            opts = {"nogil": True, "error_model": "numpy", "_nrt": False}
+            opts["inline"] = "always" if name.startswith("_") else "never"
             try:
-                _compiled[(module, name)] = numba.njit(fn, cache=True, nogil=True, error_model="numpy")
+                _compiled[(module, name)] = numba.njit(fn, cache=True, **opts)
             except RuntimeError:  # "cannot cache ...: no locator available": compile without a cache
-                _compiled[(module, name)] = numba.njit(fn, nogil=True, error_model="numpy")
+                _compiled[(module, name)] = numba.njit(fn, **opts)
         setattr(sys.modules[module], name, _compiled[(module, name)])
 
 

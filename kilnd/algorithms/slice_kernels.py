@@ -135,11 +135,11 @@ def _ls_channel(s, prev, i, y, w1, w2, dt, dt0, c0s, par, zoh1, zoh2):
     """One channel's step over its dt: the common dt0's coefficients c0s (alpha, c1, c0, grow,
     decay, computed as the numpy step does) where dt is dt0, else its own."""
     if dt == dt0:
-        _ls_one(s, prev, i, y, w1, w2, dt, c0s[0], c0s[1], c0s[2], c0s[3], c0s[4], par, zoh1, zoh2)
-        return
-    alpha, c1, c0 = _foh(par[0], dt)
-    grow = math.exp(par[4] * dt)
-    decay = math.exp(-dt / par[6]) if par[6] > 0.0 else 1.0
+        alpha, c1, c0, grow, decay = c0s[0], c0s[1], c0s[2], c0s[3], c0s[4]
+    else:
+        alpha, c1, c0 = _foh(par[0], dt)
+        grow = math.exp(par[4] * dt)
+        decay = math.exp(-dt / par[6]) if par[6] > 0.0 else 1.0
     _ls_one(s, prev, i, y, w1, w2, dt, alpha, c1, c0, grow, decay, par, zoh1, zoh2)
 
 
@@ -171,6 +171,27 @@ def _restart(s, prev, fresh, i, y, w1, w2):  # reset_filters of one channel, wit
 
 
 @kernel
+def _estimator(s, prev, fresh, last, counts, k, i, ok, y, w1, w2, t, max_gap, dt0, c0s, par, zoh1):
+    """The rule for bad samples and gaps of estimator k at slice i (slice_estimation.py)."""
+    lt = last[k, i]
+    started = lt == lt
+    if not ok:
+        if started:
+            counts[1, k, i] += 1
+        return
+    elapsed = t - lt
+    if not started or elapsed > max_gap:
+        if started:
+            counts[2, k, i] += 1
+        _restart(s, prev, fresh, i, y, w1, w2)
+    else:
+        if elapsed > 0.0:
+            _ls_channel(s, prev, i, y, w1, w2, elapsed, dt0, c0s, par, zoh1, False)
+        counts[0, k, i] += 1
+    last[k, i] = t
+
+
+@kernel
 def estimation_step(
     s1,
     prev1,
@@ -199,37 +220,17 @@ def estimation_step(
     """SliceEstimation.step: per slice and estimator (eq 3 on s1, eq 4 on s2) the rule for bad
     samples and gaps. counts (3, 2, N): steps, skipped, restarts of each estimator. dt0 (2,)
     and c0s (2, 5): each estimator's common dt and its coefficients."""
+    c01, c02 = c0s[0], c0s[1]
     for i in range(s1.shape[1]):
-        y1, a1, b1 = t1[i], q_w[i], t2[i] - t1[i]
-        y2, a2, b2 = t2[i], t1[i] - t2[i], t3[i] - t2[i]
+        a1, b1 = q_w[i], t2[i] - t1[i]
+        a2, b2 = t1[i] - t2[i], t3[i] - t2[i]
         if scaled:
             a1 *= scale[i, 0]
             b1 *= scale[i, 1]
             a2 *= scale[i, 2]
             b2 *= scale[i, 3]
-        for k in range(2):
-            ok = ok3[i] if k == 0 else ok4[i]
-            lt = last[k, i]
-            started = lt == lt
-            if not ok:
-                if started:
-                    counts[1, k, i] += 1
-                continue
-            s = s1 if k == 0 else s2
-            prev = prev1 if k == 0 else prev2
-            y, w1, w2 = (y1, a1, b1) if k == 0 else (y2, a2, b2)
-            elapsed = t - lt
-            if not started or elapsed > max_gap:
-                if started:
-                    counts[2, k, i] += 1
-                _restart(s, prev, fresh1 if k == 0 else fresh2, i, y, w1, w2)
-            else:
-                if elapsed > 0.0:
-                    _ls_channel(
-                        s, prev, i, y, w1, w2, elapsed, dt0[k], c0s[k], par1 if k == 0 else par2, zoh1 and k == 0, False
-                    )
-                counts[0, k, i] += 1
-            last[k, i] = t
+        _estimator(s1, prev1, fresh1, last, counts, 0, i, ok3[i], t1[i], a1, b1, t, max_gap, dt0[0], c01, par1, zoh1)
+        _estimator(s2, prev2, fresh2, last, counts, 1, i, ok4[i], t2[i], a2, b2, t, max_gap, dt0[1], c02, par2, False)
 
 
 @kernel
@@ -314,78 +315,68 @@ def _sign(x):  # np.sign: NaN stays NaN
 
 
 @kernel
-def _core(st, c, r, k, i, e, dt, frozen):
-    """RiseCore.update of one channel: rows r.. of st (e, u, e0, u0, int_e, int_sgn), gains
-    in rows k.. of c (scale, a, k2, inv_tau); a frozen channel keeps its e."""
-    if frozen:
-        e = st[r, i]
-    st[r, i] = e
-    st[r + 4, i] += dt * e
-    st[r + 5, i] += dt * _sign(e)
-    x = (((st[r + 4, i] * c[k + 3, i]) + e) - st[r + 2, i]) * c[k + 1, i] + c[k + 2, i] * st[r + 5, i]
-    st[r + 1, i] = c[k, i] * x + st[r + 3, i]
-    return st[r + 1, i]
-
-
-@kernel
-def _average(prev, primed, j, i, x, masked, mv):
-    if not primed[j, i] and (mv or not masked):
-        prev[j, i] = x
-        primed[j, i] = True
-    return (prev[j, i] + x) * 0.5
-
-
-@kernel
-def _advance(prev, primed, j, i, x, masked, mv):
-    if not masked:
-        prev[j, i] = x
-        primed[j, i] = True
-    elif mv and primed[j, i]:
-        prev[j, i] = x
-
-
-@kernel
 def rise_step(st, prev, primed, c, t2, t3, dt0, elapsed, moving, masked, f_alpha, f_active, pending):
     """RiseSliceObservers.step of every slice in one step (no bridge): over dt0 (masked False),
-    or each moving slice over its elapsed time and the others frozen (their last inputs again
-    over a step of zero length). f_alpha (N,): the output filter's gain over the step. A slice
-    that moved has nothing pending."""
+    or each moving slice over its elapsed time and the others frozen (numpy's masked step: its
+    last inputs again over a step of zero length, its model errors kept). f_alpha (N,): the
+    output filter's gain over the step. A slice that moved has nothing pending.
+
+    Written as loads, arithmetic on locals, stores (no helper taking arrays): the compiled loop
+    keeps a slice's state in registers."""
     for i in range(st.shape[1]):
-        mv = moving[i]
-        if masked:
-            x2 = t2[i] if mv else prev[0, i]
-            x3 = t3[i] if mv else prev[1, i]
-            dt = elapsed[i] if mv else 0.0
+        go = moving[i] or not masked
+        p2, p3, q1, q2 = prev[0, i], prev[1, i], prev[2, i], prev[3, i]
+        if go:
+            x2, x3 = t2[i], t3[i]
+            dt = elapsed[i] if masked else dt0
+            if not primed[0, i]:  # no earlier sample: the first one held over the step
+                p2 = x2
+                primed[0, i] = True
+            if not primed[1, i]:
+                p3 = x3
+                primed[1, i] = True
         else:
-            x2, x3, dt = t2[i], t3[i], dt0
-        # T1 observer
-        m2 = _average(prev, primed, 0, i, x2, masked, mv)
-        m3 = _average(prev, primed, 1, i, x3, masked, mv)
-        rate = (st[2, i] - m2) * c[0, i] - (m2 - m3) * c[1, i]
-        st[0, i] += dt * rate
-        _advance(prev, primed, 0, i, x2, masked, mv)
-        _advance(prev, primed, 1, i, x3, masked, mv)
-        frozen = masked and not mv
-        u1 = _core(st, c, 1, 2, i, x2 - st[0, i], dt, frozen)
-        # output filter
-        if not f_active:
-            if mv or not masked:
-                st[14, i] = u1
-        else:  # (a slice without a filter has f_alpha 1: y + (x - y), as numpy has it)
-            d = (u1 - st[14, i]) * f_alpha[i]
-            if masked:
-                d *= 1.0 if mv else 0.0
-            st[14, i] += d
+            x2, x3, dt = p2, p3, 0.0
+        # T1 observer: the model over the step, its error, the RISE estimate (rise.RiseCore)
+        m2 = (p2 + x2) * 0.5
+        m3 = (p3 + x3) * 0.5
+        u1 = st[2, i]
+        t2h = st[0, i] + dt * ((u1 - m2) * c[0, i] - (m2 - m3) * c[1, i])
+        e1 = x2 - t2h if go else st[1, i]
+        ie1 = st[5, i] + dt * e1
+        is1 = st[6, i] + dt * _sign(e1)
+        u1 = c[2, i] * ((((ie1 * c[5, i]) + e1) - st[3, i]) * c[3, i] + c[4, i] * is1) + st[4, i]
+        # output filter (a slice without one has f_alpha 1: y + (x - y), as numpy has it)
         y = st[14, i]
+        if not f_active:
+            if go:
+                y = u1
+        else:
+            d = (u1 - y) * f_alpha[i]
+            if not go:
+                d *= 0.0
+            y += d
         # heat-rate observer, fed by the filtered T1 hat
-        x1 = y if (mv or not masked) else prev[2, i]
-        x2q = x2 if (mv or not masked) else prev[3, i]
-        m1 = _average(prev, primed, 2, i, x1, masked, mv)
-        m2q = _average(prev, primed, 3, i, x2q, masked, mv)
-        rate = st[9, i] * c[6, i] - (m1 - m2q) * c[7, i]
-        st[7, i] += dt * rate
-        _advance(prev, primed, 2, i, x1, masked, mv)
-        _advance(prev, primed, 3, i, x2q, masked, mv)
-        _core(st, c, 8, 8, i, x1 - st[7, i], dt, frozen)
-        if not frozen:  # (after: elapsed may be pending itself)
+        if go:
+            x1, xq = y, x2
+            if not primed[2, i]:
+                q1 = x1
+                primed[2, i] = True
+            if not primed[3, i]:
+                q2 = xq
+                primed[3, i] = True
+        else:
+            x1, xq = q1, q2
+        m1 = (q1 + x1) * 0.5
+        mq = (q2 + xq) * 0.5
+        uq = st[9, i]
+        t1m = st[7, i] + dt * (uq * c[6, i] - (m1 - mq) * c[7, i])
+        eq = x1 - t1m if go else st[8, i]
+        ieq = st[12, i] + dt * eq
+        isq = st[13, i] + dt * _sign(eq)
+        uq = c[8, i] * ((((ieq * c[11, i]) + eq) - st[10, i]) * c[9, i] + c[10, i] * isq) + st[11, i]
+        st[0, i], st[1, i], st[2, i], st[5, i], st[6, i] = t2h, e1, u1, ie1, is1
+        st[7, i], st[8, i], st[9, i], st[12, i], st[13, i], st[14, i] = t1m, eq, uq, ieq, isq, y
+        if go:
+            prev[0, i], prev[1, i], prev[2, i], prev[3, i] = x2, x3, x1, xq
             pending[i] = 0.0

@@ -1,7 +1,7 @@
 """``kilnd check-config [CONFIG]``: validate a config, print every error with its field path
 (exit 2), or what it derives: the slices' (or a production kiln's sections') R and C, each
-observer's gains (as configured or derived) and noise gain, which kernels the thermal step runs, the Kalman filter's steady T1 std,
-the speed loop's margins."""
+observer's gains (as configured or derived) and noise gain, which kernels the thermal step runs,
+the Kalman filter's steady T1 std, the speed loop's margins."""
 
 from __future__ import annotations
 
