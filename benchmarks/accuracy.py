@@ -150,7 +150,7 @@ def torque(rate_hz, noise_frac, method, seconds=6.0, seed=2):
 def least_squares(excited: bool, seconds: float = 300.0, dt: float = 0.1):
     """Thesis slice, no noise, from a 50 % wrong guess: relative errors of C1, R1 at the end and
     whether each is reported identified."""
-    from kilnd.algorithms.least_squares import ThermalLeastSquares
+    from kilnd.algorithms.rc_least_squares import ThermalLeastSquares
 
     slice_rc = rc(THESIS)
     q = (

@@ -1,22 +1,31 @@
-"""Benchmark (not a test): the thermal task's cycle against the number of slices.
+"""Benchmark (not a test): the thermal task's cycle against the number of slices, with the
+per-slice step in numpy and in compiled kernels (thermal.kernels; numba, the jit extra).
 
 A config with N copies of the lab kiln's slice 1 on channels of their own; the task's image is
 filled each cycle with the slices' steady temperatures plus 0.5 degC of noise, every input good
 (a hardware object that only fills the image: the simulated plant is not what is measured).
-For RISE, the Kalman filter (on its steady-state gain, and `kalman(P)`: while its covariance is
-still converging, the first cycles after a start) and each with the least-squares estimator,
-prints per cycle the median of: the validator (in read), compute, the algorithm steps alone
-(`obs.step`, `estimation.step`, inside compute) and publish into a MemoryPublisher.
+For RISE, the Kalman filter on its steady-state gain, and each with the least-squares estimator,
+numpy and compiled interleaved (each N and method in both before the next), repeated: per cycle
+the minimum over the repeats of the median of the validator (in read), compute (the whole
+`ThermalTask.compute`), the algorithm steps alone (`obs.step`, `estimation.step`, inside compute)
+and publish into a MemoryPublisher; then compute compiled / numpy. `--startup`: the kernels'
+start-up cost at 10 000 slices in fresh processes: numba's import, the first compile (an empty
+cache) and the load from its cache.
 
     python benchmarks/thermal_scaling.py                 # N = 1, 10, 100, 1000, 10000
-    python benchmarks/thermal_scaling.py 10 10000
+    python benchmarks/thermal_scaling.py 10 10000 --repeats 5
+    python benchmarks/thermal_scaling.py --startup
 """
 
 from __future__ import annotations
 
+import argparse
 import copy
+import os
 import statistics
+import subprocess
 import sys
+import tempfile
 import time
 
 import numpy as np
@@ -26,8 +35,9 @@ from kilnd.config import load_config, parse_config
 from kilnd.tasks.thermal import ThermalTask
 
 
-def make_cfg(n: int, method: str, estimator: bool):
+def make_cfg(n: int, method: str, estimator: bool, kernels: str = "numpy"):
     raw = load_config(None).model_dump()
+    raw["thermal"]["kernels"] = kernels
     tmpl = raw["thermal"]["slices"][0]
     slices = []
     for k in range(n):
@@ -82,8 +92,8 @@ class FilledImage:
             image.quality[:] = 0
 
 
-def bench(n: int, method: str, estimator: bool, cycles: int, steady: bool) -> dict[str, float]:
-    cfg = make_cfg(n, method, estimator)
+def bench(n: int, method: str, estimator: bool, cycles: int, steady: bool, kernels: str = "numpy") -> dict[str, float]:
+    cfg = make_cfg(n, method, estimator, kernels)
     part = cfg.thermal_part()
     task = ThermalTask(part, None, MemoryPublisher())  # type: ignore[arg-type]
     task.hw = FilledImage(task, cfg)
@@ -132,24 +142,75 @@ def bench(n: int, method: str, estimator: bool, cycles: int, steady: bool) -> di
     return out
 
 
+COLS = ("validator", "compute", "compute min", "obs.step", "estimator", "publish")
+CASES = (("rise", False, False), ("kalman", False, True), ("rise", True, False), ("kalman", True, True))
+
+
 def main() -> int:
-    ns = [int(a) for a in sys.argv[1:]] or [1, 10, 100, 1000, 10000]
-    cols = ("validator", "compute", "compute min", "obs.step", "estimator", "publish")
-    print(f"{'method':14s} {'N':>6s} " + " ".join(f"{c:>11s}" for c in cols) + "   (ms per cycle, median but min)")
-    for method, est, steady in (
-        ("rise", False, False),
-        ("kalman", False, True),
-        ("kalman", False, False),
-        ("rise", True, False),
-        ("kalman", True, True),
-    ):
-        for n in ns:
-            cycles = 40 if n <= 1000 else 20
-            if method == "kalman" and not steady:
-                cycles = 12  # the covariance phase: the first cycles after a start
-            r = bench(n, method, est, cycles, steady)
-            name = method + ("(ss)" if steady else ("(P)" if method == "kalman" else "")) + ("+LS" if est else "")
-            print(f"{name:14s} {n:6d} " + " ".join(f"{r[c]:11.3f}" for c in cols), flush=True)
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("n", nargs="*", type=int, default=[1, 10, 100, 1000, 10000])
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--startup", action="store_true", help="the compiled kernels' start-up cost instead")
+    args = p.parse_args()
+    if args.startup:
+        return startup()
+    from kilnd.algorithms import jit
+
+    modes = ("numpy", "compiled") if jit.ENABLED else ("numpy",)
+    best: dict[tuple, dict[str, float]] = {}
+    for _ in range(args.repeats):
+        for method, est, steady in CASES:
+            for n in args.n:
+                for mode in modes:
+                    r = bench(n, method, est, 40 if n <= 1000 else 20, steady, mode)
+                    key = (method, est, steady, n, mode)
+                    best[key] = {c: min(v, best.get(key, r)[c]) for c, v in r.items()}
+    print(f"{'method':14s} {'N':>6s} {'kernels':>8s} " + " ".join(f"{c:>11s}" for c in COLS) + "    ratio")
+    for method, est, steady in CASES:
+        name = method + ("(ss)" if steady else "") + ("+LS" if est else "")
+        for n in args.n:
+            for mode in modes:
+                r = best[(method, est, steady, n, mode)]
+                ratio = r["compute"] / best[(method, est, steady, n, "numpy")]["compute"]
+                print(f"{name:14s} {n:6d} {mode:>8s} " + " ".join(f"{r[c]:11.3f}" for c in COLS) + f"  {ratio:7.2f}")
+    print(f"(ms per cycle: the minimum over {args.repeats} repeats of each median; ratio: compute / numpy's)")
+    return 0
+
+
+_STARTUP = """
+import sys, time
+sys.path.insert(0, "benchmarks")
+t0 = time.perf_counter()
+from kilnd.algorithms import jit, slice_kernels
+jit.compile_kernels()
+t1 = time.perf_counter()
+import thermal_scaling as ts
+from kilnd.bus.memory import MemoryPublisher
+from kilnd.tasks.thermal import ThermalTask
+cfg = ts.make_cfg(10000, "rise", True, "compiled")
+task = ThermalTask(cfg.thermal_part(), None, MemoryPublisher())
+task.hw = ts.FilledImage(task, cfg)
+task.start(0.0)
+print(f"{t1 - t0:.3f} {task.warm_up_s:.3f}")
+"""
+
+
+def startup() -> int:
+    """numba's import and the kernels' warm-up in fresh processes: an empty cache (compile),
+    then the same cache (load), three times each."""
+    rows = []
+    for _ in range(3):
+        with tempfile.TemporaryDirectory() as cache:
+            env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+            for what in ("compile", "cache load"):
+                out = subprocess.run(
+                    [sys.executable, "-c", _STARTUP], env=env, capture_output=True, text=True, check=True
+                ).stdout.split()
+                rows.append((what, float(out[0]), float(out[1])))
+    print(f"{'':12s} {'numba import':>13s} {'warm-up':>9s}   (s, 10 000 slices, RISE + least squares)")
+    for what in ("compile", "cache load"):
+        sel = [r for r in rows if r[0] == what]
+        print(f"{what:12s} " + f"{min(r[1] for r in sel):13.3f} {min(r[2] for r in sel):9.3f}  (min of {len(sel)})")
     return 0
 
 

@@ -5,11 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from kilnd.algorithms.least_squares import (
-    Layer2LeastSquares,
-    ThermalLeastSquares,
-    TwoParameterLeastSquares,
-)
+from kilnd.algorithms.least_squares import TwoParameterLeastSquares
+from kilnd.algorithms.rc_least_squares import Layer2LeastSquares, ThermalLeastSquares
 from kilnd.algorithms.rc_model import SliceRC
 from sim_hardware.plant.thermal import ThermalPlant
 

@@ -21,8 +21,8 @@ from kilnd.algorithms.slice_estimation import SliceEstimation
 from kilnd.config import ConfigError, load_config, parse_config
 
 sys.path.insert(0, str(Path(__file__).parent))
-from test_slice_estimation_reference import samples_with_dropouts  # noqa: E402
-from test_thermal_fast_path import _task  # noqa: E402
+from test_slice_estimation_reference import samples_with_dropouts
+from test_thermal_fast_path import _task
 
 pytestmark = pytest.mark.unit
 
@@ -206,4 +206,4 @@ def test_compiled_kernels_without_numba_is_a_config_error(monkeypatch):
         _cfg(2, "compiled")
     with pytest.raises(ConfigError, match="kernels"):
         _cfg(2, "fast")
-    assert not _cfg(2, "auto").thermal_part() is None
+    assert _cfg(2, "auto").thermal_part() is not None

@@ -87,13 +87,22 @@ class SliceEstimation:
         self._c0s = np.zeros((2, 5))
         self._in = np.zeros((4, self.n))
         self._ok = np.zeros((2, self.n), dtype=bool)
+        # outputs' (N, 4) arrays are columns of (4, N) rows: a stand-in of that layout when none
+        self._no_out = (np.zeros((4, 2)).T, np.zeros((4, 2), dtype=bool).T, np.zeros((4, 2)).T)
 
-    def step(self, t: float, t1, t2, t3, q_w, ok3, ok4) -> None:
+    def step(self, t: float, t1, t2, t3, q_w, ok3, ok4, outputs: tuple | None = None) -> None:
         """Take the samples at time t (s): T1, T2, T3 (degC) and q_w (W) per slice (N,), and
-        which slices have the inputs of eq 3 (T1, T2, q_w) and of eq 4 (T1, T2, T3) usable."""
+        which slices have the inputs of eq 3 (T1, T2, q_w) and of eq 4 (T1, T2, T3) usable.
+        outputs (threshold, info, identified, values): then outputs() into them (with the
+        kernels in the same pass over the slices)."""
         if self.kernels:
-            self._step_kernel(float(t), t1, t2, t3, q_w, ok3, ok4)
+            self._step_kernel(float(t), t1, t2, t3, q_w, ok3, ok4, outputs)
             return
+        self._step_numpy(t, t1, t2, t3, q_w, ok3, ok4)
+        if outputs is not None:
+            self.outputs(*outputs)
+
+    def _step_numpy(self, t: float, t1, t2, t3, q_w, ok3, ok4) -> None:
         w = self._w
         np.copyto(w[0], q_w)
         np.subtract(t2, t1, out=w[1])
@@ -132,12 +141,12 @@ class SliceEstimation:
         last[ok] = t
         self._sync[k] = bool(np.isfinite(last[0]) and np.all(last == last[0]))
 
-    def _step_kernel(self, t: float, t1, t2, t3, q_w, ok3, ok4) -> None:
+    def _step_kernel(self, t: float, t1, t2, t3, q_w, ok3, ok4, outputs) -> None:
         x = [_contiguous(v, self._in[j]) for j, v in enumerate((t1, t2, t3, q_w))]
         ok = [_contiguous(v, self._ok[j]) for j, v in enumerate((ok3, ok4))]
-        self._kernel_call(t, x, ok, self.ls1._state, self.ls2._state, self._last, self._counts)
+        self._kernel_call(t, x, ok, self.ls1._state, self.ls2._state, self._last, self._counts, outputs=outputs)
 
-    def _kernel_call(self, t, x, ok, s1, s2, last, counts, prev=None, fresh=None) -> None:
+    def _kernel_call(self, t, x, ok, s1, s2, last, counts, prev=None, fresh=None, outputs=None) -> None:
         ls1, ls2 = self.ls1, self.ls2
         for k, ls in enumerate((ls1, ls2)):
             self._dt0[k] = dt0 = t - last[k, 0]
@@ -147,15 +156,17 @@ class SliceEstimation:
         slice_kernels.estimation_step(
             s1, p1, f1, s2, p2, f2, last, counts, t, x[0], x[1], x[2], x[3], ok[0], ok[1],
             self._scale_c, self._scaled, self.max_gap_s, self._dt0, self._c0s, ls1._par, ls2._par, ls1._zoh[0],
+            *((True, float(outputs[0]), *outputs[1:]) if outputs is not None else (False, 0.0, *self._no_out)),
         )  # fmt: skip
         if fresh is None:
             for ls in (ls1, ls2):
                 if ls._any_fresh:
                     ls._any_fresh = bool(ls._fresh.any())
 
-    def warm_up(self) -> None:
-        """Compile the kernels (or load them from numba's cache) on scratch copies of the state:
-        the first step then runs at full speed. Nothing of the estimate changes."""
+    def warm_up(self, outputs: tuple | None = None) -> None:
+        """Compile the kernels (or load them from numba's cache) on scratch copies of the state
+        (and of the step's outputs, if it will be given them: their layout is part of the
+        compiled signature): the first step then runs at full speed. Nothing changes."""
         if not self.kernels:
             return
         x = [np.zeros(self.n) for _ in range(4)]
@@ -163,9 +174,11 @@ class SliceEstimation:
         ls1, ls2 = self.ls1, self.ls2
         prev = (ls1._prev.copy(), ls2._prev.copy())
         fresh = (ls1._fresh.copy(), ls2._fresh.copy())
+        scratch = None if outputs is None else (0.0, *(a.copy(order="K") for a in outputs[1:]))
         self._kernel_call(
-            0.0, x, ok, ls1._state.copy(), ls2._state.copy(), self._last.copy(), self._counts.copy(), prev, fresh
-        )
+            0.0, x, ok, ls1._state.copy(), ls2._state.copy(), self._last.copy(), self._counts.copy(), prev, fresh,
+            scratch,
+        )  # fmt: skip
         out = np.zeros((4, self.n)).T
         slice_kernels.estimation_outputs(
             ls1._state.copy(), ls2._state.copy(), self._scale_c, self._scaled, 0.0, out, out > 0.0, out.copy()

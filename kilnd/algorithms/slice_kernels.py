@@ -90,32 +90,32 @@ def _ls_one(s, prev, i, y, w1, w2, dt, alpha, c1, c0, grow, decay, par, zoh1, zo
     p11 -= gq1 * q1
     p12 -= gq1 * q2
     p22 -= gq2 * q2
-    # _keep_positive (np.maximum keeps a NaN; the clip only where p12 is near the bound)
+    # _keep_positive (np.maximum keeps a NaN). The clip on every channel: numpy's applies it only
+    # where some p12 is near its bound, but it leaves every other one as it is (|p12| below the
+    # bound by ~4e-12 of it), and branch-free it costs less than a mispredicted branch.
     if p11 < 1e-300:
         p11 = 1e-300
     if p22 < 1e-300:
         p22 = 1e-300
-    if not (p12 * p12 < (p11 * p22) * (1.0 - 1e-11) - 1e-290):
-        lim = math.sqrt(p11 * p22) * (1.0 - 1e-12)
-        p12 = _nan_min(_nan_max(p12, -lim), lim)
+    lim = math.sqrt(p11 * p22) * (1.0 - 1e-12)
+    p12 = _nan_min(_nan_max(p12, -lim), lim)
     th1 -= gq1 * eps
     th2 -= gq2 * eps
-    # _project: onto theta >= theta_min in the P^-1 metric, then the corner
+    # _project: onto theta >= theta_min in the P^-1 metric, then the corner; branch-free, a
+    # coordinate inside its bound moves by 0 (x - r * 0 is x: theta > 0 there)
     if th1 != th1 or th2 != th2:
         th1 = th2 = _NAN
     else:
-        if th1 < lo:
-            v = th1 - lo
-            th1 -= v
-            th2 -= (p12 / p11) * v
-        if th2 < lo:
-            v = th2 - lo
-            th2 -= v
-            th1 -= (p12 / p22) * v
-        if th1 < lo:
-            th1 = lo
-        if th2 < lo:
-            th2 = lo
+        v = th1 - lo
+        v = v if v < 0.0 else 0.0
+        th1 -= v
+        th2 -= (p12 / p11) * v
+        v = th2 - lo
+        v = v if v < 0.0 else 0.0
+        th2 -= v
+        th1 -= (p12 / p22) * v
+        th1 = th1 if th1 > lo else lo
+        th2 = th2 if th2 > lo else lo
     f11, f12, f22 = s[5, i], s[6, i], s[7, i]
     if window > 0.0:
         f11 *= decay
@@ -216,10 +216,16 @@ def estimation_step(
     par1,
     par2,
     zoh1,
+    outputs,
+    threshold,
+    info,
+    identified,
+    values,
 ):
     """SliceEstimation.step: per slice and estimator (eq 3 on s1, eq 4 on s2) the rule for bad
     samples and gaps. counts (3, 2, N): steps, skipped, restarts of each estimator. dt0 (2,)
-    and c0s (2, 5): each estimator's common dt and its coefficients."""
+    and c0s (2, 5): each estimator's common dt and its coefficients. With outputs, then
+    estimation_outputs' into info, identified, values, in the same pass."""
     c01, c02 = c0s[0], c0s[1]
     for i in range(s1.shape[1]):
         a1, b1 = q_w[i], t2[i] - t1[i]
@@ -229,8 +235,32 @@ def estimation_step(
             b1 *= scale[i, 1]
             a2 *= scale[i, 2]
             b2 *= scale[i, 3]
+        if (
+            ok3[i]
+            and ok4[i]
+            and t - last[0, i] == dt0[0]
+            and t - last[1, i] == dt0[1]
+            and dt0[0] > 0.0
+            and dt0[1] > 0.0
+        ):
+            if dt0[0] <= max_gap and dt0[1] <= max_gap:
+                # the common case: both estimators step over the common dt, one after the other
+                # with no branch between (the processor overlaps their chains of dependent
+                # operations)
+                d1, d2 = dt0[0], dt0[1]
+                _ls_one(s1, prev1, i, t1[i], a1, b1, d1, c01[0], c01[1], c01[2], c01[3], c01[4], par1, zoh1, False)
+                _ls_one(s2, prev2, i, t2[i], a2, b2, d2, c02[0], c02[1], c02[2], c02[3], c02[4], par2, False, False)
+                counts[0, 0, i] += 1
+                counts[0, 1, i] += 1
+                last[0, i] = t
+                last[1, i] = t
+                if outputs:
+                    _outputs_at(s1, s2, i, scale, scaled, threshold, info, identified, values)
+                continue
         _estimator(s1, prev1, fresh1, last, counts, 0, i, ok3[i], t1[i], a1, b1, t, max_gap, dt0[0], c01, par1, zoh1)
         _estimator(s2, prev2, fresh2, last, counts, 1, i, ok4[i], t2[i], a2, b2, t, max_gap, dt0[1], c02, par2, False)
+        if outputs:
+            _outputs_at(s1, s2, i, scale, scaled, threshold, info, identified, values)
 
 
 @kernel
@@ -247,28 +277,33 @@ def _excitation(s, i):
 
 
 @kernel
+def _outputs_at(s1, s2, i, scale, scaled, threshold, info, identified, values):
+    x0, x1 = _excitation(s1, i)
+    x2, x3 = _excitation(s2, i)
+    info[i, 0], info[i, 1], info[i, 2], info[i, 3] = x0, x1, x2, x3
+    ok1 = x1 > threshold
+    ok = (x0 > threshold, ok1, x2 > threshold and ok1, x3 > threshold and ok1)
+    a1, a2, b1, b2 = s1[0, i], s1[1, i], s2[0, i], s2[1, i]
+    if scaled:
+        a1 *= scale[i, 0]
+        a2 *= scale[i, 1]
+        b1 *= scale[i, 2]
+        b2 *= scale[i, 3]
+    r1 = a1 / a2
+    r1b1 = r1 * b1
+    v = (1.0 / a1, r1, 1.0 / r1b1, r1b1 / b2)
+    for j in range(4):
+        identified[i, j] = ok[j]
+        values[i, j] = v[j] if ok[j] else _NAN
+
+
+@kernel
 def estimation_outputs(s1, s2, scale, scaled, threshold, info, identified, values):
     """OnlineEstimation.step's outputs: info (N, 4) (excitation), identified (N, 4) (above the
     threshold, C2 and R2 only with R1) and values (N, 4) [C1, R1, C2, R2], NaN where not
     identified."""
     for i in range(s1.shape[1]):
-        x0, x1 = _excitation(s1, i)
-        x2, x3 = _excitation(s2, i)
-        info[i, 0], info[i, 1], info[i, 2], info[i, 3] = x0, x1, x2, x3
-        ok1 = x1 > threshold
-        ok = (x0 > threshold, ok1, x2 > threshold and ok1, x3 > threshold and ok1)
-        a1, a2, b1, b2 = s1[0, i], s1[1, i], s2[0, i], s2[1, i]
-        if scaled:
-            a1 *= scale[i, 0]
-            a2 *= scale[i, 1]
-            b1 *= scale[i, 2]
-            b2 *= scale[i, 3]
-        r1 = a1 / a2
-        r1b1 = r1 * b1
-        v = (1.0 / a1, r1, 1.0 / r1b1, r1b1 / b2)
-        for j in range(4):
-            identified[i, j] = ok[j]
-            values[i, j] = v[j] if ok[j] else _NAN
+        _outputs_at(s1, s2, i, scale, scaled, threshold, info, identified, values)
 
 
 @kernel
@@ -306,12 +341,9 @@ def rise_prepare(pending, gap, restarted, moving, mv, dt, restart_after, substep
 
 
 @kernel
-def _sign(x):  # np.sign: NaN stays NaN
-    if x > 0.0:
-        return 1.0
-    if x < 0.0:
-        return -1.0
-    return x if x != x else 0.0
+def _sign(x):  # np.sign (NaN stays NaN), without a branch on the sign of noise
+    s = (1.0 if x > 0.0 else 0.0) - (1.0 if x < 0.0 else 0.0)  # (selects, not branches)
+    return s if x == x else x
 
 
 @kernel

@@ -61,7 +61,7 @@ class OnlineEstimation:
         return np.multiply(total, self.share, out=self._heat)
 
     def warm_up(self) -> None:
-        self.ls.warm_up()
+        self.ls.warm_up((self.threshold, self.info, self._identified, self.values))
 
     @property
     def needs_fuel(self) -> bool:

@@ -112,6 +112,7 @@ class ThermalTask:
         # The per-slice step in numpy or compiled kernels (thermal.kernels; compiled or loaded
         # from numba's cache at start(), not in a cycle).
         self.kernels, self.kernels_line = jit.choose(th.kernels, n)
+        self.warm_up_s = 0.0
         if self.kernels:
             jit.compile_kernels()
         self.obs = slice_observers(self.rc, th, self.period, self.kernels)
@@ -191,7 +192,8 @@ class ThermalTask:
         self.obs.warm_up()
         if self.estimation is not None:
             self.estimation.warm_up()
-        log.info("%s; compiled or loaded in %.2f s", self.kernels_line, time.perf_counter() - t0)
+        self.warm_up_s = time.perf_counter() - t0
+        log.info("%s; compiled or loaded from the cache in %.2f s", self.kernels_line, self.warm_up_s)
 
     def _plan_publish(self) -> None:
         """What publish() puts, once: the handles the publisher keeps (a replay's keep only its
