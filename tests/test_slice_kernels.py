@@ -170,10 +170,14 @@ def _cfg(n: int, kernels: str, method: str = "rise"):
 
 @pytest.mark.skipif(not jit.ENABLED, reason=jit.off_reason())
 @pytest.mark.parametrize("method", ["rise", "kalman"])
-def test_the_thermal_task_gives_the_same_with_compiled_kernels(method):
+def test_the_thermal_task_gives_the_same_with_compiled_kernels(method, caplog):
+    caplog.set_level("INFO", logger="kilnd.tasks.thermal")
     tasks = [_task(_cfg(5, mode, method), 4, fast=True) for mode in ("numpy", "compiled")]
     try:
         assert [t.kernels for t in tasks] == [False, True]
+        said = [r.getMessage() for r in caplog.records if "thermal kernels" in r.getMessage()]
+        assert said[0].startswith("thermal kernels: numpy (thermal.kernels = 'numpy')")
+        assert said[1].startswith("thermal kernels: compiled (numba") and "loaded from the cache" in said[1]
         assert slice_kernels.rise_step is not jit._python[("kilnd.algorithms.slice_kernels", "rise_step")]
         for c in range(200):
             for task in tasks:
@@ -207,3 +211,11 @@ def test_compiled_kernels_without_numba_is_a_config_error(monkeypatch):
     with pytest.raises(ConfigError, match="kernels"):
         _cfg(2, "fast")
     assert _cfg(2, "auto").thermal_part() is not None
+
+
+def test_check_config_says_which_kernels_run(capsys):
+    from kilnd.tools import check_config
+
+    assert check_config.main([]) == 0
+    line = next(x for x in capsys.readouterr().out.splitlines() if "thermal kernels" in x)
+    assert line.strip().startswith("thermal kernels: numpy (")  # the lab kiln's 10 slices, or no numba

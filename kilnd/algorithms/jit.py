@@ -65,7 +65,7 @@ def compile_kernels() -> None:
             # Without numba's reference counting (_nrt): a kernel allocates nothing, and counting
             # the references of the arrays it hands a helper is an atomic operation per call and
             # slice (2-3x the whole step). A helper (a private name) is inlined in numba's IR.
-            opts = {"nogil": True, "error_model": "numpy", "_nrt": False}
+            opts: dict[str, Any] = {"nogil": True, "error_model": "numpy", "_nrt": False}
             opts["inline"] = "always" if name.startswith("_") else "never"
             try:
                 _compiled[(module, name)] = numba.njit(fn, cache=True, **opts)
