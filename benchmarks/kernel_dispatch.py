@@ -19,6 +19,27 @@ import numpy as np
 from kilnd.algorithms import jit
 
 
+@jit.kernel
+def nothing() -> int:
+    return 0
+
+
+@jit.kernel
+def floats(a: float, b: float, c: float, d: float, e: float, f: float, g: float, h: float) -> float:
+    return a * b + c * d + e * f + g * h
+
+
+@jit.kernel
+def floats_tuple(a: float, b: float, c: float, d: float, e: float, f: float, g: float, h: float):  # type: ignore[no-untyped-def]
+    return a * b, c * d, e * f, g * h
+
+
+@jit.kernel
+def arrays(x: np.ndarray, m: np.ndarray, cmd: float, dt: float) -> int:
+    x[0] = x[0] * m[0] + cmd * dt
+    return 1
+
+
 def _ns(fn, n: int = 200_000) -> float:
     return min(timeit.repeat(fn, number=n, repeat=7)) / n * 1e9
 
@@ -29,23 +50,10 @@ def main() -> int:
         return 1
     from sim_hardware.plant import drive_kernels as dk
 
-    @jit.kernel
-    def nothing() -> int:
-        return 0
-
-    @jit.kernel
-    def floats(a: float, b: float, c: float, d: float, e: float, f: float, g: float, h: float) -> float:
-        return a * b + c * d + e * f + g * h
-
-    @jit.kernel
-    def floats_tuple(a: float, b: float, c: float, d: float, e: float, f: float, g: float, h: float):  # type: ignore[no-untyped-def]
-        return a * b, c * d, e * f, g * h
-
-    @jit.kernel
-    def arrays(x: np.ndarray, m: np.ndarray, cmd: float, dt: float) -> int:
-        x[0] = x[0] * m[0] + cmd * dt
-        return 1
-
+    jit.compile_kernels(__name__)  # this module's kernels, compiled in its place
+    dk.use_compiled()
+    here = sys.modules[__name__]
+    nothing, floats, floats_tuple, arrays = here.nothing, here.floats, here.floats_tuple, here.arrays
     x, m = np.zeros(16), np.ones(32)
     nothing(), floats(*[1.0] * 8), floats_tuple(*[1.0] * 8), arrays(x, m, 1.0, 1e-3)
     # EXACT_ON is 0: the kernel returns at once

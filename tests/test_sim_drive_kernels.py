@@ -41,6 +41,7 @@ def _closed_loop(seconds: float):
 @pytest.mark.skipif(not dk.ENABLED, reason="numba not installed (or KILND_JIT=0): nothing compiled to compare")
 def test_compiled_and_python_kernels_give_the_same_closed_loop(monkeypatch):
     compiled, cp = _closed_loop(16.0)
+    dk.use_compiled()
     monkeypatch.setattr(dk, "exact_step", dk.exact_step.py_func)
     monkeypatch.setattr(dk, "step_and_sense", dk.step_and_sense.py_func)
     python, pp = _closed_loop(16.0)

@@ -26,6 +26,7 @@ from test_thermal_fast_path import _task
 
 pytestmark = pytest.mark.unit
 
+SK = slice_kernels.__name__  # the kernels these tests switch (not the simulated drive's)
 MODES = ["python", pytest.param("compiled", marks=pytest.mark.skipif(not jit.ENABLED, reason=jit.off_reason()))]
 THESIS = dict(r1=4.0, r2=1.5, r3=0.1, c1=0.4, c2=0.8, c3=0.2, r_air=2.0)
 
@@ -34,11 +35,11 @@ THESIS = dict(r1=4.0, r2=1.5, r3=0.1, c1=0.4, c2=0.8, c3=0.2, r_air=2.0)
 def kernels(request):
     """The kernels as Python functions or compiled, for one test."""
     if request.param == "compiled":
-        jit.compile_kernels()
+        jit.compile_kernels(SK)
     else:
-        jit.python_kernels()
+        jit.python_kernels(SK)
     yield request.param
-    jit.python_kernels()
+    jit.python_kernels(SK)
 
 
 def same(a, b) -> bool:
@@ -188,7 +189,7 @@ def test_the_thermal_task_gives_the_same_with_compiled_kernels(method, caplog):
             for name in ("values", "info"):
                 np.testing.assert_array_equal(getattr(tasks[0].estimation, name), getattr(tasks[1].estimation, name))
     finally:
-        jit.python_kernels()
+        jit.python_kernels(SK)
 
 
 def test_the_choice_of_kernels(monkeypatch):

@@ -53,14 +53,17 @@ def off_reason() -> str:
     return ""
 
 
-def compile_kernels() -> None:
-    """Every registered kernel compiled, in its module's place (idempotent). Compiling proper
-    happens at a kernel's first call (its warm-up), or loads it from the cache."""
+def compile_kernels(*modules: str) -> None:
+    """Every registered kernel (of the named modules, if given) compiled, in its module's place
+    (idempotent). Compiling proper happens at a kernel's first call (its warm-up), or loads it
+    from the cache."""
     if not ENABLED:
         raise RuntimeError(f"compiled kernels are off ({off_reason()})")
     import numba
 
     for (module, name), fn in _python.items():
+        if modules and module not in modules:
+            continue
         if (module, name) not in _compiled:
             # Without numba's reference counting (_nrt): a kernel allocates nothing, and counting
             # the references of the arrays it hands a helper is an atomic operation per call and
@@ -74,10 +77,12 @@ def compile_kernels() -> None:
         setattr(sys.modules[module], name, _compiled[(module, name)])
 
 
-def python_kernels() -> None:
-    """Every kernel back to its Python function (the tests' switch)."""
+def python_kernels(*modules: str) -> None:
+    """Every kernel (of the named modules, if given) back to its Python function (the tests'
+    switch)."""
     for (module, name), fn in _python.items():
-        setattr(sys.modules[module], name, fn)
+        if not modules or module in modules:
+            setattr(sys.modules[module], name, fn)
 
 
 def compiled() -> bool:

@@ -169,6 +169,7 @@ class DrivePlant:
         self._coefficients(1e-3)
         if self.x[dk.EXACT_ON]:
             self._exact_map(round(1e-3 * _GRID_PER_S))
+        dk.use_compiled()
         dk.exact_step(self.x, 0.0, 0.0)  # compiled (or loaded from the cache) now, not in the loop
 
     # ----------------------------------------------------------------------------- state

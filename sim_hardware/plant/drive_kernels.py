@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from kilnd.algorithms.jit import ENABLED, kernel
+from kilnd.algorithms.jit import ENABLED, compile_kernels, kernel
 
 # DrivePlant.x: the state, the parameters the exact step needs, the burden noise block, then
 # MAP_ROWS rows of MAP_SIZE: row k the exact map of a step of k grid steps.
@@ -56,6 +56,13 @@ def direct(fn: Callable[..., Any], *example: Any) -> Callable[..., Any]:
         return fn.overloads[types].entry_point  # type: ignore[attr-defined, no-any-return]
     except (AttributeError, KeyError, TypeError):
         return fn
+
+
+def use_compiled() -> None:
+    """This module's kernels compiled in its place where numba is on (the simulation always
+    compiles them: its 1 kHz step is the virtual run's cost); a no-op where it is off."""
+    if ENABLED:
+        compile_kernels(__name__)
 
 
 def new_vector(n: int) -> list[float] | np.ndarray:
