@@ -33,7 +33,7 @@ from sim_hardware.sensor_faults import SensorFaultError, SensorFaults
 from sim_hardware.wiring import Source, Wiring
 
 RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
-GOOD = scaling.GOOD
+GOOD, BAD = scaling.GOOD, scaling.BAD
 _TWO_PI = 2.0 * math.pi
 
 
@@ -245,6 +245,7 @@ class SimDriveHardware:
             if sink is None:
                 raise ValueError(f"the simulated kiln has nothing on {p.device}:{p.channel} ({p.signal})")
             self._sinks.append((sink, p.params["full_scale"], p.params["full_scale_v"], p.params["zero_v"]))
+        self._scales = [(i, fs, fs_v, zero) for i, (_sink, fs, fs_v, zero) in enumerate(self._sinks)]
         plant = self.sim.plant
         rpm = RPM_PER_RAD_S / gear
         self._rpm, self._gear = rpm, gear
@@ -276,26 +277,27 @@ class SimDriveHardware:
                 g = self._gauss
                 if g._arr is not self._sensed_block:
                     self._copy_noise(g)
-                code, count, amps = self._step_and_sense(plant.x, self._sense, g._i, sim.command, t - last)
+                command, h = sim.command, t - last
+                code, count, amps = self._step_and_sense(plant.x, self._sense, g._i, command, h)
                 while code < 0:
                     if code == dk.NEED_SENSOR_NOISE:  # the plant draws before the sensor, as below
                         if plant.kiln.load_noise_std_nm > 0.0 and plant.x[dk.NOISE_I] >= dk.NOISE_BLOCK:
-                            plant.prepare(dk.NEED_NOISE, t - last)
+                            plant.prepare(dk.NEED_NOISE, h)
                         g._refill()
                         self._copy_noise(g)
                     else:
-                        plant.prepare(code, t - last)
-                    code, count, amps = self._step_and_sense(plant.x, self._sense, g._i, sim.command, t - last)
+                        plant.prepare(code, h)
+                    code, count, amps = self._step_and_sense(plant.x, self._sense, g._i, command, h)
                 if code:
                     g._i += 1
-                    plant.command = sim.command
+                    plant.command = command
                     ie, il = self._ie, self._il
                     value, quality, stamp = image.value, image.quality, image.stamp
                     value[ie] = count
                     quality[ie] = GOOD
                     stamp[ie] = t
                     value[il] = amps
-                    quality[il] = GOOD if amps == amps else scaling.BAD
+                    quality[il] = GOOD if amps == amps else BAD
                     stamp[il] = t
                     return
             plant.step(t - last, sim.command)
@@ -346,8 +348,8 @@ class SimDriveHardware:
         self._sensed_block = g._arr
 
     def write(self, t: float, dt: float, image: IOImage) -> None:
-        out = image.out
-        for i, (_sink, fs, fs_v, zero) in enumerate(self._sinks):
+        out, out_quality, sim = image.out, image.out_quality, self.sim
+        for i, fs, fs_v, zero in self._scales:
             # Every sink is the drive's command input (Wiring._command_sink): scaling.analog_out,
             # then what that input makes of the volts (clamped like an ADC, volts_to_value).
             value = out[i]
@@ -357,8 +359,8 @@ class SimDriveHardware:
                 volts = zero + (fs_v if v > fs_v else (-fs_v if v < -fs_v else v))
             else:
                 volts = zero
-            self.sim.command = (volts - zero) / fs_v * fs
-            image.out_quality[i] = GOOD
+            sim.command = (volts - zero) / fs_v * fs
+            out_quality[i] = GOOD
 
     def close(self) -> None:
         pass

@@ -53,11 +53,17 @@ class PI:
         self.saturated = False
 
     def step(self, error: float, dt: float, feedforward: float = 0.0) -> float:
-        v = self.kp * error + self.integral + feedforward
-        u = self.out_max if v > self.out_max else (self.out_min if v < self.out_min else v)
+        integral = self.integral
+        v = self.kp * error + integral + feedforward
+        hi = self.out_max
+        if v > hi:
+            u = hi
+        else:
+            lo = self.out_min
+            u = lo if v < lo else v
         self.saturated = u != v
         aw = self.k_aw * dt
-        self.integral += self.ki * error * dt + (aw if aw < 1.0 else 1.0) * (u - v)
+        self.integral = integral + (self.ki * error * dt + (aw if aw < 1.0 else 1.0) * (u - v))
         self.output = u
         return u
 

@@ -65,20 +65,24 @@ class EncoderSpeedEstimator:
     def step(self, count: int, dt: float) -> float:
         """Take the new raw count after dt seconds; returns the speed estimate in rad/s."""
         count = int(count)
-        delta = (count - self._last + _HALF) % _WRAP - _HALF
+        delta = count - self._last
+        if not -_HALF <= delta < _HALF:  # the wrap (the usual small step is its own residue)
+            delta = (delta + _HALF) % _WRAP - _HALF
         self._last = count
         self._position += delta
         if dt > 0.0:
-            off = self._offset - delta + self._w * dt  # predicted angle relative to the new count
+            w = self._w
+            off = self._offset - delta + w * dt  # predicted angle relative to the new count
             err = -off
             h = dt if dt < self._h_max else self._h_max
-            self._offset = off + self._kp * h * err
+            kph = self._kp * h
+            self._offset = off + kph * err
             # The angle estimate moved by w dt + kp h err counts over this step.
-            self.rate = (self._w + self._kp * h * err / dt) * self._rad_per_count
-            self._w += self._ki * h * err
+            self.rate = (w + kph * err / dt) * self._rad_per_count
+            self._w = w = w + self._ki * h * err
             self.error = err
-        else:
-            self._offset -= delta
+            return w * self._rad_per_count
+        self._offset -= delta
         return self._w * self._rad_per_count
 
     @property

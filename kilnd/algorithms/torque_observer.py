@@ -80,21 +80,25 @@ class LoadTorqueObserver:
     def step(self, omega_meas: float, motor_torque: float, dt: float) -> float:
         """Advance by dt (the time since the last step, a gap included) with the new samples;
         returns the load-torque estimate (N m)."""
-        self.restarted = dt >= self.max_step_s
-        if self.restarted:
+        self.restarted = restarted = dt >= self.max_step_s
+        if restarted:
             self.reset(omega_meas, self.torque_hat)
             self._prev_omega, self._prev_torque = omega_meas, motor_torque
             return self.torque_hat
-        if self._prev_omega is None:
-            self._prev_omega, self._prev_torque = omega_meas, motor_torque
+        prev_omega = self._prev_omega
+        if prev_omega is None:
+            prev_omega, prev_torque = omega_meas, motor_torque
+        else:
+            prev_torque = self._prev_torque
         # Measured inputs averaged over the step (both ends known); the estimate is held.
-        tm = 0.5 * (self._prev_torque + motor_torque)
-        w = 0.5 * (self._prev_omega + omega_meas)
+        tm = 0.5 * (prev_torque + motor_torque)
+        w = 0.5 * (prev_omega + omega_meas)
         self._prev_omega, self._prev_torque = omega_meas, motor_torque
-        self.omega_hat += dt * (tm - self.b_visc * w - self.torque_hat) / self.j_eq
-        e = omega_meas - self.omega_hat
+        j = self.j_eq
+        self.omega_hat = omega_hat = self.omega_hat + dt * (tm - self.b_visc * w - self.torque_hat) / j
+        e = omega_meas - omega_hat
         self.e = e
-        self._int_e += dt * e
-        self._int_sgn += dt * (1.0 if e > 0.0 else (-1.0 if e < 0.0 else 0.0))
-        self.torque_hat = self._t0 - self.j_eq * (self.a * (e + self._int_e * self.inv_tau) + self.k2 * self._int_sgn)
-        return self.torque_hat
+        self._int_e = int_e = self._int_e + dt * e
+        self._int_sgn = int_sgn = self._int_sgn + dt * (1.0 if e > 0.0 else (-1.0 if e < 0.0 else 0.0))
+        self.torque_hat = torque = self._t0 - j * (self.a * (e + int_e * self.inv_tau) + self.k2 * int_sgn)
+        return torque

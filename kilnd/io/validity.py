@@ -86,13 +86,9 @@ class InputValidator:
             self._since_a = np.full(n, math.inf)
             self.fault_code = np.zeros(n, dtype=np.int8)
         else:
-            # the inputs with a check, and those without (a fault there is the device's only)
-            self._checks = [
-                c for c in zip(range(n), self.low, self.high, self.frozen_s) if c[1:] != (-math.inf, math.inf, 0.0)
-            ]
-            self._plain = [
-                i for i in range(n) if (self.low[i], self.high[i], self.frozen_s[i]) == (-math.inf, math.inf, 0.0)
-            ]
+            # (index, low, high, frozen_s) of every input: an input without a check has the range
+            # (-inf, inf), which only NaN is outside, and no frozen check (0)
+            self._checks = list(zip(range(n), self.low, self.high, self.frozen_s))
             self._last = [math.nan] * n
             self._since = [math.inf] * n  # when the value last changed
             self._fault: list[str | None] = [None] * n
@@ -112,14 +108,6 @@ class InputValidator:
         value, quality = img.value, img.quality
         last, since, fault = self._last, self._since, self._fault
         inf = math.inf
-        for i in self._plain:  # no range, no frozen check: the device's fault, or NaN
-            if quality[i] == BAD:
-                fault[i] = DEVICE
-            elif value[i] != value[i]:
-                quality[i] = BAD
-                fault[i] = OUT_OF_RANGE
-            else:
-                fault[i] = None
         for i, lo, hi, f in self._checks:
             if quality[i] == BAD:
                 fault[i] = DEVICE

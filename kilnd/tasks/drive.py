@@ -127,7 +127,8 @@ class DriveTask:
         else:
             g = d.torque_gains(rate.rate_hz)
             self.torque_obs = LoadTorqueObserver(d.j_eq, g.k1, g.k2, g.tau_s, b_visc=d.motor.b)
-        self._torque_std_ss = self.torque_obs.torque_std if isinstance(self.torque_obs, DriveKalman) else 0.0
+        self._kalman = isinstance(self.torque_obs, DriveKalman)  # else RISE; fixed by the config
+        self._torque_std_ss = self.torque_obs.torque_std if self._kalman else 0.0
         self._t_torque: float | None = None  # when the torque observer last stepped
         self._current_lost = False  # the armature current (or the speed) was lost since that step
         self._torque_good_from = -math.inf  # RISE: uncertain until then (a restart, a lost current)
@@ -164,6 +165,8 @@ class DriveTask:
         self._handles = [self.pub.declare(s, u) for s, u in DRIVE_SIGNALS]
         truth: list[TruthSignal] = self.hw.truth if self.publish_truth else []
         self._truth = [(self.pub.declare(truth_key(ts.signal), ts.unit), ts.read) for ts in truth]
+        self._truth_handles = [handle for handle, _ in self._truth]
+        self._truth_good = ["good"] * len(self._truth)
         # A sim backend gives every truth value at once, in the order of hw.truth.
         self._truth_values = getattr(self.hw, "truth_values", None) if truth else None
         if self.commands is not None:
@@ -187,21 +190,24 @@ class DriveTask:
         self.validator.apply(t)
 
     def compute(self, t: float, dt: float) -> None:
-        if self.commands is not None and len(self.commands):
-            for cmd in self.commands.drain(8):
+        commands = self.commands
+        if commands is not None and len(commands):
+            for cmd in commands.drain(8):
                 self._apply(cmd)
         img = self.image
-        q_enc = img.quality[self._i_count]
-        self.q_current = q_cur = img.quality[self._i_current]
-        count = img.value[self._i_count]
+        quality, value = img.quality, img.value
+        q_enc = quality[self._i_count]
+        self.q_current = q_cur = quality[self._i_current]
+        count = value[self._i_count]
         if q_cur != BAD:
-            self.i_meas = img.value[self._i_current]
+            self.i_meas = value[self._i_current]
         if self._t0 is None:
             self._t0 = t
         modes = self.modes
         if self._on_time is None or self.consecutive_overruns() == 0:
             self._on_time = t
-        overspeed = self._started and abs(self.omega) > self.overspeed
+        started = self._started
+        overspeed = started and abs(self.omega) > self.overspeed
         modes.observe(t, q_enc == BAD, q_cur == BAD, t - self._on_time, self.kiln_temperature(), overspeed)
         if modes.safe_reason is not self._safe_logged:
             self._safe_logged = modes.safe_reason  # a rare event: the log queue takes it
@@ -214,18 +220,19 @@ class DriveTask:
         self._update_target(t)
         self.q_speed = q_enc
         self.q_torque = q_enc if q_enc > q_cur else q_cur
-        self._update_alarms(t)
+        self._update_alarms(t, quality, started)
         if q_enc == BAD:
             # Without speed feedback: hold the last command; once the safe state takes over
             # (after safe_state.stale_s), coast.
             if self._enc_gap_since is None:
                 self._enc_gap_since = t
-            if self._started:
+            if started:
                 self._observe_torque(t, dt, q_cur, speed=False)
-            if modes.safe_reason is not None and self._started:
+            if modes.safe_reason is not None and started:
                 self._blind(dt, q_cur)
             return
-        dt_enc = dt if self._t_enc is None else t - self._t_enc
+        t_enc = self._t_enc
+        dt_enc = dt if t_enc is None else t - t_enc
         if self._enc_gap_since is not None:
             # Back after a long gap, or with a count that cannot have come from turning (a
             # reopened device restarts its counter), or after coasting: lock onto it anew. A
@@ -241,26 +248,27 @@ class DriveTask:
         self.coasting = False
         self._t_enc = t
         count = int(count)
-        if not (self._started and self._lock_until is not None) and not self._locked(t, count, dt_enc):
+        if not (started and self._lock_until is not None) and not self._locked(t, count, dt_enc):
             self.q_torque = max(self.q_torque, UNCERTAIN)  # the observer has not started yet
             return
         est = self.speed_est
-        self.omega = est.step(count, dt_enc)
+        self.omega = omega = est.step(count, dt_enc)
         filt = self.speed_filter
-        feedback = self.omega if filt is None else filt.step(est.rate, dt_enc)
+        feedback = omega if filt is None else filt.step(est.rate, dt_enc)
         # Ramp-limit the reference so a setpoint step does not ask for start-up torque.
         step = self.ramp * dt
-        err = self.speed_target - self.speed_ref
-        self.speed_ref += step if err > step else (-step if err < -step else err)
-        self.i_ref = self.ctrl.step_speed(self.speed_ref, feedback, dt)
+        ref = self.speed_ref
+        err = self.speed_target - ref
+        self.speed_ref = ref = ref + (step if err > step else (-step if err < -step else err))
+        self.i_ref = i_ref = self.ctrl.step_speed(ref, feedback, dt)
         if not self.daemon_current_loop:
-            self.command = self.i_ref
+            self.command = i_ref
         elif q_cur != BAD:
-            self.command = self.ctrl.step_current(self.i_ref, self.i_meas, self.omega, dt)
+            self.command = self.ctrl.step_current(i_ref, self.i_meas, omega, dt)
         else:
             # Without a current measurement the current PI would wind up: command the back-EMF,
             # i.e. zero armature current, until the sensor is back.
-            self.command = self.ctrl.ke * self.omega
+            self.command = self.ctrl.ke * omega
         self._observe_torque(t, dt, q_cur)
 
     def _observe_torque(self, t: float, dt: float, q_cur: int, speed: bool = True) -> None:
@@ -273,23 +281,22 @@ class DriveTask:
         obs = self.torque_obs
         if q_cur == BAD or not speed:
             self._current_lost = True
-            if isinstance(obs, DriveKalman):  # one prediction per cycle, over the cycle's dt
+            if self._kalman:  # one prediction per cycle, over the cycle's dt
                 torque = self.kt * self.i_meas if q_cur != BAD else math.nan
                 self.torque_hat = obs.step(math.nan, torque, dt)
                 self._t_torque = t
             return  # q_torque is BAD
-        elapsed = dt if self._t_torque is None else t - self._t_torque
-        self._t_torque = t
-        self.torque_hat = obs.step(self.omega, self.kt * self.i_meas, elapsed)
-        if isinstance(obs, DriveKalman):
+        t_last, self._t_torque = self._t_torque, t
+        self.torque_hat = obs.step(self.omega, self.kt * self.i_meas, dt if t_last is None else t - t_last)
+        if self._kalman:
             settled = obs.torque_std <= TORQUE_STD_GOOD * self._torque_std_ss
         else:
             if self._current_lost or obs.restarted:
                 self._torque_good_from = t + obs.convergence_s
             settled = t >= self._torque_good_from
         self._current_lost = False
-        if not settled:
-            self.q_torque = max(self.q_torque, UNCERTAIN)
+        if not settled and self.q_torque < UNCERTAIN:
+            self.q_torque = UNCERTAIN
 
     def _update_target(self, t: float) -> None:
         mode = self.modes.mode
@@ -328,15 +335,15 @@ class DriveTask:
         self.omega = 0.0 if w_next * w <= 0.0 else w_next  # friction stops it, it does not reverse it
         self.speed_ref = 0.0
 
-    def _update_alarms(self, t: float) -> None:
+    def _update_alarms(self, t: float, q: list[int], started: bool) -> None:
+        """``q``: the input qualities (the image's); ``started``: the loops have taken over."""
         ov = self._overload
-        if ov is not None and self.q_torque != BAD and self._started:
+        if ov is not None and started and self.q_torque != BAD:
             v = abs(self.torque_hat) / self.rated_torque
             if ov.watching or not v <= ov.limit:  # type: ignore[operator]
                 ov.update_value(v, t)
             else:
                 ov.value = v  # at or below the limit, idle: nothing else would change
-        q = self.image.quality
         for alarm, i in self._sensor_alarms:
             bad = q[i] == BAD
             if bad or alarm.watching:
@@ -386,12 +393,13 @@ class DriveTask:
     def cycle(self, t: float, dt: float, wall: float) -> None:
         """read, compute, write and publish in one call, for a runner that times no phase (on a
         clock that stands still within a cycle: TaskRunner.run_virtual)."""
-        self.hw.read(t, dt, self.image)
+        hw, image = self.hw, self.image
+        hw.read(t, dt, image)
         self.validator.apply(t)
         self.compute(t, dt)
         self._t_last = t
-        self.image.out[self._o_command] = self.command
-        self.hw.write(t, dt, self.image)
+        image.out[self._o_command] = self.command
+        hw.write(t, dt, image)
         self._cycle = c = self._cycle + 1
         if not c % self.publish_every:
             self._publish(t, wall)
@@ -417,9 +425,8 @@ class DriveTask:
             put(h[3], self.i_meas, LABELS[self.q_current], wall, fault=why)
         put(h[4], self.i_ref, q_speed, wall)
         put(h[5], volts, LABELS[self.image.out_quality[self._o_command]], wall)
-        obs = self.torque_obs
-        if isinstance(obs, DriveKalman):
-            std = obs.torque_std
+        if self._kalman:
+            std = self.torque_obs.torque_std
             put(h[6], self.torque_hat, q_torque, wall, std=std)
             put(h[7], self.torque_hat * self.gear, q_torque, wall, std=std * self.gear)
         else:
@@ -427,7 +434,7 @@ class DriveTask:
             put(h[7], self.torque_hat * self.gear, q_torque, wall)
         if self._truth:
             values = self._truth_values() if self._truth_values is not None else [read() for _, read in self._truth]
-            self.pub.put_many([handle for handle, _ in self._truth], values, ["good"] * len(values), wall)
+            self.pub.put_many(self._truth_handles, values, self._truth_good, wall)
         self._alarm_out.publish(t, wall)
         if self.modes.changed:
             self.publish_drive_status(wall)
