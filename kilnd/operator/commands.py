@@ -18,7 +18,7 @@ import json
 import math
 import threading
 from collections import deque
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sized
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Annotated, ClassVar, Literal
 
@@ -231,16 +231,18 @@ class CommandQueue:
     """Bounded multi-producer (zenoh threads) / single-consumer (the loop) command channel.
 
     ``put`` never blocks and returns False when full (nothing is overwritten); ``drain`` on an
-    empty queue takes no lock and allocates nothing.
+    empty queue takes no lock and allocates nothing. ``pending`` is true while commands wait (the
+    queue itself: a loop tests it without a call).
     """
 
-    __slots__ = ("maxlen", "_q", "_lock")
+    __slots__ = ("maxlen", "_q", "_lock", "pending")
 
     def __init__(self, maxlen: int = 16) -> None:
         if maxlen < 1:
             raise ValueError("CommandQueue needs maxlen >= 1")
         self.maxlen = maxlen
         self._q: deque = deque(maxlen=maxlen)
+        self.pending: Sized = self._q  # len() of a deque is atomic
         self._lock = threading.Lock()
 
     def put(self, cmd: object) -> bool:

@@ -100,6 +100,9 @@ class DriveTask:
             for i, p in enumerate(inputs)
             if f"sensor/{p.signal}" in self.alarms.alarms
         ]
+        # Some sensor alarm is active or its on-delay is running (Alarm.watching; only its update
+        # changes that): with none such and no input BAD, updating them would change nothing.
+        self._sensors_watching = True
         self.speed_profile = Profile(d.speed_ref_profile) if d.speed_ref_profile else None
         self._target_held = (math.inf, -math.inf)  # the profile's value holds over this
         self._target_rpm = math.nan
@@ -191,7 +194,7 @@ class DriveTask:
 
     def compute(self, t: float, dt: float) -> None:
         commands = self.commands
-        if commands is not None and len(commands):
+        if commands is not None and commands.pending:
             for cmd in commands.drain(8):
                 self._apply(cmd)
         img = self.image
@@ -344,10 +347,14 @@ class DriveTask:
                 ov.update_value(v, t)
             else:
                 ov.value = v  # at or below the limit, idle: nothing else would change
-        for alarm, i in self._sensor_alarms:
-            bad = q[i] == BAD
-            if bad or alarm.watching:
-                alarm.update_condition(bad, t)
+        if self._sensors_watching or BAD in q:
+            watching = False
+            for alarm, i in self._sensor_alarms:
+                bad = q[i] == BAD
+                if bad or alarm.watching:
+                    alarm.update_condition(bad, t)
+                    watching = watching or alarm.watching
+            self._sensors_watching = watching
 
     def _locked(self, t: float, count: int, dt: float) -> bool:
         """Bumpless start: the kiln may already be turning (a restart). For the first `lock_s`

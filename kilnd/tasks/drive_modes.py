@@ -44,7 +44,7 @@ class DriveModes:
         self._cause: str | None = None  # the cause now, latched or not
         self._encoder_seen = False
         self._current_seen = False
-        self._quiet = False  # the last observe found nothing to watch (see observe)
+        self._quiet = False  # the last observe found nothing to watch (see observe; after the first)
         self._hot_for = math.nan  # the temperature `hot` was last decided for
 
     # -- per cycle ------------------------------------------------------------------------
@@ -60,12 +60,7 @@ class DriveModes:
         """``overrun_s``: how long the task has overrun every cycle (since its last on-time
         cycle); ``temperature_c``: the kiln's hottest temperature, NaN if unknown."""
         s = self.cfg
-        if (
-            self._quiet
-            and not (encoder_bad or current_bad or overspeed)
-            and overrun_s < s.max_overrun_s
-            and self._t_first is not None
-        ):
+        if self._quiet and not (encoder_bad or current_bad or overspeed) and overrun_s < s.max_overrun_s:
             # The usual cycle (both inputs good and seen, nothing pending, no safe state): what the
             # general path below would do comes down to this (and the temperature, which comes
             # once a second, changes it only when it changes).
