@@ -124,3 +124,46 @@ def test_a_current_sensor_failure_with_the_daemon_current_loop_commands_zero_cur
     plant = backend.drive.plant
     # Commanding the back-EMF leaves (almost) no armature current: no wind-up, no full-torque swing.
     assert abs(plant.i_a) < 0.1 and abs(plant.kiln_rpm) < 2.5
+
+
+class Window(Breaking):
+    """Breaking, with the points back from `t_back` on; records the drive's sensor alarm at each read."""
+
+    def __init__(self, hw, signals, t_fail, t_back, task_alarm) -> None:
+        super().__init__(hw, signals, t_fail)
+        self.t_back, self.task_alarm, self.seen = t_back, task_alarm, []
+
+    def read(self, t, dt, image):
+        if t >= self.t_back:
+            self.t_fail = float("inf")
+        alarm = self.task_alarm()
+        if alarm is not None:
+            self.seen.append((t, alarm.active, alarm.state))
+        super().read(t, dt, image)
+
+
+def test_a_drive_sensor_alarm_goes_active_while_its_input_is_bad_and_returns_after_it():
+    cfg = config()
+    d_in, d_out = cfg.drive_points()
+    name = "sensor/drive/armature_current"
+    box: list[DriveTask] = []
+    hw = Window(
+        load_backend(cfg).hardware("drive", d_in, d_out),
+        {"drive/armature_current"},
+        t_fail=6.0,
+        t_back=9.0,
+        task_alarm=lambda: box[0].alarms.alarms[name] if box else None,
+    )
+    task = DriveTask(cfg.drive_part(), hw, MemoryPublisher())
+    box.append(task)
+    alarm = task.alarms.alarms[name]
+    assert alarm.delay_s == 2.0 and not alarm.latch  # the shipped config's
+    run(task, 11.0)
+    t0 = hw.seen[0][0]
+
+    def states(lo, hi):
+        return {(a, s) for t, a, s in hw.seen if lo <= t - t0 < hi}
+
+    assert states(0.0, 8.0) == {(False, "normal")}  # good, then bad for less than its delay
+    assert states(8.1, 9.0) == {(True, "unack")}
+    assert states(9.1, 11.0) == {(False, "normal")}  # not latched: back to normal with its input
