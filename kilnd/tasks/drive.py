@@ -220,7 +220,26 @@ class DriveTask:
                 )
             else:
                 log.info("drive: safe state left, mode %s", modes.mode)
-        self._update_target(t)
+        # The speed target of the mode (inline: a call a cycle is a measurable share of it).
+        mode = modes.mode
+        if mode == AUTO:
+            profile, t0 = self.speed_profile, self._t0
+            if profile is not None and t0 is not None:
+                # the profile's value is looked up only where it may have changed
+                lo, hi = self._target_held
+                if not lo <= t - t0 < hi:
+                    self._target_rpm = profile.value(t - t0)
+                    self._target_held = profile.held_over(t - t0)
+                rpm = self._target_rpm
+            else:
+                rpm = self.program_rpm
+        elif mode == MANUAL:
+            rpm = self.setpoint_rpm
+        elif mode == CREEP:
+            rpm = modes.creep_rpm
+        else:
+            rpm = 0.0
+        self.speed_target = rpm / RPM_PER_RAD_S * self.gear
         self.q_speed = q_enc
         self.q_torque = q_enc if q_enc > q_cur else q_cur
         self._update_alarms(t, quality, started)
@@ -300,27 +319,6 @@ class DriveTask:
         self._current_lost = False
         if not settled and self.q_torque < UNCERTAIN:
             self.q_torque = UNCERTAIN
-
-    def _update_target(self, t: float) -> None:
-        mode = self.modes.mode
-        if mode == AUTO:
-            profile, t0 = self.speed_profile, self._t0
-            if profile is not None and t0 is not None:
-                # the profile's value is looked up only where it may have changed
-                lo, hi = self._target_held
-                if not lo <= t - t0 < hi:
-                    self._target_rpm = profile.value(t - t0)
-                    self._target_held = profile.held_over(t - t0)
-                rpm = self._target_rpm
-            else:
-                rpm = self.program_rpm
-        elif mode == MANUAL:
-            rpm = self.setpoint_rpm
-        elif mode == CREEP:
-            rpm = self.modes.creep_rpm
-        else:
-            rpm = 0.0
-        self.speed_target = rpm / RPM_PER_RAD_S * self.gear
 
     def _coast_command(self) -> float:
         return self.ctrl.ke * self.omega if self.daemon_current_loop else 0.0
