@@ -14,6 +14,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 from kilnd.algorithms.drive_kalman import DriveKalman
 from kilnd.algorithms.pi import PI, CascadeSpeedController, current_pi_gains, speed_pi_gains
@@ -34,6 +35,9 @@ from kilnd.signals.names import truth as truth_key
 from kilnd.signals.publisher import Publisher
 from kilnd.signals.quality import LABELS, Quality
 from kilnd.tasks.drive_modes import AUTO, CREEP, MANUAL, DriveModes
+
+if TYPE_CHECKING:
+    import numpy as np
 
 log = logging.getLogger(__name__)
 GOOD, UNCERTAIN, BAD = int(Quality.GOOD), int(Quality.UNCERTAIN), int(Quality.BAD)
@@ -131,7 +135,7 @@ class DriveTask:
             g = d.torque_gains(rate.rate_hz)
             self.torque_obs = LoadTorqueObserver(d.j_eq, g.k1, g.k2, g.tau_s, b_visc=d.motor.b)
         self._kalman = isinstance(self.torque_obs, DriveKalman)  # else RISE; fixed by the config
-        self._torque_std_ss = self.torque_obs.torque_std if self._kalman else 0.0
+        self._torque_std_ss = self.torque_obs.torque_std if isinstance(self.torque_obs, DriveKalman) else 0.0
         self._t_torque: float | None = None  # when the torque observer last stepped
         self._current_lost = False  # the armature current (or the speed) was lost since that step
         self._torque_good_from = -math.inf  # RISE: uncertain until then (a restart, a lost current)
@@ -311,10 +315,10 @@ class DriveTask:
         t_last, self._t_torque = self._t_torque, t
         self.torque_hat = obs.step(self.omega, self.kt * self.i_meas, dt if t_last is None else t - t_last)
         if self._kalman:
-            settled = obs.torque_std <= TORQUE_STD_GOOD * self._torque_std_ss
+            settled = obs.torque_std <= TORQUE_STD_GOOD * self._torque_std_ss  # type: ignore[union-attr]
         else:
-            if self._current_lost or obs.restarted:
-                self._torque_good_from = t + obs.convergence_s
+            if self._current_lost or obs.restarted:  # type: ignore[union-attr]
+                self._torque_good_from = t + obs.convergence_s  # type: ignore[union-attr]
             settled = t >= self._torque_good_from
         self._current_lost = False
         if not settled and self.q_torque < UNCERTAIN:
@@ -336,7 +340,7 @@ class DriveTask:
         self.omega = 0.0 if w_next * w <= 0.0 else w_next  # friction stops it, it does not reverse it
         self.speed_ref = 0.0
 
-    def _update_alarms(self, t: float, q: list[int], started: bool) -> None:
+    def _update_alarms(self, t: float, q: list[int] | np.ndarray, started: bool) -> None:
         """``q``: the input qualities (the image's); ``started``: the loops have taken over."""
         ov = self._overload
         if ov is not None and started and self.q_torque != BAD:
@@ -431,7 +435,7 @@ class DriveTask:
         put(h[4], self.i_ref, q_speed, wall)
         put(h[5], volts, LABELS[self.image.out_quality[self._o_command]], wall)
         if self._kalman:
-            std = self.torque_obs.torque_std
+            std = self.torque_obs.torque_std  # type: ignore[union-attr]
             put(h[6], self.torque_hat, q_torque, wall, std=std)
             put(h[7], self.torque_hat * self.gear, q_torque, wall, std=std * self.gear)
         else:
