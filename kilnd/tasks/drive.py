@@ -14,6 +14,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 from kilnd.algorithms.drive_kalman import DriveKalman
 from kilnd.algorithms.pi import PI, CascadeSpeedController, current_pi_gains, speed_pi_gains
@@ -34,6 +35,9 @@ from kilnd.signals.names import truth as truth_key
 from kilnd.signals.publisher import Publisher
 from kilnd.signals.quality import LABELS, Quality
 from kilnd.tasks.drive_modes import AUTO, CREEP, MANUAL, DriveModes
+
+if TYPE_CHECKING:
+    import numpy as np
 
 log = logging.getLogger(__name__)
 GOOD, UNCERTAIN, BAD = int(Quality.GOOD), int(Quality.UNCERTAIN), int(Quality.BAD)
@@ -100,6 +104,9 @@ class DriveTask:
             for i, p in enumerate(inputs)
             if f"sensor/{p.signal}" in self.alarms.alarms
         ]
+        # Some sensor alarm is active or its on-delay is running (Alarm.watching; only its update
+        # changes that): with none such and no input BAD, updating them would change nothing.
+        self._sensors_watching = True
         self.speed_profile = Profile(d.speed_ref_profile) if d.speed_ref_profile else None
         self._target_held = (math.inf, -math.inf)  # the profile's value holds over this
         self._target_rpm = math.nan
@@ -127,6 +134,7 @@ class DriveTask:
         else:
             g = d.torque_gains(rate.rate_hz)
             self.torque_obs = LoadTorqueObserver(d.j_eq, g.k1, g.k2, g.tau_s, b_visc=d.motor.b)
+        self._kalman = isinstance(self.torque_obs, DriveKalman)  # else RISE; fixed by the config
         self._torque_std_ss = self.torque_obs.torque_std if isinstance(self.torque_obs, DriveKalman) else 0.0
         self._t_torque: float | None = None  # when the torque observer last stepped
         self._current_lost = False  # the armature current (or the speed) was lost since that step
@@ -164,6 +172,8 @@ class DriveTask:
         self._handles = [self.pub.declare(s, u) for s, u in DRIVE_SIGNALS]
         truth: list[TruthSignal] = self.hw.truth if self.publish_truth else []
         self._truth = [(self.pub.declare(truth_key(ts.signal), ts.unit), ts.read) for ts in truth]
+        self._truth_handles = [handle for handle, _ in self._truth]
+        self._truth_good = ["good"] * len(self._truth)
         # A sim backend gives every truth value at once, in the order of hw.truth.
         self._truth_values = getattr(self.hw, "truth_values", None) if truth else None
         if self.commands is not None:
@@ -187,21 +197,24 @@ class DriveTask:
         self.validator.apply(t)
 
     def compute(self, t: float, dt: float) -> None:
-        if self.commands is not None and len(self.commands):
-            for cmd in self.commands.drain(8):
+        commands = self.commands
+        if commands is not None and commands.pending:
+            for cmd in commands.drain(8):
                 self._apply(cmd)
         img = self.image
-        q_enc = img.quality[self._i_count]
-        self.q_current = q_cur = img.quality[self._i_current]
-        count = img.value[self._i_count]
+        quality, value = img.quality, img.value
+        q_enc = quality[self._i_count]
+        self.q_current = q_cur = quality[self._i_current]
+        count = value[self._i_count]
         if q_cur != BAD:
-            self.i_meas = img.value[self._i_current]
+            self.i_meas = value[self._i_current]
         if self._t0 is None:
             self._t0 = t
         modes = self.modes
         if self._on_time is None or self.consecutive_overruns() == 0:
             self._on_time = t
-        overspeed = self._started and abs(self.omega) > self.overspeed
+        started = self._started
+        overspeed = started and abs(self.omega) > self.overspeed
         modes.observe(t, q_enc == BAD, q_cur == BAD, t - self._on_time, self.kiln_temperature(), overspeed)
         if modes.safe_reason is not self._safe_logged:
             self._safe_logged = modes.safe_reason  # a rare event: the log queue takes it
@@ -211,21 +224,41 @@ class DriveTask:
                 )
             else:
                 log.info("drive: safe state left, mode %s", modes.mode)
-        self._update_target(t)
+        # The speed target of the mode (inline: a call a cycle is a measurable share of it).
+        mode = modes.mode
+        if mode == AUTO:
+            profile, t0 = self.speed_profile, self._t0
+            if profile is not None and t0 is not None:
+                # the profile's value is looked up only where it may have changed
+                lo, hi = self._target_held
+                if not lo <= t - t0 < hi:
+                    self._target_rpm = profile.value(t - t0)
+                    self._target_held = profile.held_over(t - t0)
+                rpm = self._target_rpm
+            else:
+                rpm = self.program_rpm
+        elif mode == MANUAL:
+            rpm = self.setpoint_rpm
+        elif mode == CREEP:
+            rpm = modes.creep_rpm
+        else:
+            rpm = 0.0
+        self.speed_target = rpm / RPM_PER_RAD_S * self.gear
         self.q_speed = q_enc
         self.q_torque = q_enc if q_enc > q_cur else q_cur
-        self._update_alarms(t)
+        self._update_alarms(t, quality, started)
         if q_enc == BAD:
             # Without speed feedback: hold the last command; once the safe state takes over
             # (after safe_state.stale_s), coast.
             if self._enc_gap_since is None:
                 self._enc_gap_since = t
-            if self._started:
+            if started:
                 self._observe_torque(t, dt, q_cur, speed=False)
-            if modes.safe_reason is not None and self._started:
+            if modes.safe_reason is not None and started:
                 self._blind(dt, q_cur)
             return
-        dt_enc = dt if self._t_enc is None else t - self._t_enc
+        t_enc = self._t_enc
+        dt_enc = dt if t_enc is None else t - t_enc
         if self._enc_gap_since is not None:
             # Back after a long gap, or with a count that cannot have come from turning (a
             # reopened device restarts its counter), or after coasting: lock onto it anew. A
@@ -241,26 +274,27 @@ class DriveTask:
         self.coasting = False
         self._t_enc = t
         count = int(count)
-        if not (self._started and self._lock_until is not None) and not self._locked(t, count, dt_enc):
+        if not (started and self._lock_until is not None) and not self._locked(t, count, dt_enc):
             self.q_torque = max(self.q_torque, UNCERTAIN)  # the observer has not started yet
             return
         est = self.speed_est
-        self.omega = est.step(count, dt_enc)
+        self.omega = omega = est.step(count, dt_enc)
         filt = self.speed_filter
-        feedback = self.omega if filt is None else filt.step(est.rate, dt_enc)
+        feedback = omega if filt is None else filt.step(est.rate, dt_enc)
         # Ramp-limit the reference so a setpoint step does not ask for start-up torque.
         step = self.ramp * dt
-        err = self.speed_target - self.speed_ref
-        self.speed_ref += step if err > step else (-step if err < -step else err)
-        self.i_ref = self.ctrl.step_speed(self.speed_ref, feedback, dt)
+        ref = self.speed_ref
+        err = self.speed_target - ref
+        self.speed_ref = ref = ref + (step if err > step else (-step if err < -step else err))
+        self.i_ref = i_ref = self.ctrl.step_speed(ref, feedback, dt)
         if not self.daemon_current_loop:
-            self.command = self.i_ref
+            self.command = i_ref
         elif q_cur != BAD:
-            self.command = self.ctrl.step_current(self.i_ref, self.i_meas, self.omega, dt)
+            self.command = self.ctrl.step_current(i_ref, self.i_meas, omega, dt)
         else:
             # Without a current measurement the current PI would wind up: command the back-EMF,
             # i.e. zero armature current, until the sensor is back.
-            self.command = self.ctrl.ke * self.omega
+            self.command = self.ctrl.ke * omega
         self._observe_torque(t, dt, q_cur)
 
     def _observe_torque(self, t: float, dt: float, q_cur: int, speed: bool = True) -> None:
@@ -273,44 +307,22 @@ class DriveTask:
         obs = self.torque_obs
         if q_cur == BAD or not speed:
             self._current_lost = True
-            if isinstance(obs, DriveKalman):  # one prediction per cycle, over the cycle's dt
+            if self._kalman:  # one prediction per cycle, over the cycle's dt
                 torque = self.kt * self.i_meas if q_cur != BAD else math.nan
                 self.torque_hat = obs.step(math.nan, torque, dt)
                 self._t_torque = t
             return  # q_torque is BAD
-        elapsed = dt if self._t_torque is None else t - self._t_torque
-        self._t_torque = t
-        self.torque_hat = obs.step(self.omega, self.kt * self.i_meas, elapsed)
-        if isinstance(obs, DriveKalman):
-            settled = obs.torque_std <= TORQUE_STD_GOOD * self._torque_std_ss
+        t_last, self._t_torque = self._t_torque, t
+        self.torque_hat = obs.step(self.omega, self.kt * self.i_meas, dt if t_last is None else t - t_last)
+        if self._kalman:
+            settled = obs.torque_std <= TORQUE_STD_GOOD * self._torque_std_ss  # type: ignore[union-attr]
         else:
-            if self._current_lost or obs.restarted:
-                self._torque_good_from = t + obs.convergence_s
+            if self._current_lost or obs.restarted:  # type: ignore[union-attr]
+                self._torque_good_from = t + obs.convergence_s  # type: ignore[union-attr]
             settled = t >= self._torque_good_from
         self._current_lost = False
-        if not settled:
-            self.q_torque = max(self.q_torque, UNCERTAIN)
-
-    def _update_target(self, t: float) -> None:
-        mode = self.modes.mode
-        if mode == AUTO:
-            profile, t0 = self.speed_profile, self._t0
-            if profile is not None and t0 is not None:
-                # the profile's value is looked up only where it may have changed
-                lo, hi = self._target_held
-                if not lo <= t - t0 < hi:
-                    self._target_rpm = profile.value(t - t0)
-                    self._target_held = profile.held_over(t - t0)
-                rpm = self._target_rpm
-            else:
-                rpm = self.program_rpm
-        elif mode == MANUAL:
-            rpm = self.setpoint_rpm
-        elif mode == CREEP:
-            rpm = self.modes.creep_rpm
-        else:
-            rpm = 0.0
-        self.speed_target = rpm / RPM_PER_RAD_S * self.gear
+        if not settled and self.q_torque < UNCERTAIN:
+            self.q_torque = UNCERTAIN
 
     def _coast_command(self) -> float:
         return self.ctrl.ke * self.omega if self.daemon_current_loop else 0.0
@@ -328,19 +340,23 @@ class DriveTask:
         self.omega = 0.0 if w_next * w <= 0.0 else w_next  # friction stops it, it does not reverse it
         self.speed_ref = 0.0
 
-    def _update_alarms(self, t: float) -> None:
+    def _update_alarms(self, t: float, q: list[int] | np.ndarray, started: bool) -> None:
+        """``q``: the input qualities (the image's); ``started``: the loops have taken over."""
         ov = self._overload
-        if ov is not None and self.q_torque != BAD and self._started:
+        if ov is not None and started and self.q_torque != BAD:
             v = abs(self.torque_hat) / self.rated_torque
             if ov.watching or not v <= ov.limit:  # type: ignore[operator]
                 ov.update_value(v, t)
             else:
                 ov.value = v  # at or below the limit, idle: nothing else would change
-        q = self.image.quality
-        for alarm, i in self._sensor_alarms:
-            bad = q[i] == BAD
-            if bad or alarm.watching:
-                alarm.update_condition(bad, t)
+        if self._sensors_watching or BAD in q:
+            watching = False
+            for alarm, i in self._sensor_alarms:
+                bad = q[i] == BAD
+                if bad or alarm.watching:
+                    alarm.update_condition(bad, t)
+                    watching = watching or alarm.watching
+            self._sensors_watching = watching
 
     def _locked(self, t: float, count: int, dt: float) -> bool:
         """Bumpless start: the kiln may already be turning (a restart). For the first `lock_s`
@@ -386,12 +402,13 @@ class DriveTask:
     def cycle(self, t: float, dt: float, wall: float) -> None:
         """read, compute, write and publish in one call, for a runner that times no phase (on a
         clock that stands still within a cycle: TaskRunner.run_virtual)."""
-        self.hw.read(t, dt, self.image)
+        hw, image = self.hw, self.image
+        hw.read(t, dt, image)
         self.validator.apply(t)
         self.compute(t, dt)
         self._t_last = t
-        self.image.out[self._o_command] = self.command
-        self.hw.write(t, dt, self.image)
+        image.out[self._o_command] = self.command
+        hw.write(t, dt, image)
         self._cycle = c = self._cycle + 1
         if not c % self.publish_every:
             self._publish(t, wall)
@@ -417,9 +434,8 @@ class DriveTask:
             put(h[3], self.i_meas, LABELS[self.q_current], wall, fault=why)
         put(h[4], self.i_ref, q_speed, wall)
         put(h[5], volts, LABELS[self.image.out_quality[self._o_command]], wall)
-        obs = self.torque_obs
-        if isinstance(obs, DriveKalman):
-            std = obs.torque_std
+        if self._kalman:
+            std = self.torque_obs.torque_std  # type: ignore[union-attr]
             put(h[6], self.torque_hat, q_torque, wall, std=std)
             put(h[7], self.torque_hat * self.gear, q_torque, wall, std=std * self.gear)
         else:
@@ -427,7 +443,7 @@ class DriveTask:
             put(h[7], self.torque_hat * self.gear, q_torque, wall)
         if self._truth:
             values = self._truth_values() if self._truth_values is not None else [read() for _, read in self._truth]
-            self.pub.put_many([handle for handle, _ in self._truth], values, ["good"] * len(values), wall)
+            self.pub.put_many(self._truth_handles, values, self._truth_good, wall)
         self._alarm_out.publish(t, wall)
         if self.modes.changed:
             self.publish_drive_status(wall)
