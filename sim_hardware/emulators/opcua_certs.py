@@ -5,14 +5,13 @@ plant's server check). A real client's certificate is made the same way (docs/sc
 
 from __future__ import annotations
 
-import ipaddress
 import os
 from pathlib import Path
 
-from asyncua.crypto import cert_gen
 from cryptography import x509
 from cryptography.hazmat.primitives import serialization
-from cryptography.x509.oid import ExtendedKeyUsageOID
+
+from kilnd.apps.opcua.security import application_certificate as make_app_certificate
 
 __all__ = ["application_certificate", "make_application_certificate"]
 
@@ -20,23 +19,9 @@ __all__ = ["application_certificate", "make_application_certificate"]
 def application_certificate(
     name: str, application_uri: str, hostnames: tuple[str, ...] = ("localhost", "127.0.0.1"), days: int = 30
 ) -> tuple[x509.Certificate, bytes]:
-    """A certificate (for a client and a server) and its private key as PEM."""
-    sans: list[x509.GeneralName] = [x509.UniformResourceIdentifier(application_uri)]
-    for h in hostnames:
-        try:
-            sans.append(x509.IPAddress(ipaddress.ip_address(h)))
-        except ValueError:
-            sans.append(x509.DNSName(h))
-    key = cert_gen.generate_private_key()
-    cert = cert_gen.generate_self_signed_app_certificate(
-        key,
-        name,
-        {"organizationName": "kilnd"},
-        sans,
-        extended=[ExtendedKeyUsageOID.CLIENT_AUTH, ExtendedKeyUsageOID.SERVER_AUTH],
-        days=days,
-    )
-    return cert, cert_gen.dump_private_key_as_pem(key)
+    """A certificate (for a client and a server) and its private key as PEM: the gateway's
+    generator (kilnd.apps.opcua.security), with the bench's defaults."""
+    return make_app_certificate(name, application_uri, hostnames, days)
 
 
 def make_application_certificate(

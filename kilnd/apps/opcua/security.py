@@ -98,30 +98,40 @@ def thumbprint(cert: x509.Certificate) -> str:
     return hashlib.sha1(cert.public_bytes(serialization.Encoding.DER)).hexdigest()
 
 
+def application_certificate(
+    name: str, application_uri: str, hostnames: list[str] | tuple[str, ...], days: int
+) -> tuple[x509.Certificate, bytes]:
+    """A self-signed RSA 2048 application certificate for a client and a server (the
+    ApplicationUri as SubjectAltName URI, the host names as DNS/IP names: what asyncua and a
+    plant's server check) and its private key as PEM."""
+    sans: list[x509.GeneralName] = [x509.UniformResourceIdentifier(application_uri)]
+    for h in hostnames:
+        try:
+            sans.append(x509.IPAddress(ipaddress.ip_address(h)))
+        except ValueError:
+            sans.append(x509.DNSName(h))
+    key = cert_gen.generate_private_key()
+    cert = cert_gen.generate_self_signed_app_certificate(
+        key,
+        name,
+        {"organizationName": "kilnd"},
+        sans,
+        extended=[ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH],
+        days=days,
+    )
+    return cert, cert_gen.dump_private_key_as_pem(key)
+
+
 def make_certificate(pki: Pki, application_uri: str, hostnames: list[str]) -> x509.Certificate:
     """Create the self-signed application certificate and its key; never overwrites either."""
     for p in (pki.cert, pki.key):
         if p.exists():
             raise SecurityError(f"{p} exists already; remove both the certificate and the key to make new ones")
     pki.make_dirs()
-    dns, ips = [], []
-    for h in hostnames:
-        try:
-            ips.append(x509.IPAddress(ipaddress.ip_address(h)))
-        except ValueError:
-            dns.append(x509.DNSName(h))
-    key = cert_gen.generate_private_key()
-    cert = cert_gen.generate_self_signed_app_certificate(
-        key,
-        "kilnd OPC UA gateway",
-        {"organizationName": "kilnd"},
-        [x509.UniformResourceIdentifier(application_uri), *dns, *ips],
-        extended=[ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH],
-        days=CERT_DAYS,
-    )
+    cert, key = application_certificate("kilnd OPC UA gateway", application_uri, hostnames, CERT_DAYS)
     fd = os.open(pki.key, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
     with os.fdopen(fd, "wb") as f:
-        f.write(cert_gen.dump_private_key_as_pem(key))
+        f.write(key)
     pki.cert.write_bytes(cert.public_bytes(serialization.Encoding.DER))
     return cert
 
