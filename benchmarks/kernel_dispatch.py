@@ -56,9 +56,9 @@ def main() -> int:
     nothing, floats, floats_tuple, arrays = here.nothing, here.floats, here.floats_tuple, here.arrays
     x, m = np.zeros(16), np.ones(32)
     nothing(), floats(*[1.0] * 8), floats_tuple(*[1.0] * 8), arrays(x, m, 1.0, 1e-3)
-    # EXACT_ON is 0: the kernel returns at once
-    plant, sense = np.zeros(dk.MAPS0 + 10 * dk.MAP_SIZE), np.zeros(dk.S_NOISE0 + 1024)
-    direct = dk.direct(dk.step_and_sense, plant, sense, 0, 0.0, 0.0)
+    # no sensor noise block in place (S_NOISE_N is 0): the kernel returns at once
+    plant = np.zeros(dk.MAPS0 + 10 * dk.MAP_SIZE)
+    direct = dk.direct(dk.step_and_sense, plant, 0, 0.0, 0.0)
     sas = dk.step_and_sense
     rows = [
         ("Python: a call of a lambda", _ns(lambda: None)),
@@ -66,8 +66,8 @@ def main() -> int:
         ("8 floats in, 1 out", _ns(lambda: floats(1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0))),
         ("8 floats in, a tuple of 4 out", _ns(lambda: floats_tuple(1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0))),
         ("2 arrays and 2 floats in, 1 out", _ns(lambda: arrays(x, m, 1.0, 1e-3))),
-        ("step_and_sense, dispatcher (2 arrays, int, 2 floats; 3-tuple)", _ns(lambda: sas(plant, sense, 5, 0.0, 1e-3))),
-        ("step_and_sense, compiled entry point", _ns(lambda: direct(plant, sense, 5, 0.0, 1e-3))),
+        ("step_and_sense, dispatcher (an array, int, 2 floats; 3-tuple)", _ns(lambda: sas(plant, 5, 0.0, 1e-3))),
+        ("step_and_sense, compiled entry point", _ns(lambda: direct(plant, 5, 0.0, 1e-3))),
     ]  # fmt: skip
     print(jit.describe())
     for name, ns in rows:

@@ -223,10 +223,13 @@ class SimDriveHardware:
             self._pair = (ie, cpr, il, a, b)
             self._ie, self._il = ie, il
             lem = self.sim.current_sensor  # its parameters are fixed from here on
+            if lem._gauss._block > dk.SENSOR_NOISE_MAX:
+                raise ValueError(f"the LEM sensor's noise block is longer than {dk.SENSOR_NOISE_MAX}")
             self._gauss = lem._gauss
             r = math.inf if lem.range_a is None else lem.range_a
-            self._sense = dk.new_vector(dk.S_NOISE0 + lem._gauss._block)
-            self._sense[: dk.S_NOISE0] = [
+            # into the plant's vector (its sensors' region), which the plant keeps when it
+            # replaces the vector
+            self.sim.plant.x[dk.S_CPR : dk.S_NOISE0] = [
                 float(cpr),
                 lem.gain,
                 lem.offset_a,
@@ -236,9 +239,9 @@ class SimDriveHardware:
                 float(b),
                 0.0,
             ]
-            self._sensed_block: object = None  # the LEM noise block copied into _sense
+            self._sensed_block: object = None  # the LEM noise block copied into the plant's vector
             # compiled (or loaded) now, not in the loop; called without numba's type dispatch
-            self._step_and_sense = dk.direct(dk.step_and_sense, self.sim.plant.x, self._sense, 0, 0.0, 0.0)
+            self._step_and_sense = dk.direct(dk.step_and_sense, self.sim.plant.x, 0, 0.0, 0.0)
         self._sinks = []
         for p in outputs:
             sink = wiring.sink(p.device, p.channel)
@@ -278,7 +281,7 @@ class SimDriveHardware:
                 if g._arr is not self._sensed_block:
                     self._copy_noise(g)
                 command, h = sim.command, t - last
-                code, count, amps = self._step_and_sense(plant.x, self._sense, g._i, command, h)
+                code, count, amps = self._step_and_sense(plant.x, g._i, command, h)
                 while code < 0:
                     if code == dk.NEED_SENSOR_NOISE:  # the plant draws before the sensor, as below
                         if plant.kiln.load_noise_std_nm > 0.0 and plant.x[dk.NOISE_I] >= dk.NOISE_BLOCK:
@@ -287,7 +290,7 @@ class SimDriveHardware:
                         self._copy_noise(g)
                     else:
                         plant.prepare(code, h)
-                    code, count, amps = self._step_and_sense(plant.x, self._sense, g._i, command, h)
+                    code, count, amps = self._step_and_sense(plant.x, g._i, command, h)
                 if code:
                     g._i += 1
                     plant.command = command
@@ -339,12 +342,12 @@ class SimDriveHardware:
             stamp[i] = t
 
     def _copy_noise(self, g) -> None:
-        """The LEM's noise block into the sensor vector (once per block: a kernel call with one
+        """The LEM's noise block into the plant's vector (once per block: a kernel call with one
         array fewer is ~130 ns cheaper)."""
         n = len(g._buf)  # 0 before the first block, then its block length
-        s = self._sense
-        s[dk.S_NOISE0 : dk.S_NOISE0 + n] = g._arr if dk.ENABLED else g._buf
-        s[dk.S_NOISE_N] = n
+        x = self.sim.plant.x
+        x[dk.S_NOISE0 : dk.S_NOISE0 + n] = g._arr if dk.ENABLED else g._buf
+        x[dk.S_NOISE_N] = n
         self._sensed_block = g._arr
 
     def write(self, t: float, dt: float, image: IOImage) -> None:

@@ -319,7 +319,7 @@ class DrivePlant:
 
     def _refill_noise(self) -> None:
         block = self.rng.standard_normal(dk.NOISE_BLOCK)  # type: ignore[union-attr]
-        self.x[dk.NOISE0 : dk.MAPS0] = block if dk.ENABLED else block.tolist()
+        self.x[dk.NOISE0 : dk.NOISE0 + dk.NOISE_BLOCK] = block if dk.ENABLED else block.tolist()
         self.x[dk.NOISE_I] = 0.0
 
     def _noise_step(self, dt: float) -> None:

@@ -4,9 +4,10 @@ where it is installed, else the same functions run as Python.
 `exact_step` is DrivePlant's exact (zero-order-hold) step, `step_and_sense` that step followed by
 what the simulated drive I/O reads after it: the encoder's count and the LEM current sensor with
 its noise. They work on the plant's vector (DrivePlant.x, the layout below: the state, the
-parameters, the burden noise block and the table of exact maps by step length) and the sensors'
-vector, so a call passes one or two arrays and a few floats instead of twenty attributes
-(numba's dispatch costs ~30 ns per float argument and ~130 ns per array, measured). A kernel
+parameters, the burden noise block, the sensors' region that SimDriveHardware fills and the table
+of exact maps by step length), so a call passes one array and a few floats instead of twenty
+attributes (numba's dispatch costs ~30 ns per float argument and ~130 ns per array, measured:
+hence the sensors' parameters in the plant's vector rather than a vector of their own). A kernel
 changes nothing and returns a negative code when Python has to act first (make a map, look the
 burden profile up, refill a noise block), 0 where the step is not an exact one (the caller
 substeps), 1 when it has stepped. The simulation is the only user: the daemon's control law stays
@@ -23,14 +24,23 @@ import numpy as np
 
 from kilnd.algorithms.jit import ENABLED, compile_kernels, kernel
 
-# DrivePlant.x: the state, the parameters the exact step needs, the burden noise block, then
-# MAP_ROWS rows of MAP_SIZE: row k the exact map of a step of k grid steps.
+# DrivePlant.x: the state, the parameters the exact step needs, the burden noise block, the
+# sensors' region (below), then MAP_ROWS rows of MAP_SIZE: row k the exact map of a step of k grid
+# steps.
 I_A, INTEGRAL, OMEGA, THETA, LOAD_NOISE, V_A, TIME, CARRY = range(8)
 TC, UNB, INV_N, PHASE, KP, KE, VMAX, IMAX, W_LIN = range(8, 17)
 EXACT_ON, MAX_EXACT, BURDEN_FROM, BURDEN_UNTIL, NOISE_I, EXACT_STEPS, MAP_ROWS = range(17, 24)
 NOISE0 = 24
 NOISE_BLOCK = 1024
-MAPS0 = NOISE0 + NOISE_BLOCK
+# The sensors' region, for step_and_sense (the plant leaves it alone): encoder counts per
+# revolution, then the LEM sensor (gain, offset A, noise std A, range A or inf), the analog input's
+# scaling (scale, offset V), and a copy of the LEM noise block now in use (its length, then the
+# block: at most SENSOR_NOISE_MAX samples).
+SENSORS0 = NOISE0 + NOISE_BLOCK
+S_CPR, S_GAIN, S_OFFSET, S_STD, S_RANGE, S_SCALE, S_OFFSET_V, S_NOISE_N = range(SENSORS0, SENSORS0 + 8)
+S_NOISE0 = SENSORS0 + 8
+SENSOR_NOISE_MAX = 1024
+MAPS0 = S_NOISE0 + SENSOR_NOISE_MAX
 
 # A row of the exact maps: rows i, I, w, delta theta over columns i, I, w, i_ref, T_load (flat,
 # 20), the burden noise's a and b, the step and its half, and 1.0 once the row is made.
@@ -133,33 +143,27 @@ def exact_step(x: np.ndarray, command: float, dt: float) -> int:
     return STEPPED
 
 
-# SimDriveHardware's sensor vector: encoder counts per revolution, then the LEM sensor (gain,
-# offset A, noise std A, range A or inf), the analog input's scaling (scale, offset V), and a copy
-# of the LEM noise block now in use (its length, then the block).
-S_CPR, S_GAIN, S_OFFSET, S_STD, S_RANGE, S_SCALE, S_OFFSET_V, S_NOISE_N = range(8)
-S_NOISE0 = 8
-
-
 @kernel
-def step_and_sense(x: np.ndarray, s: np.ndarray, noise_i: int, command: float, dt: float) -> tuple[int, float, float]:
+def step_and_sense(x: np.ndarray, noise_i: int, command: float, dt: float) -> tuple[int, float, float]:
     """exact_step, then the encoder's count and the LEM sensor's reading in amperes (NaN: not
     finite, BAD) after it, as SimDriveHardware reads them (DrivePlant.encoder_count,
-    CurrentSensor.read with the block's sample noise_i, kilnd.io.scaling.analog of its volts):
-    (STEPPED, count, current); else (code, 0, 0) with nothing changed."""
-    if noise_i >= s[S_NOISE_N]:
+    CurrentSensor.read with the block's sample noise_i, kilnd.io.scaling.analog of its volts),
+    with the sensors' parameters from x's sensors' region: (STEPPED, count, current); else
+    (code, 0, 0) with nothing changed."""
+    if noise_i >= x[S_NOISE_N]:
         return NEED_SENSOR_NOISE, 0.0, 0.0
     code = exact_step(x, command, dt)
     if code != STEPPED:
         return code, 0.0, 0.0
-    c = math.floor(x[THETA] * s[S_CPR] / _TWO_PI)
+    c = math.floor(x[THETA] * x[S_CPR] / _TWO_PI)
     count = float(((c + 0x8000_0000) & 0xFFFF_FFFF) - 0x8000_0000)
-    v = s[S_GAIN] * x[I_A] + s[S_OFFSET] + s[S_STD] * s[S_NOISE0 + noise_i]
-    r = s[S_RANGE]
+    v = x[S_GAIN] * x[I_A] + x[S_OFFSET] + x[S_STD] * x[S_NOISE0 + noise_i]
+    r = x[S_RANGE]
     if -r > v:  # min(max(v, -r), r), NaN kept
         v = -r
     if r < v:
         v = r
-    a, b = s[S_SCALE], s[S_OFFSET_V]
+    a, b = x[S_SCALE], x[S_OFFSET_V]
     volts = v / a + b
     if volts - volts == 0.0:
         return STEPPED, count, (volts - b) * a
