@@ -130,6 +130,18 @@ def test_a_cold_start_heats_up_and_the_observer_follows():
     assert abs(t1_hat[-1] - t1[-1]) < 0.1 * (t1[-1] - 25.0)
 
 
+@pytest.mark.parametrize("hot_above_c", [20.0, 5000.0])
+def test_the_drive_sees_the_thermal_tasks_kiln_temperature(hot_above_c):
+    data = lab()
+    data["drive"].setdefault("safe_state", {})["hot_above_c"] = hot_above_c
+    daemon, pub = run(data, 3.0)
+    hottest = daemon.thermal.hottest_c
+    assert 20.0 < hottest < 5000.0  # known: the thermal task has read the thermocouples
+    # Unknown would count as hot: only the thermal task's temperature makes this kiln cold.
+    assert pub.latest["status/drive"]["hot"] is (hot_above_c < hottest)
+    assert daemon.drive.modes.hot is (hot_above_c < hottest)
+
+
 def test_stop_writes_the_safe_drive_output(lab_run):
     daemon, pub = lab_run
     # The drive was turning and commanding current; stop() wrote zero current.

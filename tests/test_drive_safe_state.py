@@ -4,6 +4,7 @@ operators can stop it, and leave the safe state only once the cause is gone."""
 
 from __future__ import annotations
 
+import math
 import threading
 import tomllib
 
@@ -32,7 +33,7 @@ def setup(broken=(), t_fail=1e9, temperature=None, **drive):
     pub = MemoryPublisher(keep_history=True)
     task = DriveTask(cfg.drive_part(), hw, pub)
     if temperature is not None:
-        task.kiln_temperature = lambda: temperature
+        task.kiln.hottest_c = temperature  # as the thermal task would have it
     return task, backend.drive.plant, Stepper(task)
 
 
@@ -40,6 +41,7 @@ class Stepper:
     """Runs one task on virtual time up to an absolute time, as often as a test likes."""
 
     def __init__(self, task) -> None:
+        self.task = task
         self.clock = VirtualClock()
         self.runner = TaskRunner(task, self.clock)
         self._never = threading.Event()
@@ -50,6 +52,19 @@ class Stepper:
         while self.runner.deadline <= until:
             self.clock.sleep_until(self.runner.deadline, self._never)
             self.runner.cycle()
+
+    def overrun(self, since: float, until: float = math.inf) -> None:
+        """Each cycle that starts in [since, until) takes 1.5 periods (its read does): an
+        overrun every cycle, which the runner counts and the drive task sees."""
+        hw, clock, spend = self.task.hw, self.clock, 1.5 * self.task.period
+        read = hw.read
+
+        def slow_read(t, dt, image):
+            read(t, dt, image)
+            if since <= t < until:
+                clock.advance(spend)
+
+        hw.read = slow_read
 
 
 class Window(Breaking):
@@ -104,7 +119,7 @@ def test_unknown_kiln_temperature_counts_as_hot():
 def test_a_second_of_overruns_puts_the_drive_in_its_safe_state():
     task, plant, sched = setup(temperature=900.0)
     sched.run(5.0)
-    task.consecutive_overruns = lambda: 1  # overrunning from here on (wall time counts)
+    sched.overrun(since=5.0)  # overrunning from here on (wall time counts)
     sched.run(5.9)
     assert task.modes.safe_reason is None
     sched.run(6.1)
@@ -113,14 +128,12 @@ def test_a_second_of_overruns_puts_the_drive_in_its_safe_state():
 
 def test_the_safe_state_is_left_only_by_an_operator_once_the_cause_is_gone():
     task, plant, sched = setup(temperature=900.0)
-    sched.run(3.0)
-    task.consecutive_overruns = lambda: 2000
+    sched.overrun(since=2.5, until=4.0)
     sched.run(4.0)
     assert task.modes.refuse_mode("auto") is not None  # cause still present
     assert task.modes.refuse_speed() is not None
     assert task.modes.refuse_mode("stop") is None  # an explicit stop is always possible
-    task.consecutive_overruns = lambda: 0
-    sched.run(5.0)
+    sched.run(5.0)  # on time since 4.0
     assert task.modes.safe_reason is not None  # latched
     task._apply(ModeCommand(id="m1", mode="auto"))
     assert task.modes.safe_reason is None and task.modes.mode == "auto"
@@ -200,7 +213,7 @@ def test_an_operator_stop_survives_a_later_fault():
     sched.run(3.0)
     task._apply(ModeCommand(id="s", mode="stop"))
     sched.run(12.0)
-    task.consecutive_overruns = lambda: 1
+    sched.overrun(since=12.0)
     sched.run(14.0)
     assert task.modes.safe_reason == "overrunning" and task.modes.mode == "stop"
     assert abs(plant.kiln_rpm) < 0.05
@@ -219,10 +232,10 @@ def test_hot_and_cold_have_hysteresis():
     task, plant, sched = setup({"drive/armature_current"}, t_fail=3.0, temperature=160.0)
     sched.run(5.0)
     assert task.modes.mode == "creep"
-    task.kiln_temperature = lambda: 140.0  # below 150, but not 20 below: still hot
+    task.kiln.hottest_c = 140.0  # below 150, but not 20 below: still hot
     sched.run(6.0)
     assert task.modes.mode == "creep"
-    task.kiln_temperature = lambda: 125.0
+    task.kiln.hottest_c = 125.0
     sched.run(7.0)
     assert task.modes.mode == "stop"
 
@@ -249,7 +262,7 @@ def test_retuning_the_torque_gain_does_not_jump_the_estimate():
 
 def test_overrunning_from_the_first_cycle_is_timed_from_the_first_cycle():
     task, plant, sched = setup(temperature=900.0)
-    task.consecutive_overruns = lambda: 1
+    sched.overrun(since=0.0)
     sched.run(0.5)
     assert task.modes.safe_reason is None
     sched.run(1.2)

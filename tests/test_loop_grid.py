@@ -80,6 +80,27 @@ def test_runner_passes_measured_dt_and_keeps_period_through_overruns():
     assert task.started and task.stopped
 
 
+class OverrunCountingTask(ScriptedTask):
+    """Records the overruns in a row its runner keeps in `consecutive_overruns`, at each read."""
+
+    def __init__(self, *args, **kw):
+        super().__init__(*args, **kw)
+        self.consecutive_overruns = -1  # the runner's from the start
+        self.seen = []
+
+    def read(self, t, dt):
+        super().read(t, dt)
+        self.seen.append(self.consecutive_overruns)
+
+
+def test_the_runner_keeps_a_tasks_consecutive_overruns():
+    clock = VirtualClock()
+    # Cycles 3, 4 and 5 take 1.5 periods each: three overruns in a row, then on time again.
+    task = OverrunCountingTask("drive", 0.001, clock, work=lambda k: 0.0015 if 3 <= k <= 5 else 0.0001)
+    run([task], clock, duration=0.02)
+    assert task.seen[:9] == [0, 0, 0, 0, 1, 2, 3, 0, 0]  # each cycle sees those before it
+
+
 def test_two_tasks_interleave_on_virtual_time_faster_than_real_time():
     clock = VirtualClock()
     fast = ScriptedTask("drive", 0.001, clock)

@@ -73,6 +73,8 @@ class TaskRunner:
         self.phase_s = float(phase_s)  # this task's grid starts so long after the common t0
         self._zero_cycles = 0  # run_virtual's, not yet in the statistics
         self._fused = getattr(task, "cycle", None)  # all four phases in one call (CyclicTask)
+        # The task reads its overruns in a row as an attribute this runner keeps (CyclicTask).
+        self._tells_overruns = hasattr(task, "consecutive_overruns")
         # Real time: called between phases to step aside for a faster task (kilnd.loop.slack);
         # returns the seconds it slept.
         self.yield_between: Callable[[], float] | None = None
@@ -94,6 +96,8 @@ class TaskRunner:
         t0 = t0 + self.phase_s
         self.grid = Grid(self.task.period, t0)
         self._next_stats = t0 + self.stats_interval
+        if self._tells_overruns:
+            self.task.consecutive_overruns = 0  # type: ignore[attr-defined]
 
     def cycle(self) -> None:
         """Run one cycle now (the scheduler has slept until the deadline) and advance the grid."""
@@ -135,6 +139,8 @@ class TaskRunner:
         if self._recording:
             self.stats.record_wake(t0)
         grid.advance(t4)
+        if self._tells_overruns:
+            task.consecutive_overruns = grid.consecutive  # type: ignore[attr-defined]
         if grid.overruns > self._overruns_logged and self._overrun_log.ready(t4):
             log.warning(
                 "%s: %d overruns (%d slots missed, %d consecutive) of period %.6f s",
@@ -217,6 +223,8 @@ class TaskRunner:
 
     def _write_back(self, grid: Grid, slot: int, deadline: float, last: float | None, cycles: int) -> None:
         grid.consecutive = 0
+        if self._tells_overruns:
+            self.task.consecutive_overruns = 0  # type: ignore[attr-defined]
         grid.slot, grid.deadline = slot, deadline
         self._last_wake = last
         self._zero_cycles += cycles

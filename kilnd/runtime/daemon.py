@@ -96,8 +96,8 @@ class Daemon:
             self.thermal = SectionTask(
                 thermal_part, thermal_hw, publisher, commands=self.thermal_commands, command_log=self.command_log
             )
-        # The drive's safe state creeps while the kiln is hot.
-        self.drive.kiln_temperature = self.thermal.hottest_temperature
+        # The drive's safe state creeps while the kiln is hot: it reads the thermal task's hottest_c.
+        self.drive.kiln = self.thermal
         self.backend = backend
         tasks = (self.drive, self.thermal)
         self._status = {t.name: publisher.declare(f"status/loop/{t.name}", "") for t in tasks}
@@ -121,8 +121,6 @@ class Daemon:
         self.gc_monitor: GcMonitor | None = None
         self._outbox: Outbox | None = None
         self._memory: dict[str, object] = {}
-        drive_runner = self.runners[0]
-        self.drive.consecutive_overruns = lambda: 0 if drive_runner.grid is None else drive_runner.grid.consecutive
         self._scheduler: ThreadedScheduler | VirtualScheduler | None = None
         self._stop = threading.Event()
         self.intake = None

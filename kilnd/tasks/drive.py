@@ -14,7 +14,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
 
 from kilnd.algorithms.drive_kalman import DriveKalman
 from kilnd.algorithms.pi import PI, CascadeSpeedController, current_pi_gains, speed_pi_gains
@@ -45,6 +45,22 @@ RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
 # A Kalman torque estimate is good once what is left of a gap is at most half its normal error
 # (as the thermal task's, tasks/slice_observers.py): std <= sqrt(1.25) x the steady-state std.
 TORQUE_STD_GOOD = math.sqrt(1.25)
+
+
+class HottestTemperature(Protocol):
+    """What the drive's safe state reads of the kiln: its hottest temperature, degC, NaN while
+    none is known (the thermal task's or the section task's, which set it each of their cycles)."""
+
+    hottest_c: float
+
+
+class UnknownTemperature:
+    """No thermal task wired (a drive task on its own): the temperature is unknown."""
+
+    __slots__ = ("hottest_c",)
+
+    def __init__(self) -> None:
+        self.hottest_c = math.nan
 
 
 class DriveTask:
@@ -88,10 +104,12 @@ class DriveTask:
         self.rated_torque = d.rated_torque_nm
         self.b_visc = d.motor.b
         self.j_eq = d.j_eq
-        # Wired by the daemon: the kiln's hottest temperature (the thermal task's), and the
-        # drive task's consecutive overruns. Unknown temperature counts as hot.
-        self.kiln_temperature = lambda: math.nan
-        self.consecutive_overruns = lambda: 0
+        # The kiln's hottest temperature: the thermal task's `hottest_c`, which the daemon wires
+        # here (read as an attribute each cycle, not through a call); until then unknown, which
+        # counts as hot.
+        self.kiln: HottestTemperature = UnknownTemperature()
+        # The cycles in a row that ended past their next deadline: kept by the task's runner.
+        self.consecutive_overruns = 0
         self._t_enc: float | None = None  # when the speed estimator last took a count
         self._enc_gap_since: float | None = None
         self._on_time: float | None = None  # the last cycle that was not an overrun
@@ -211,11 +229,11 @@ class DriveTask:
         if self._t0 is None:
             self._t0 = t
         modes = self.modes
-        if self._on_time is None or self.consecutive_overruns() == 0:
+        if self._on_time is None or self.consecutive_overruns == 0:
             self._on_time = t
         started = self._started
         overspeed = started and abs(self.omega) > self.overspeed
-        modes.observe(t, q_enc == BAD, q_cur == BAD, t - self._on_time, self.kiln_temperature(), overspeed)
+        modes.observe(t, q_enc == BAD, q_cur == BAD, t - self._on_time, self.kiln.hottest_c, overspeed)
         if modes.safe_reason is not self._safe_logged:
             self._safe_logged = modes.safe_reason  # a rare event: the log queue takes it
             if modes.safe_reason is not None:
@@ -245,8 +263,17 @@ class DriveTask:
             rpm = 0.0
         self.speed_target = rpm / RPM_PER_RAD_S * self.gear
         self.q_speed = q_enc
-        self.q_torque = q_enc if q_enc > q_cur else q_cur
-        self._update_alarms(t, quality, started)
+        self.q_torque = q_torque = q_enc if q_enc > q_cur else q_cur
+        # The overload and sensor alarms (inline: a call a cycle is a measurable share of it).
+        ov = self._overload
+        if ov is not None and started and q_torque != BAD:
+            v = abs(self.torque_hat) / self.rated_torque
+            if ov.watching or not v <= ov.limit:  # type: ignore[operator]
+                ov.update_value(v, t)
+            else:
+                ov.value = v  # at or below the limit, idle: nothing else would change
+        if self._sensors_watching or BAD in quality:
+            self._update_sensor_alarms(t, quality)
         if q_enc == BAD:
             # Without speed feedback: hold the last command; once the safe state takes over
             # (after safe_state.stale_s), coast.
@@ -340,23 +367,16 @@ class DriveTask:
         self.omega = 0.0 if w_next * w <= 0.0 else w_next  # friction stops it, it does not reverse it
         self.speed_ref = 0.0
 
-    def _update_alarms(self, t: float, q: list[int] | np.ndarray, started: bool) -> None:
-        """``q``: the input qualities (the image's); ``started``: the loops have taken over."""
-        ov = self._overload
-        if ov is not None and started and self.q_torque != BAD:
-            v = abs(self.torque_hat) / self.rated_torque
-            if ov.watching or not v <= ov.limit:  # type: ignore[operator]
-                ov.update_value(v, t)
-            else:
-                ov.value = v  # at or below the limit, idle: nothing else would change
-        if self._sensors_watching or BAD in q:
-            watching = False
-            for alarm, i in self._sensor_alarms:
-                bad = q[i] == BAD
-                if bad or alarm.watching:
-                    alarm.update_condition(bad, t)
-                    watching = watching or alarm.watching
-            self._sensors_watching = watching
+    def _update_sensor_alarms(self, t: float, q: list[int] | np.ndarray) -> None:
+        """``q``: the input qualities (the image's); only while an input is BAD or an alarm is
+        watching (see compute)."""
+        watching = False
+        for alarm, i in self._sensor_alarms:
+            bad = q[i] == BAD
+            if bad or alarm.watching:
+                alarm.update_condition(bad, t)
+                watching = watching or alarm.watching
+        self._sensors_watching = watching
 
     def _locked(self, t: float, count: int, dt: float) -> bool:
         """Bumpless start: the kiln may already be turning (a restart). For the first `lock_s`
