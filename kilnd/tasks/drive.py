@@ -280,7 +280,7 @@ class DriveTask:
             if self._enc_gap_since is None:
                 self._enc_gap_since = t
             if started:
-                self._observe_torque(t, dt, q_cur, speed=False)
+                self._torque_without_inputs(t, dt, q_cur)
             if modes.safe_reason is not None and started:
                 self._blind(dt, q_cur)
             return
@@ -322,25 +322,17 @@ class DriveTask:
             # Without a current measurement the current PI would wind up: command the back-EMF,
             # i.e. zero armature current, until the sensor is back.
             self.command = self.ctrl.ke * omega
-        self._observe_torque(t, dt, q_cur)
-
-    def _observe_torque(self, t: float, dt: float, q_cur: int, speed: bool = True) -> None:
-        """The load-torque observer, with the armature current (the motor torque) as its input.
-        Without it (BAD), or without the speed, the RISE observer is frozen and the Kalman filter
-        predicts only (its std grows): a held current would be read as a change of load. When
-        both are back the RISE observer steps over the time since its last step (or restarts,
-        see LoadTorqueObserver) and the estimate is uncertain for its convergence time; the
-        Kalman filter's is uncertain until its std is back near the steady state."""
+        if q_cur == BAD:
+            self._torque_without_inputs(t, dt, q_cur)
+            return
+        # The load-torque observer, with the armature current (the motor torque) as its input
+        # (inline, the usual cycle's; _torque_without_inputs says what happens without them).
+        # Once both are back the RISE observer steps over the time since its last step (or
+        # restarts, see LoadTorqueObserver) and the estimate is uncertain for its convergence
+        # time; the Kalman filter's is uncertain until its std is back near the steady state.
         obs = self.torque_obs
-        if q_cur == BAD or not speed:
-            self._current_lost = True
-            if self._kalman:  # one prediction per cycle, over the cycle's dt
-                torque = self.kt * self.i_meas if q_cur != BAD else math.nan
-                self.torque_hat = obs.step(math.nan, torque, dt)
-                self._t_torque = t
-            return  # q_torque is BAD
         t_last, self._t_torque = self._t_torque, t
-        self.torque_hat = obs.step(self.omega, self.kt * self.i_meas, dt if t_last is None else t - t_last)
+        self.torque_hat = obs.step(omega, self.kt * self.i_meas, dt if t_last is None else t - t_last)
         if self._kalman:
             settled = obs.torque_std <= TORQUE_STD_GOOD * self._torque_std_ss  # type: ignore[union-attr]
         else:
@@ -350,6 +342,16 @@ class DriveTask:
         self._current_lost = False
         if not settled and self.q_torque < UNCERTAIN:
             self.q_torque = UNCERTAIN
+
+    def _torque_without_inputs(self, t: float, dt: float, q_cur: int) -> None:
+        """The load-torque observer without the armature current (BAD) or without the speed: the
+        RISE observer is frozen and the Kalman filter predicts only (its std grows), since a held
+        current would be read as a change of load. q_torque is BAD."""
+        self._current_lost = True
+        if self._kalman:  # one prediction per cycle, over the cycle's dt
+            torque = self.kt * self.i_meas if q_cur != BAD else math.nan
+            self.torque_hat = self.torque_obs.step(math.nan, torque, dt)
+            self._t_torque = t
 
     def _coast_command(self) -> float:
         return self.ctrl.ke * self.omega if self.daemon_current_loop else 0.0
@@ -440,27 +442,25 @@ class DriveTask:
         self._publish(t, wall)
 
     def _publish(self, t: float, wall: float) -> None:
-        put, h = self.pub.put, self._handles
+        gear = self.gear
         q_speed, q_torque = LABELS[self.q_speed], LABELS[self.q_torque]
-        rpm = RPM_PER_RAD_S / self.gear
+        rpm = RPM_PER_RAD_S / gear
+        omega, torque = self.omega, self.torque_hat
         volts = scaling.analog_out(self.command, *self.out_scale)
-        put(h[0], self.omega * rpm, q_speed, wall)
-        put(h[1], self.speed_ref * rpm, "good", wall)
-        put(h[2], self.omega, q_speed, wall)
+        q_command = LABELS[self.image.out_quality[self._o_command]]
+        # DRIVE_SIGNALS, in its order, in one put_many
+        values = [omega * rpm, self.speed_ref * rpm, omega, self.i_meas, self.i_ref, volts, torque, torque * gear]
+        qualities = [q_speed, "good", q_speed, LABELS[self.q_current], q_speed, q_command, q_torque, q_torque]
+        extras: dict[str, list] | None = None
         why = self.validator.fault[self._i_current]
-        if why is None:
-            put(h[3], self.i_meas, LABELS[self.q_current], wall)
-        else:
-            put(h[3], self.i_meas, LABELS[self.q_current], wall, fault=why)
-        put(h[4], self.i_ref, q_speed, wall)
-        put(h[5], volts, LABELS[self.image.out_quality[self._o_command]], wall)
-        if self._kalman:
-            std = self.torque_obs.torque_std  # type: ignore[union-attr]
-            put(h[6], self.torque_hat, q_torque, wall, std=std)
-            put(h[7], self.torque_hat * self.gear, q_torque, wall, std=std * self.gear)
-        else:
-            put(h[6], self.torque_hat, q_torque, wall)
-            put(h[7], self.torque_hat * self.gear, q_torque, wall)
+        if why is not None or self._kalman:
+            extras = {}
+            if why is not None:  # the armature current's
+                extras["fault"] = [None, None, None, why, None, None, None, None]
+            if self._kalman:  # the torque's
+                std = self.torque_obs.torque_std  # type: ignore[union-attr]
+                extras["std"] = [None, None, None, None, None, None, std, std * gear]
+        self.pub.put_many(self._handles, values, qualities, wall, extras)
         if self._truth:
             values = self._truth_values() if self._truth_values is not None else [read() for _, read in self._truth]
             self.pub.put_many(self._truth_handles, values, self._truth_good, wall)
