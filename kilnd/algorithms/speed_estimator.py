@@ -49,7 +49,7 @@ class EncoderSpeedEstimator:
         self._rad_per_count = _TWO_PI / counts_per_rev
         self.reset(0)
 
-    def reset(self, count: int, omega: float = 0.0) -> None:
+    def reset(self, count: float, omega: float = 0.0) -> None:
         """Lock onto ``count`` now, with an initial speed guess ``omega`` (rad/s)."""
         self._last = int(count)
         self._position = int(count)  # unwrapped count, exact
@@ -58,12 +58,13 @@ class EncoderSpeedEstimator:
         self.error = 0.0
         self.rate = float(omega)  # rate of the angle estimate over the last step, rad/s
 
-    def counts_since_last(self, count: int) -> int:
+    def counts_since_last(self, count: float) -> int:
         """The wrapped difference of a raw count from the last one taken (nothing is changed)."""
         return (int(count) - self._last + _HALF) % _WRAP - _HALF
 
-    def step(self, count: int, dt: float) -> float:
-        """Take the new raw count after dt seconds; returns the speed estimate in rad/s."""
+    def step(self, count: float, dt: float) -> float:
+        """Take the new raw count (an integer, as an int or the float an I/O image holds) after dt
+        seconds; returns the speed estimate in rad/s."""
         count = int(count)
         delta = count - self._last
         if not -_HALF <= delta < _HALF:  # the wrap (the usual small step is its own residue)

@@ -232,7 +232,8 @@ class DriveTask:
         if self._on_time is None or self.consecutive_overruns == 0:
             self._on_time = t
         started = self._started
-        overspeed = started and abs(self.omega) > self.overspeed
+        omega, limit = self.omega, self.overspeed
+        overspeed = started and (omega > limit or omega < -limit)  # |omega| > limit, without a call
         modes.observe(t, q_enc == BAD, q_cur == BAD, t - self._on_time, self.kiln.hottest_c, overspeed)
         if modes.safe_reason is not self._safe_logged:
             self._safe_logged = modes.safe_reason  # a rare event: the log queue takes it
@@ -300,7 +301,7 @@ class DriveTask:
             self._enc_gap_since = None
         self.coasting = False
         self._t_enc = t
-        count = int(count)
+        # count stays the image's float: the estimator takes its int itself (int() is a slow call)
         if not (started and self._lock_until is not None) and not self._locked(t, count, dt_enc):
             self.q_torque = max(self.q_torque, UNCERTAIN)  # the observer has not started yet
             return
@@ -380,7 +381,7 @@ class DriveTask:
                 watching = watching or alarm.watching
         self._sensors_watching = watching
 
-    def _locked(self, t: float, count: int, dt: float) -> bool:
+    def _locked(self, t: float, count: float, dt: float) -> bool:
         """Bumpless start: the kiln may already be turning (a restart). For the first `lock_s`
         the command holds the measured current (zero current with the daemon's current loop)
         while the encoder is watched; the mean speed over that window seeds the speed estimator,
