@@ -190,7 +190,8 @@ class DriveTask:
         self._handles = [self.pub.declare(s, u) for s, u in DRIVE_SIGNALS]
         truth: list[TruthSignal] = self.hw.truth if self.publish_truth else []
         self._truth = [(self.pub.declare(truth_key(ts.signal), ts.unit), ts.read) for ts in truth]
-        self._truth_handles = [handle for handle, _ in self._truth]
+        # What _publish puts in one put_many: DRIVE_SIGNALS, then the truth signals (all "good")
+        self._publish_handles = self._handles + [handle for handle, _ in self._truth]
         self._truth_good = ["good"] * len(self._truth)
         # A sim backend gives every truth value at once, in the order of hw.truth.
         self._truth_values = getattr(self.hw, "truth_values", None) if truth else None
@@ -449,22 +450,24 @@ class DriveTask:
         omega, torque = self.omega, self.torque_hat
         volts = scaling.analog_out(self.command, *self.out_scale)
         q_command = LABELS[self.image.out_quality[self._o_command]]
-        # DRIVE_SIGNALS, in its order, in one put_many
+        # DRIVE_SIGNALS in its order, then the truth signals: one put_many
         values = [omega * rpm, self.speed_ref * rpm, omega, self.i_meas, self.i_ref, volts, torque, torque * gear]
         qualities = [q_speed, "good", q_speed, LABELS[self.q_current], q_speed, q_command, q_torque, q_torque]
+        truth = self._truth
+        if truth:
+            values += self._truth_values() if self._truth_values is not None else [read() for _, read in truth]
+            qualities += self._truth_good
         extras: dict[str, list] | None = None
         why = self.validator.fault[self._i_current]
         if why is not None or self._kalman:
+            none = [None] * len(values)
             extras = {}
             if why is not None:  # the armature current's
-                extras["fault"] = [None, None, None, why, None, None, None, None]
+                extras["fault"] = none[:3] + [why] + none[4:]
             if self._kalman:  # the torque's
                 std = self.torque_obs.torque_std  # type: ignore[union-attr]
-                extras["std"] = [None, None, None, None, None, None, std, std * gear]
-        self.pub.put_many(self._handles, values, qualities, wall, extras)
-        if self._truth:
-            values = self._truth_values() if self._truth_values is not None else [read() for _, read in self._truth]
-            self.pub.put_many(self._truth_handles, values, self._truth_good, wall)
+                extras["std"] = none[:6] + [std, std * gear] + none[8:]
+        self.pub.put_many(self._publish_handles, values, qualities, wall, extras)
         self._alarm_out.publish(t, wall)
         if self.modes.changed:
             self.publish_drive_status(wall)
