@@ -65,7 +65,8 @@ class EncoderSpeedEstimator:
     def step(self, count: float, dt: float) -> float:
         """Take the new raw count (an integer, as an int or the float an I/O image holds) after dt
         seconds; returns the speed estimate in rad/s."""
-        count = int(count)
+        # int(count): math.trunc is the same for a float and a cheaper call (int() is ~140 ns)
+        count = math.trunc(count) if count.__class__ is float else int(count)
         delta = count - self._last
         if not -_HALF <= delta < _HALF:  # the wrap (the usual small step is its own residue)
             delta = (delta + _HALF) % _WRAP - _HALF
