@@ -342,8 +342,8 @@ class SimDriveHardware:
             stamp[i] = t
 
     def _copy_noise(self, g) -> None:
-        """The LEM's noise block into the plant's vector (once per block: a kernel call with one
-        array fewer is ~130 ns cheaper)."""
+        """The LEM's noise block into the plant's vector, where step_and_sense reads it (once per
+        block)."""
         n = len(g._buf)  # 0 before the first block, then its block length
         x = self.sim.plant.x
         x[dk.S_NOISE0 : dk.S_NOISE0 + n] = g._arr if dk.ENABLED else g._buf

@@ -6,8 +6,9 @@ what the simulated drive I/O reads after it: the encoder's count and the LEM cur
 its noise. They work on the plant's vector (DrivePlant.x, the layout below: the state, the
 parameters, the burden noise block, the sensors' region that SimDriveHardware fills and the table
 of exact maps by step length), so a call passes one array and a few floats instead of twenty
-attributes (numba's dispatch costs ~30 ns per float argument and ~130 ns per array, measured:
-hence the sensors' parameters in the plant's vector rather than a vector of their own). A kernel
+attributes (numba's dispatcher costs ~30 ns per float argument and ~130 ns per array, its
+compiled entry point, which SimDriveHardware calls, ~10 ns per array: measured, see
+benchmarks/kernel_dispatch.py; hence the sensors' parameters in the plant's vector). A kernel
 changes nothing and returns a negative code when Python has to act first (make a map, look the
 burden profile up, refill a noise block), 0 where the step is not an exact one (the caller
 substeps), 1 when it has stepped. The simulation is the only user: the daemon's control law stays
