@@ -56,7 +56,8 @@ def analog_out(value: float, full_scale: float, full_scale_v: float, zero_v: flo
     if not math.isfinite(value):
         return zero_v
     v = value / full_scale * full_scale_v
-    return zero_v + max(-full_scale_v, min(full_scale_v, v))
+    # max(-full_scale_v, min(full_scale_v, v)) for full_scale_v > 0, without the two calls (1 kHz)
+    return zero_v + (full_scale_v if v > full_scale_v else (-full_scale_v if v < -full_scale_v else v))
 
 
 def volts_to_value(volts: float, full_scale: float, full_scale_v: float, zero_v: float = 0.0) -> float:
