@@ -14,7 +14,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
 
 from kilnd.algorithms.drive_kalman import DriveKalman
 from kilnd.algorithms.pi import PI, CascadeSpeedController, current_pi_gains, speed_pi_gains
@@ -45,6 +45,22 @@ RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
 # A Kalman torque estimate is good once what is left of a gap is at most half its normal error
 # (as the thermal task's, tasks/slice_observers.py): std <= sqrt(1.25) x the steady-state std.
 TORQUE_STD_GOOD = math.sqrt(1.25)
+
+
+class HottestTemperature(Protocol):
+    """What the drive's safe state reads of the kiln: its hottest temperature, degC, NaN while
+    none is known (the thermal task's or the section task's, which set it each of their cycles)."""
+
+    hottest_c: float
+
+
+class UnknownTemperature:
+    """No thermal task wired (a drive task on its own): the temperature is unknown."""
+
+    __slots__ = ("hottest_c",)
+
+    def __init__(self) -> None:
+        self.hottest_c = math.nan
 
 
 class DriveTask:
@@ -88,10 +104,12 @@ class DriveTask:
         self.rated_torque = d.rated_torque_nm
         self.b_visc = d.motor.b
         self.j_eq = d.j_eq
-        # Wired by the daemon: the kiln's hottest temperature (the thermal task's), and the
-        # drive task's consecutive overruns. Unknown temperature counts as hot.
-        self.kiln_temperature = lambda: math.nan
-        self.consecutive_overruns = lambda: 0
+        # The kiln's hottest temperature: the thermal task's `hottest_c`, which the daemon wires
+        # here (read as an attribute each cycle, not through a call); until then unknown, which
+        # counts as hot.
+        self.kiln: HottestTemperature = UnknownTemperature()
+        # The cycles in a row that ended past their next deadline: kept by the task's runner.
+        self.consecutive_overruns = 0
         self._t_enc: float | None = None  # when the speed estimator last took a count
         self._enc_gap_since: float | None = None
         self._on_time: float | None = None  # the last cycle that was not an overrun
@@ -172,7 +190,8 @@ class DriveTask:
         self._handles = [self.pub.declare(s, u) for s, u in DRIVE_SIGNALS]
         truth: list[TruthSignal] = self.hw.truth if self.publish_truth else []
         self._truth = [(self.pub.declare(truth_key(ts.signal), ts.unit), ts.read) for ts in truth]
-        self._truth_handles = [handle for handle, _ in self._truth]
+        # What _publish puts in one put_many: DRIVE_SIGNALS, then the truth signals (all "good")
+        self._publish_handles = self._handles + [handle for handle, _ in self._truth]
         self._truth_good = ["good"] * len(self._truth)
         # A sim backend gives every truth value at once, in the order of hw.truth.
         self._truth_values = getattr(self.hw, "truth_values", None) if truth else None
@@ -211,11 +230,12 @@ class DriveTask:
         if self._t0 is None:
             self._t0 = t
         modes = self.modes
-        if self._on_time is None or self.consecutive_overruns() == 0:
+        if self._on_time is None or self.consecutive_overruns == 0:
             self._on_time = t
         started = self._started
-        overspeed = started and abs(self.omega) > self.overspeed
-        modes.observe(t, q_enc == BAD, q_cur == BAD, t - self._on_time, self.kiln_temperature(), overspeed)
+        omega, limit = self.omega, self.overspeed
+        overspeed = started and (omega > limit or omega < -limit)  # |omega| > limit, without a call
+        modes.observe(t, q_enc == BAD, q_cur == BAD, t - self._on_time, self.kiln.hottest_c, overspeed)
         if modes.safe_reason is not self._safe_logged:
             self._safe_logged = modes.safe_reason  # a rare event: the log queue takes it
             if modes.safe_reason is not None:
@@ -245,15 +265,24 @@ class DriveTask:
             rpm = 0.0
         self.speed_target = rpm / RPM_PER_RAD_S * self.gear
         self.q_speed = q_enc
-        self.q_torque = q_enc if q_enc > q_cur else q_cur
-        self._update_alarms(t, quality, started)
+        self.q_torque = q_torque = q_enc if q_enc > q_cur else q_cur
+        # The overload and sensor alarms (inline: a call a cycle is a measurable share of it).
+        ov = self._overload
+        if ov is not None and started and q_torque != BAD:
+            v = abs(self.torque_hat) / self.rated_torque
+            if ov.watching or not v <= ov.limit:  # type: ignore[operator]
+                ov.update_value(v, t)
+            else:
+                ov.value = v  # at or below the limit, idle: nothing else would change
+        if self._sensors_watching or BAD in quality:
+            self._update_sensor_alarms(t, quality)
         if q_enc == BAD:
             # Without speed feedback: hold the last command; once the safe state takes over
             # (after safe_state.stale_s), coast.
             if self._enc_gap_since is None:
                 self._enc_gap_since = t
             if started:
-                self._observe_torque(t, dt, q_cur, speed=False)
+                self._torque_without_inputs(t, dt, q_cur)
             if modes.safe_reason is not None and started:
                 self._blind(dt, q_cur)
             return
@@ -273,7 +302,7 @@ class DriveTask:
             self._enc_gap_since = None
         self.coasting = False
         self._t_enc = t
-        count = int(count)
+        # count stays the image's float: the estimator takes its int itself (int() is a slow call)
         if not (started and self._lock_until is not None) and not self._locked(t, count, dt_enc):
             self.q_torque = max(self.q_torque, UNCERTAIN)  # the observer has not started yet
             return
@@ -295,25 +324,17 @@ class DriveTask:
             # Without a current measurement the current PI would wind up: command the back-EMF,
             # i.e. zero armature current, until the sensor is back.
             self.command = self.ctrl.ke * omega
-        self._observe_torque(t, dt, q_cur)
-
-    def _observe_torque(self, t: float, dt: float, q_cur: int, speed: bool = True) -> None:
-        """The load-torque observer, with the armature current (the motor torque) as its input.
-        Without it (BAD), or without the speed, the RISE observer is frozen and the Kalman filter
-        predicts only (its std grows): a held current would be read as a change of load. When
-        both are back the RISE observer steps over the time since its last step (or restarts,
-        see LoadTorqueObserver) and the estimate is uncertain for its convergence time; the
-        Kalman filter's is uncertain until its std is back near the steady state."""
+        if q_cur == BAD:
+            self._torque_without_inputs(t, dt, q_cur)
+            return
+        # The load-torque observer, with the armature current (the motor torque) as its input
+        # (inline, the usual cycle's; _torque_without_inputs says what happens without them).
+        # Once both are back the RISE observer steps over the time since its last step (or
+        # restarts, see LoadTorqueObserver) and the estimate is uncertain for its convergence
+        # time; the Kalman filter's is uncertain until its std is back near the steady state.
         obs = self.torque_obs
-        if q_cur == BAD or not speed:
-            self._current_lost = True
-            if self._kalman:  # one prediction per cycle, over the cycle's dt
-                torque = self.kt * self.i_meas if q_cur != BAD else math.nan
-                self.torque_hat = obs.step(math.nan, torque, dt)
-                self._t_torque = t
-            return  # q_torque is BAD
         t_last, self._t_torque = self._t_torque, t
-        self.torque_hat = obs.step(self.omega, self.kt * self.i_meas, dt if t_last is None else t - t_last)
+        self.torque_hat = obs.step(omega, self.kt * self.i_meas, dt if t_last is None else t - t_last)
         if self._kalman:
             settled = obs.torque_std <= TORQUE_STD_GOOD * self._torque_std_ss  # type: ignore[union-attr]
         else:
@@ -323,6 +344,16 @@ class DriveTask:
         self._current_lost = False
         if not settled and self.q_torque < UNCERTAIN:
             self.q_torque = UNCERTAIN
+
+    def _torque_without_inputs(self, t: float, dt: float, q_cur: int) -> None:
+        """The load-torque observer without the armature current (BAD) or without the speed: the
+        RISE observer is frozen and the Kalman filter predicts only (its std grows), since a held
+        current would be read as a change of load. q_torque is BAD."""
+        self._current_lost = True
+        if self._kalman:  # one prediction per cycle, over the cycle's dt
+            torque = self.kt * self.i_meas if q_cur != BAD else math.nan
+            self.torque_hat = self.torque_obs.step(math.nan, torque, dt)
+            self._t_torque = t
 
     def _coast_command(self) -> float:
         return self.ctrl.ke * self.omega if self.daemon_current_loop else 0.0
@@ -340,25 +371,18 @@ class DriveTask:
         self.omega = 0.0 if w_next * w <= 0.0 else w_next  # friction stops it, it does not reverse it
         self.speed_ref = 0.0
 
-    def _update_alarms(self, t: float, q: list[int] | np.ndarray, started: bool) -> None:
-        """``q``: the input qualities (the image's); ``started``: the loops have taken over."""
-        ov = self._overload
-        if ov is not None and started and self.q_torque != BAD:
-            v = abs(self.torque_hat) / self.rated_torque
-            if ov.watching or not v <= ov.limit:  # type: ignore[operator]
-                ov.update_value(v, t)
-            else:
-                ov.value = v  # at or below the limit, idle: nothing else would change
-        if self._sensors_watching or BAD in q:
-            watching = False
-            for alarm, i in self._sensor_alarms:
-                bad = q[i] == BAD
-                if bad or alarm.watching:
-                    alarm.update_condition(bad, t)
-                    watching = watching or alarm.watching
-            self._sensors_watching = watching
+    def _update_sensor_alarms(self, t: float, q: list[int] | np.ndarray) -> None:
+        """``q``: the input qualities (the image's); only while an input is BAD or an alarm is
+        watching (see compute)."""
+        watching = False
+        for alarm, i in self._sensor_alarms:
+            bad = q[i] == BAD
+            if bad or alarm.watching:
+                alarm.update_condition(bad, t)
+                watching = watching or alarm.watching
+        self._sensors_watching = watching
 
-    def _locked(self, t: float, count: int, dt: float) -> bool:
+    def _locked(self, t: float, count: float, dt: float) -> bool:
         """Bumpless start: the kiln may already be turning (a restart). For the first `lock_s`
         the command holds the measured current (zero current with the daemon's current loop)
         while the encoder is watched; the mean speed over that window seeds the speed estimator,
@@ -420,30 +444,30 @@ class DriveTask:
         self._publish(t, wall)
 
     def _publish(self, t: float, wall: float) -> None:
-        put, h = self.pub.put, self._handles
+        gear = self.gear
         q_speed, q_torque = LABELS[self.q_speed], LABELS[self.q_torque]
-        rpm = RPM_PER_RAD_S / self.gear
+        rpm = RPM_PER_RAD_S / gear
+        omega, torque = self.omega, self.torque_hat
         volts = scaling.analog_out(self.command, *self.out_scale)
-        put(h[0], self.omega * rpm, q_speed, wall)
-        put(h[1], self.speed_ref * rpm, "good", wall)
-        put(h[2], self.omega, q_speed, wall)
+        q_command = LABELS[self.image.out_quality[self._o_command]]
+        # DRIVE_SIGNALS in its order, then the truth signals: one put_many
+        values = [omega * rpm, self.speed_ref * rpm, omega, self.i_meas, self.i_ref, volts, torque, torque * gear]
+        qualities = [q_speed, "good", q_speed, LABELS[self.q_current], q_speed, q_command, q_torque, q_torque]
+        truth = self._truth
+        if truth:
+            values += self._truth_values() if self._truth_values is not None else [read() for _, read in truth]
+            qualities += self._truth_good
+        extras: dict[str, list] | None = None
         why = self.validator.fault[self._i_current]
-        if why is None:
-            put(h[3], self.i_meas, LABELS[self.q_current], wall)
-        else:
-            put(h[3], self.i_meas, LABELS[self.q_current], wall, fault=why)
-        put(h[4], self.i_ref, q_speed, wall)
-        put(h[5], volts, LABELS[self.image.out_quality[self._o_command]], wall)
-        if self._kalman:
-            std = self.torque_obs.torque_std  # type: ignore[union-attr]
-            put(h[6], self.torque_hat, q_torque, wall, std=std)
-            put(h[7], self.torque_hat * self.gear, q_torque, wall, std=std * self.gear)
-        else:
-            put(h[6], self.torque_hat, q_torque, wall)
-            put(h[7], self.torque_hat * self.gear, q_torque, wall)
-        if self._truth:
-            values = self._truth_values() if self._truth_values is not None else [read() for _, read in self._truth]
-            self.pub.put_many(self._truth_handles, values, self._truth_good, wall)
+        if why is not None or self._kalman:
+            none = [None] * len(values)
+            extras = {}
+            if why is not None:  # the armature current's
+                extras["fault"] = none[:3] + [why] + none[4:]
+            if self._kalman:  # the torque's
+                std = self.torque_obs.torque_std  # type: ignore[union-attr]
+                extras["std"] = none[:6] + [std, std * gear] + none[8:]
+        self.pub.put_many(self._publish_handles, values, qualities, wall, extras)
         self._alarm_out.publish(t, wall)
         if self.modes.changed:
             self.publish_drive_status(wall)
