@@ -19,6 +19,7 @@ from kilnd.algorithms.rc_model import SliceRC
 from kilnd.algorithms.rise_slices import RiseSliceObservers
 from kilnd.algorithms.slice_estimation import SliceEstimation
 from kilnd.config import ConfigError, load_config, parse_config
+from kilnd.tasks import thermal_kernels
 
 sys.path.insert(0, str(Path(__file__).parent))
 from test_slice_estimation_reference import samples_with_dropouts
@@ -27,6 +28,7 @@ from test_thermal_fast_path import _task
 pytestmark = pytest.mark.unit
 
 SK = slice_kernels.__name__  # the kernels these tests switch (not the simulated drive's)
+TK = thermal_kernels.__name__  # the thermal task's bookkeeping
 MODES = ["python", pytest.param("compiled", marks=pytest.mark.skipif(not jit.ENABLED, reason=jit.off_reason()))]
 THESIS = dict(r1=4.0, r2=1.5, r3=0.1, c1=0.4, c2=0.8, c3=0.2, r_air=2.0)
 
@@ -180,6 +182,8 @@ def test_the_thermal_task_gives_the_same_with_compiled_kernels(method, caplog):
         assert said[0].startswith("thermal kernels: numpy (thermal.kernels = 'numpy')")
         assert said[1].startswith("thermal kernels: compiled (numba") and "loaded from the cache" in said[1]
         assert slice_kernels.rise_step is not jit._python[("kilnd.algorithms.slice_kernels", "rise_step")]
+        assert thermal_kernels.image_scan is not jit._python[(TK, "image_scan")]
+        watched = 0
         for c in range(200):
             for task in tasks:
                 task.read(float(c), 1.0)
@@ -188,8 +192,18 @@ def test_the_thermal_task_gives_the_same_with_compiled_kernels(method, caplog):
                 np.testing.assert_array_equal(getattr(tasks[0], name), getattr(tasks[1], name), err_msg=name)
             for name in ("values", "info"):
                 np.testing.assert_array_equal(getattr(tasks[0].estimation, name), getattr(tasks[1].estimation, name))
+            # the alarms the bookkeeping feeds: BZT and shell values, the sensor alarms
+            assert [_alarm(a) for a in tasks[0].alarms.alarms.values()] == [
+                _alarm(a) for a in tasks[1].alarms.alarms.values()
+            ]
+            watched += any(a.watching for a in tasks[1].alarms.alarms.values())
+        assert watched  # (the readings lose inputs: sensor alarms in their on-delay)
     finally:
-        jit.python_kernels(SK)
+        jit.python_kernels(SK, TK)
+
+
+def _alarm(a) -> tuple:
+    return (a.name, a.state, a.active, a.since, getattr(a, "value", None))
 
 
 def test_the_choice_of_kernels(monkeypatch):

@@ -39,6 +39,7 @@ from kilnd.signals.names import BURNER_FUEL, BURNER_HEAT, slice_key
 from kilnd.signals.names import truth as truth_key
 from kilnd.signals.publisher import Publisher
 from kilnd.signals.quality import LABELS, Quality
+from kilnd.tasks import thermal_kernels
 from kilnd.tasks.estimation import PARAMS, OnlineEstimation
 from kilnd.tasks.slice_observers import RiseSlices, slice_observers
 
@@ -106,6 +107,11 @@ class ThermalTask:
         self._tc_mask[self._tc_idx] = True
         self._shell_mask = np.zeros(len(self.image.inputs), dtype=bool)
         self._shell_mask[self._shell_idx] = True
+        # Each input bad, and usable (not bad and finite), and the image's maxima of the compiled
+        # image scan (thermal_kernels), once a cycle
+        self._bad = np.zeros(len(self.image.inputs), dtype=bool)
+        self._usable = np.zeros(len(self.image.inputs), dtype=bool)
+        self._scan = (-math.inf, -math.inf, False)
         self.hottest_c = math.nan
         self.commands = commands
         self.command_log = command_log
@@ -114,7 +120,7 @@ class ThermalTask:
         self.kernels, self.kernels_line = jit.choose(th.kernels, n)
         self.warm_up_s = 0.0
         if self.kernels:
-            jit.compile_kernels(slice_kernels.__name__)
+            jit.compile_kernels(slice_kernels.__name__, thermal_kernels.__name__)
         self.obs = slice_observers(self.rc, th, self.period, self.kernels)
         if isinstance(self.obs, RiseSlices) and self.settle_s < float(np.max(self.obs.convergence_t1)):
             log.info(
@@ -158,7 +164,6 @@ class ThermalTask:
                 node: _as_index(np.array([idx(slice_key(i + 1, node)) for i in with_t1])) for node in ("t1", "t2", "t3")
             }
             self._fuel_idx = idx(BURNER_FUEL)
-            self._est_usable = np.zeros(len(self.image.inputs), dtype=bool)
         self._cycle = 0
 
     def start(self, t: float) -> None:
@@ -189,11 +194,21 @@ class ThermalTask:
             log.info("%s", self.kernels_line)
             return
         t0 = time.perf_counter()
+        self._warm_up_bookkeeping()
         self.obs.warm_up()
         if self.estimation is not None:
             self.estimation.warm_up()
         self.warm_up_s = time.perf_counter() - t0
         log.info("%s; compiled or loaded from the cache in %.2f s", self.kernels_line, self.warm_up_s)
+
+    def _warm_up_bookkeeping(self) -> None:
+        """thermal_kernels' two, on scratch arrays of the types a cycle hands them."""
+        n_in, n = len(self.image.inputs), self.n
+        scratch = (np.zeros(n_in, dtype=bool), np.zeros(n_in, dtype=bool))
+        thermal_kernels.image_scan(np.zeros(n_in), np.zeros(n_in, np.int8), self._tc_mask, self._shell_mask, *scratch)
+        q, no = np.zeros(n, np.int8), np.zeros(n, dtype=bool)
+        gf = np.zeros(n)
+        thermal_kernels.slice_qualities(0.0, q, gf, gf, no, no, True, no, np.zeros(n), q.copy(), q.copy())
 
     def _plan_publish(self) -> None:
         """What publish() puts, once: the handles the publisher keeps (a replay's keep only its
@@ -235,6 +250,10 @@ class ThermalTask:
                 self._apply(cmd)
         value = np.asarray(self.image.value)
         quality = np.asarray(self.image.quality, dtype=np.int8)
+        if self.kernels:
+            self._scan = thermal_kernels.image_scan(
+                value, quality, self._tc_mask, self._shell_mask, self._bad, self._usable
+            )
         self._measured_alarms(t, value, quality)
         if self._all_running and self._step_all_good(t, dt, value, quality):
             return
@@ -298,28 +317,44 @@ class ThermalTask:
         t1_hat, q_hat = self.obs.step(self.held, dt, {node: every for node in self.nodes})
         self.t1_hat = t1_hat.copy()
         self.q_hat = q_hat.copy()
-        self._quality(t, q_in, gap > self.max_hold_s)
-        self._hottest(value, quality)
-        if self._bzt is not None:
-            usable = self.q_virtual != BAD
-            if usable.any():
-                self._bzt.update_value(float(np.max(self.t1_hat[usable])), t)
+        if self.kernels:
+            self._quality_and_maxima(t, q_in, gap > self.max_hold_s)
+        else:
+            self._quality(t, q_in, gap > self.max_hold_s)
+            self._hottest(value, quality)
+            if self._bzt is not None:
+                usable = self.q_virtual != BAD
+                if usable.any():
+                    self._bzt.update_value(float(np.max(self.t1_hat[usable])), t)
         if self.estimation is not None:
             self._estimate(t, dt, value, quality)
         return True
+
+    def _quality_and_maxima(self, t: float, q_in: np.ndarray, back: np.ndarray) -> None:
+        """_quality, _hottest and the BZT alarm's value of the all-good path, in one compiled
+        pass over the slices (every slice runs)."""
+        self._settle_after_gaps(t, back)
+        conv = self.obs.converged()
+        c1, c2 = (self._every, self._every) if conv is None else conv
+        any_bad, hot, bzt, usable = thermal_kernels.slice_qualities(
+            t, q_in, self._good_from_t1, self._good_from_q, c1, c2, conv is not None, self._running, self.t1_hat,
+            self.q_virtual, self.q_virtual_q,
+        )  # fmt: skip
+        if any_bad:
+            self.hottest_c = math.nan
+        else:
+            hot = max(self._scan[0], hot)
+            self.hottest_c = hot if hot > -math.inf else math.nan
+        if self._bzt is not None and usable:
+            self._bzt.update_value(float(bzt), t)
 
     def _quality(self, t: float, q_in: np.ndarray, back: np.ndarray) -> None:
         """Each slice's T1 hat and q hat quality: its inputs' (held: uncertain, held too long:
         bad), uncertain until it has converged: settle_s after its start; after a slice was
         blind for longer than max_hold_s, the RISE observers' convergence time (derived from
         their gains) from its return; a Kalman filter's estimate while its std is above normal."""
-        obs = self.obs
-        if isinstance(obs, RiseSlices):
-            back = back | obs.restarted
-            if back.any():
-                np.maximum(self._good_from_t1, np.where(back, t + obs.convergence_t1, -np.inf), out=self._good_from_t1)
-                np.maximum(self._good_from_q, np.where(back, t + obs.convergence_q, -np.inf), out=self._good_from_q)
-        conv = obs.converged()
+        self._settle_after_gaps(t, back)
+        conv = self.obs.converged()
         for out, good_from, i in ((self.q_virtual, self._good_from_t1, 0), (self.q_virtual_q, self._good_from_q, 1)):
             settled = t >= good_from
             if conv is not None:
@@ -327,15 +362,29 @@ class ThermalTask:
             q_v = np.maximum(q_in, np.where(settled, GOOD, UNCERTAIN))
             out[:] = np.where(self._running, q_v, BAD)
 
+    def _settle_after_gaps(self, t: float, back: np.ndarray) -> None:
+        """A RISE slice back after a long gap (or restarted) is good again after its observers'
+        convergence time."""
+        obs = self.obs
+        if isinstance(obs, RiseSlices):
+            back = back | obs.restarted
+            if back.any():
+                np.maximum(self._good_from_t1, np.where(back, t + obs.convergence_t1, -np.inf), out=self._good_from_t1)
+                np.maximum(self._good_from_q, np.where(back, t + obs.convergence_q, -np.inf), out=self._good_from_q)
+
     def _measured_alarms(self, t: float, value: np.ndarray, quality: np.ndarray) -> None:
-        bad = quality == BAD
+        bad = self._bad if self.kernels else quality == BAD
         if not self._sensor_all:
             bad = bad[self._sensor_idx]
         for k in np.flatnonzero(bad | self._sensor_watching).tolist():
             alarm = self._sensor_alarms[k]  # an idle alarm with a good input would not change
             alarm.update_condition(bool(bad[k]), t)
             self._sensor_watching[k] = alarm.watching
-        if self._shell is not None and self._shell_idx.size:
+        if self.kernels:
+            _, shell, any_shell = self._scan
+            if self._shell is not None and self._shell_idx.size and any_shell:
+                self._shell.update_value(float(shell), t)
+        elif self._shell is not None and self._shell_idx.size:
             good = self._shell_mask & (quality != BAD)
             if good.any():  # (np.where, then max: a max with where= is slower by far)
                 self._shell.update_value(float(np.where(good, value, -math.inf).max()), t)
@@ -377,8 +426,10 @@ class ThermalTask:
         idx = self._est_idx
         estimation = self.estimation
         assert estimation is not None
-        usable = np.not_equal(quality, BAD, out=self._est_usable)  # once over the image
-        usable &= np.isfinite(value)
+        usable = self._usable
+        if not self.kernels:  # (else the image scan's)
+            np.not_equal(quality, BAD, out=usable)
+            usable &= np.isfinite(value)
         t1, t2, t3 = value[idx["t1"]], value[idx["t2"]], value[idx["t3"]]
         both = usable[idx["t1"]] & usable[idx["t2"]]
         fuel = float(value[self._fuel_idx])
