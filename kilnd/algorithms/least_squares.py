@@ -130,6 +130,13 @@ class TwoParameterLeastSquares:
         self.reset_filters(np.zeros(self.n))
         self.reset_estimate()
 
+    def reset(self, y: np.ndarray, keep_estimate: bool = False) -> None:
+        """The filters restarted at the output sample y (reset_filters); the estimate, P and the
+        information too unless keep_estimate."""
+        self.reset_filters(y)
+        if not keep_estimate:
+            self.reset_estimate()
+
     def reset_estimate(self) -> None:
         """theta := theta0, P := diag(p0), information := 0."""
         self.theta[:] = self._theta0

@@ -21,11 +21,6 @@ class ThermalLeastSquares(TwoParameterLeastSquares):
         super().__init__(n, beta, gamma, k_ls, p0, theta0, theta_min, **kwargs)
         self._w2 = np.zeros(self.n)
 
-    def reset(self, t1: np.ndarray, keep_estimate: bool = False) -> None:
-        self.reset_filters(t1)
-        if not keep_estimate:
-            self.reset_estimate()
-
     def step(self, t1: np.ndarray, t2: np.ndarray, q_w: np.ndarray, dt: float) -> np.ndarray:
         np.subtract(t2, t1, out=self._w2)
         return self.update(t1, q_w, self._w2, dt)
@@ -48,11 +43,6 @@ class Layer2LeastSquares(TwoParameterLeastSquares):
         self.r1 = None if r1 is None else np.broadcast_to(np.asarray(r1, float), (self.n,)).copy()
         self._w1 = np.zeros(self.n)
         self._w2 = np.zeros(self.n)
-
-    def reset(self, t2: np.ndarray, keep_estimate: bool = False) -> None:
-        self.reset_filters(t2)
-        if not keep_estimate:
-            self.reset_estimate()
 
     def step(self, t1: np.ndarray, t2: np.ndarray, t3: np.ndarray, dt: float) -> np.ndarray:
         np.subtract(t1, t2, out=self._w1)
