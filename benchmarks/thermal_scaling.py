@@ -181,7 +181,7 @@ _STARTUP = """
 import sys, time
 sys.path.insert(0, "benchmarks")
 t0 = time.perf_counter()
-from kilnd.algorithms import jit, slice_kernels
+from kilnd.algorithms import jit, rise_kernels, slice_kernels
 jit.compile_kernels()
 t1 = time.perf_counter()
 import thermal_scaling as ts

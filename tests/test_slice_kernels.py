@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from kilnd.algorithms import jit, slice_kernels
+from kilnd.algorithms import jit, rise_kernels, slice_kernels
 from kilnd.algorithms.least_squares import TwoParameterLeastSquares
 from kilnd.algorithms.rc_model import SliceRC
 from kilnd.algorithms.rise_slices import RiseSliceObservers
@@ -27,7 +27,7 @@ from test_thermal_fast_path import _task
 
 pytestmark = pytest.mark.unit
 
-SK = slice_kernels.__name__  # the kernels these tests switch (not the simulated drive's)
+SK = (slice_kernels.__name__, rise_kernels.__name__)  # the kernels these tests switch (not the simulated drive's)
 TK = thermal_kernels.__name__  # the thermal task's bookkeeping
 MODES = ["python", pytest.param("compiled", marks=pytest.mark.skipif(not jit.ENABLED, reason=jit.off_reason()))]
 THESIS = dict(r1=4.0, r2=1.5, r3=0.1, c1=0.4, c2=0.8, c3=0.2, r_air=2.0)
@@ -37,15 +37,30 @@ THESIS = dict(r1=4.0, r2=1.5, r3=0.1, c1=0.4, c2=0.8, c3=0.2, r_air=2.0)
 def kernels(request):
     """The kernels as Python functions or compiled, for one test."""
     if request.param == "compiled":
-        jit.compile_kernels(SK)
+        jit.compile_kernels(*SK)
     else:
-        jit.python_kernels(SK)
+        jit.python_kernels(*SK)
     yield request.param
-    jit.python_kernels(SK)
+    jit.python_kernels(*SK)
 
 
 def same(a, b) -> bool:
     return np.array_equal(a, b, equal_nan=True)
+
+
+def count_calls(monkeypatch, module, *names: str) -> dict[str, int]:
+    """Calls of these kernels of module from now on (each still runs as it is now: Python or
+    compiled)."""
+    calls = dict.fromkeys(names, 0)
+    for name in names:
+        fn = getattr(module, name)
+
+        def counted(*args, _fn=fn, _name=name):
+            calls[_name] += 1
+            return _fn(*args)
+
+        monkeypatch.setattr(module, name, counted)
+    return calls
 
 
 def test_least_squares_update_matches_numpy(kernels):
@@ -88,7 +103,7 @@ def test_least_squares_update_matches_numpy(kernels):
 @pytest.mark.parametrize(
     ("scaled", "q_w_held", "seed", "theta_min"), [(False, True, 1, 1e-9), (True, False, 2, 0.9), (False, True, 3, 0.4)]
 )
-def test_estimation_step_matches_numpy(kernels, scaled, q_w_held, seed, theta_min):
+def test_estimation_step_matches_numpy(kernels, scaled, q_w_held, seed, theta_min, monkeypatch):
     n = 6
     samples, rc = samples_with_dropouts(n, 60.0, 0.1, seed)
     truth = np.stack([1.0 / rc.c1, 1.0 / (rc.r1 * rc.c1), 1.0 / (rc.r1 * rc.c2), 1.0 / (rc.r2 * rc.c2)], axis=1)
@@ -98,6 +113,7 @@ def test_estimation_step_matches_numpy(kernels, scaled, q_w_held, seed, theta_mi
     a, b = (SliceEstimation(n, 2.0, 1.0, (1.0, 3.0), 1.0, theta0, scale, kernels=k, **kw) for k in (False, True))
     b.warm_up()  # on scratch copies: changes nothing
     assert same(a.ls1._state, b.ls1._state) and same(a._last, b._last)
+    calls = count_calls(monkeypatch, slice_kernels, "estimation_rows", "estimation_step", "estimation_outputs_rows")
     for t, t1, t2, t3, q, ok3, ok4 in samples:
         outs = []
         for e in (a, b):
@@ -112,11 +128,14 @@ def test_estimation_step_matches_numpy(kernels, scaled, q_w_held, seed, theta_mi
             assert same(sa._state, sb._state) and same(sa._prev, sb._prev)
         assert same(a._counts, b._counts) and same(a._last, b._last)
     assert a.restarts.sum() > 0 and a.skipped.sum() > 0  # gaps and bad samples were taken
+    # the slices' common case on the state's rows, unless theta is scaled; the rest slice by slice
+    assert (calls["estimation_rows"] > 0) != scaled and calls["estimation_step"] > 0
+    assert (calls["estimation_outputs_rows"] == len(samples)) != scaled
     assert (theta_min > 1e-9) == bool(np.any(a.ls1._theta_rows == theta_min) or np.any(a.ls2._theta_rows == theta_min))
 
 
 @pytest.mark.parametrize("filtered", [False, True])
-def test_rise_step_matches_numpy(kernels, filtered):
+def test_rise_step_matches_numpy(kernels, filtered, monkeypatch):
     rng = np.random.default_rng(3)
     n = 8
     rc = SliceRC.from_values([{k: v * rng.uniform(0.7, 1.3) for k, v in THESIS.items()} for _ in range(n)])
@@ -131,6 +150,7 @@ def test_rise_step_matches_numpy(kernels, filtered):
         o.reset(t2, t3)
     blind = np.zeros(n, dtype=int)
     restarts = bridged = 0
+    calls = count_calls(monkeypatch, rise_kernels, "rise_rows", "rise_step")
     for step in range(3000):
         t2 = 300 + 10 * np.sin(step / 50 + np.arange(n)) + 0.1 * rng.normal(size=n)
         t3 = 200 + 5 * np.cos(step / 70) + 0.1 * rng.normal(size=n)
@@ -150,6 +170,7 @@ def test_rise_step_matches_numpy(kernels, filtered):
         restarts += int(a.restarted.sum())
         bridged += int(np.sum(moving & (a.gap > a.substep * 1.5)))
     assert restarts and bridged
+    assert calls["rise_rows"] > 1000 and calls["rise_step"] > 0  # every slice over dt: on the rows
     assert np.isnan(a.t1_hat[2]) and np.isfinite(np.delete(a.t1_hat, 2)).all()
 
 
@@ -181,7 +202,7 @@ def test_the_thermal_task_gives_the_same_with_compiled_kernels(method, caplog):
         said = [r.getMessage() for r in caplog.records if "thermal kernels" in r.getMessage()]
         assert said[0].startswith("thermal kernels: numpy (thermal.kernels = 'numpy')")
         assert said[1].startswith("thermal kernels: compiled (numba") and "loaded from the cache" in said[1]
-        assert slice_kernels.rise_step is not jit._python[("kilnd.algorithms.slice_kernels", "rise_step")]
+        assert rise_kernels.rise_step is not jit._python[(rise_kernels.__name__, "rise_step")]
         assert thermal_kernels.image_scan is not jit._python[(TK, "image_scan")]
         watched = 0
         for c in range(200):
@@ -199,7 +220,7 @@ def test_the_thermal_task_gives_the_same_with_compiled_kernels(method, caplog):
             watched += any(a.watching for a in tasks[1].alarms.alarms.values())
         assert watched  # (the readings lose inputs: sensor alarms in their on-delay)
     finally:
-        jit.python_kernels(SK, TK)
+        jit.python_kernels(*SK, TK)
 
 
 def _alarm(a) -> tuple:

@@ -36,12 +36,38 @@ MODES = ("auto", "numpy", "compiled")
 
 _python: dict[tuple[str, str], Callable[..., Any]] = {}  # (module, name) -> the Python kernel
 _compiled: dict[tuple[str, str], Callable[..., Any]] = {}
+_rows: set[tuple[str, str]] = set()  # the row kernels (compiled with noalias)
 
 
 def kernel(fn: F) -> F:
     """Register fn as a kernel of its module; fn itself is returned (Python until compiled)."""
     _python[(fn.__module__, fn.__name__)] = fn
     return fn
+
+
+def row_kernel(fn: F) -> F:
+    """Register fn as a kernel whose array arguments never overlap one another where it writes
+    (an array's rows handed over as a tuple of 1-D arrays, say): compiled with numba's noalias
+    flag, LLVM then vectorises its loops (four doubles to an AVX2 instruction) where it would
+    otherwise check at run time whether the rows overlap, and, with dozens of rows, give up."""
+    _rows.add((fn.__module__, fn.__name__))
+    return kernel(fn)
+
+
+def _noalias_option() -> bool:
+    """Whether njit takes noalias=True: numba keeps that flag to itself (its parallel gufuncs set
+    it), so it is registered here as a CPU target option, once. False where this numba has no
+    such flag: the row kernels then compile without it (the same results, unvectorised)."""
+    try:
+        from numba.core import compiler, cpu, options
+
+        if "noalias" not in compiler.Flags.options:
+            return False
+        if not hasattr(cpu.CPUTargetOptions, "noalias"):
+            cpu.CPUTargetOptions.noalias = options.TargetOptions.Mapping("noalias")
+        return True
+    except (ImportError, AttributeError):
+        return False
 
 
 def off_reason() -> str:
@@ -70,6 +96,8 @@ def compile_kernels(*modules: str) -> None:
             # slice (2-3x the whole step). A helper (a private name) is inlined in numba's IR.
             opts: dict[str, Any] = {"nogil": True, "error_model": "numpy", "_nrt": False}
             opts["inline"] = "always" if name.startswith("_") else "never"
+            if (module, name) in _rows and _noalias_option():
+                opts["noalias"] = True
             try:
                 _compiled[(module, name)] = numba.njit(fn, cache=True, **opts)
             except RuntimeError:  # "cannot cache ...: no locator available": compile without a cache

@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from kilnd.algorithms import slice_kernels
+from kilnd.algorithms import rise_kernels
 from kilnd.algorithms.gains import OutputFilter
 from kilnd.algorithms.rc_model import SliceRC
 from kilnd.algorithms.rise import convergence_time
@@ -70,16 +70,18 @@ class RiseSliceObservers:
         self._pending = np.zeros(rc.n)  # time since each slice last moved
         self.gap = np.zeros(rc.n)  # at the last step: the time each moving slice was blind for
         self.restarted = np.zeros(rc.n, dtype=bool)  # at the last step
-        # kernels: a step as slice_kernels.rise_prepare + rise_step (one pass over the slices,
+        # kernels: a step as rise_kernels.rise_prepare + rise_step (one pass over the slices,
         # the same results); the state of both observers and the filter is one array for it.
         self.kernels = bool(kernels)
         self._pack()
         self._moving = np.zeros(rc.n, dtype=bool)
+        self._rows_of: np.ndarray | None = None  # the constants _row_tuples was made with
+        self._row_tuples: tuple = ()
         self._derive()
 
     def _pack(self) -> None:
         """The observers' state as rows of one (15, N) array, their held inputs as rows of
-        (4, N) ones (the layout of slice_kernels' RISE kernels); the numpy path runs on the
+        (4, N) ones (the layout of the RISE kernels, rise_kernels.py); the numpy path runs on the
         same arrays."""
         n = self.rc.n
         t1c, qc = self.t1._core, self.q._core
@@ -176,7 +178,7 @@ class RiseSliceObservers:
         moving = np.asarray(moving, dtype=bool)
         moving = moving if moving.flags.c_contiguous else np.ascontiguousarray(moving)
         mv = self._moving
-        restarts, bridge, uniform = slice_kernels.rise_prepare(
+        restarts, bridge, uniform = rise_kernels.rise_prepare(
             self._pending, self.gap, self.restarted, moving, mv, dt, self.restart_after, self.substep
         )
         if restarts:
@@ -188,11 +190,23 @@ class RiseSliceObservers:
             return out
         f = self.t1_filter
         f_alpha = f.gain(dt) if uniform else f.gain(self._pending)
-        slice_kernels.rise_step(
+        if uniform:  # the common case: every slice over dt, on the state's rows
+            st, prev, primed, consts = self._rows()
+            rise_kernels.rise_rows(st, prev, primed, consts, t2, t3, dt, f_alpha, f.active, self._pending)
+            return self.t1_filter.y, self.q.q_hat
+        rise_kernels.rise_step(
             self._state, self._prev, self._primed, self._consts, t2, t3, dt, self._pending, mv, not uniform,
             f_alpha, f.active, self._pending,
         )  # fmt: skip
         return self.t1_filter.y, self.q.q_hat
+
+    def _rows(self) -> tuple[tuple[np.ndarray, ...], ...]:
+        """The state, held inputs, primed flags and constants as tuples of their rows (what
+        rise_kernels.rise_rows takes; the constants' again after a change of gains)."""
+        if self._rows_of is not self._consts:
+            self._row_tuples = tuple(tuple(a) for a in (self._state, self._prev, self._primed, self._consts))
+            self._rows_of = self._consts
+        return self._row_tuples
 
     def warm_up(self) -> None:
         """Compile the kernels (or load them from numba's cache) on scratch copies of the state."""
@@ -201,13 +215,27 @@ class RiseSliceObservers:
         n = self.rc.n
         flags = [np.zeros(n, dtype=bool) for _ in range(3)]
         pending = self._pending.copy()
-        slice_kernels.rise_prepare(
+        rise_kernels.rise_prepare(
             pending, pending.copy(), flags[0], flags[1], flags[2], self.dt, self.restart_after, self.substep
         )
-        slice_kernels.rise_step(
+        rise_kernels.rise_step(
             self._state.copy(), self._prev.copy(), self._primed.copy(), self._consts, pending, pending, self.dt,
             pending, flags[1], True, self.t1_filter.gain(self.dt).copy(), self.t1_filter.active, pending.copy(),
         )  # fmt: skip
+        st, prev, primed = (tuple(a.copy()) for a in (self._state, self._prev, self._primed))
+        f_alpha = self.t1_filter.gain(self.dt).copy()
+        rise_kernels.rise_rows(
+            st,
+            prev,
+            primed,
+            tuple(self._consts),
+            pending,
+            pending,
+            self.dt,
+            f_alpha,
+            self.t1_filter.active,
+            pending.copy(),
+        )
 
     def _bridge(self, t2, t3, elapsed, moving, n_sub) -> tuple[np.ndarray, np.ndarray]:
         """Substeps over each moving slice's gap, its inputs linear from the last sample before

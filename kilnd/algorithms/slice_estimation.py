@@ -89,6 +89,9 @@ class SliceEstimation:
         self._ok = np.zeros((2, self.n), dtype=bool)
         # outputs' (N, 4) arrays are columns of (4, N) rows: a stand-in of that layout when none
         self._no_out = (np.zeros((4, 2)).T, np.zeros((4, 2), dtype=bool).T, np.zeros((4, 2)).T)
+        # the common case's kernels take the state row by row (slice_kernels.estimation_rows)
+        self._rows = (_rows(self.ls1), _rows(self.ls2), *self._counts[0], *self._last)
+        self._out_rows: tuple = (None, None)  # (the outputs last given, their rows)
 
     def step(self, t: float, t1, t2, t3, q_w, ok3, ok4, outputs: tuple | None = None) -> None:
         """Take the samples at time t (s): T1, T2, T3 (degC) and q_w (W) per slice (N,), and
@@ -151,6 +154,18 @@ class SliceEstimation:
         for k, ls in enumerate((ls1, ls2)):
             self._dt0[k] = dt0 = t - last[k, 0]
             self._c0s[k] = ls.coefficients(dt0)
+        if (
+            prev is None
+            and not self._scaled
+            and slice_kernels.in_step(ok[0], ok[1], last, t, self._dt0, self.max_gap_s)
+        ):
+            r1, r2, n1, n2, l1, l2 = self._rows
+            slice_kernels.estimation_rows(
+                r1, r2, n1, n2, l1, l2, t, x[0], x[1], x[2], x[3], self._dt0, self._c0s, ls1._par, ls2._par, ls1._zoh[0]
+            )
+            if outputs is not None:
+                self.outputs(*outputs)
+            return
         p1, p2 = (ls1._prev, ls2._prev) if prev is None else prev
         f1, f2 = (ls1._fresh, ls2._fresh) if fresh is None else fresh
         slice_kernels.estimation_step(
@@ -180,18 +195,31 @@ class SliceEstimation:
             scratch,
         )  # fmt: skip
         out = np.zeros((4, self.n)).T
-        slice_kernels.estimation_outputs(
-            ls1._state.copy(), ls2._state.copy(), self._scale_c, self._scaled, 0.0, out, out > 0.0, out.copy()
-        )
+        s1, s2 = ls1._state.copy(), ls2._state.copy()
+        slice_kernels.estimation_outputs(s1, s2, self._scale_c, self._scaled, 0.0, out, out > 0.0, out.copy())
+        if self._scaled:
+            return
+        r1, r2 = (*s1, *ls1._prev.copy()), (*s2, *ls2._prev.copy())
+        (n1, n2), (l1, l2) = self._counts[0].copy(), self._last.copy()
+        slice_kernels.estimation_rows(
+            r1, r2, n1, n2, l1, l2, 0.0, x[0], x[1], x[2], x[3], self._dt0.copy(), self._c0s.copy(), ls1._par,
+            ls2._par, ls1._zoh[0],
+        )  # fmt: skip
+        info, identified, values = (tuple(a.T.copy()) for a in (out, out > 0.0, out))
+        slice_kernels.estimation_outputs_rows(r1, r2, 0.0, info, identified, values)
 
     def outputs(self, threshold: float, info: np.ndarray, identified: np.ndarray, values: np.ndarray) -> None:
         """excitation(), identified(threshold) and parameters() into info, identified and
         values (each (N, 4)), values NaN where not identified: at once, in one pass with the
         kernels."""
         if self.kernels:
-            slice_kernels.estimation_outputs(
-                self.ls1._state, self.ls2._state, self._scale_c, self._scaled, threshold, info, identified, values
-            )
+            rows = None if self._scaled else self._output_rows(info, identified, values)
+            if rows is not None:
+                slice_kernels.estimation_outputs_rows(self._rows[0], self._rows[1], threshold, *rows)
+            else:
+                slice_kernels.estimation_outputs(
+                    self.ls1._state, self.ls2._state, self._scale_c, self._scaled, threshold, info, identified, values
+                )
             return
         self.excitation(out=info)
         ok = self.identified(threshold, info=info, out=identified)
@@ -201,6 +229,16 @@ class SliceEstimation:
                 np.copyto(values, np.nan, where=~ok)
             else:
                 values.fill(np.nan)
+
+    def _output_rows(self, *outputs: np.ndarray) -> tuple | None:
+        """The rows of outputs (each (N, 4), a parameter's column contiguous, as the thermal
+        task's are), kept for the next call with the same arrays; None if not that layout."""
+        given, rows = self._out_rows
+        if given is None or any(a is not b for a, b in zip(given, outputs)):
+            ok = all(a.T.flags.c_contiguous and a.T.dtype == d for a, d in zip(outputs, (float, bool, float)))
+            rows = tuple(tuple(a.T) for a in outputs) if ok else None
+            self._out_rows = (outputs, rows)
+        return rows
 
     # -- results ----------------------------------------------------------------------------
     def parameters(self, out: np.ndarray | None = None) -> np.ndarray:
@@ -276,6 +314,12 @@ class SliceEstimation:
             rel_se = np.where(np.isfinite(noise)[:, None], np.sqrt(noise[:, None] / info), np.inf)
             identified = np.isfinite(noise)[:, None] & (info > (noise / rel_err**2)[:, None])
         return identified, rel_se
+
+
+def _rows(ls: TwoParameterLeastSquares) -> tuple[np.ndarray, ...]:
+    """An estimator's state rows (slice_kernels.LS_ROWS) then its previous sample's (3), each a
+    1-D view: what the row kernels take."""
+    return (*ls._state, *ls._prev)
 
 
 def _contiguous(x, buf: np.ndarray) -> np.ndarray:

@@ -27,7 +27,7 @@ import time
 
 import numpy as np
 
-from kilnd.algorithms import jit, slice_kernels
+from kilnd.algorithms import jit, rise_kernels, slice_kernels
 from kilnd.config.parts import ThermalPart
 from kilnd.io.hardware import Hardware, TruthSignal
 from kilnd.io.image import IOImage
@@ -120,7 +120,7 @@ class ThermalTask:
         self.kernels, self.kernels_line = jit.choose(th.kernels, n)
         self.warm_up_s = 0.0
         if self.kernels:
-            jit.compile_kernels(slice_kernels.__name__, thermal_kernels.__name__)
+            jit.compile_kernels(slice_kernels.__name__, rise_kernels.__name__, thermal_kernels.__name__)
         self.obs = slice_observers(self.rc, th, self.period, self.kernels)
         if isinstance(self.obs, RiseSlices) and self.settle_s < float(np.max(self.obs.convergence_t1)):
             log.info(
