@@ -13,11 +13,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from kilnd.algorithms import jit, rise_kernels, slice_kernels
+from kilnd.algorithms import jit, kalman_kernels, rise_kernels, slice_kernels
 from kilnd.algorithms.least_squares import TwoParameterLeastSquares
 from kilnd.algorithms.rc_model import SliceRC
 from kilnd.algorithms.rise_slices import RiseSliceObservers
 from kilnd.algorithms.slice_estimation import SliceEstimation
+from kilnd.algorithms.slice_kalman import SliceKalman
 from kilnd.config import ConfigError, load_config, parse_config
 from kilnd.tasks import thermal_kernels
 
@@ -27,7 +28,7 @@ from test_thermal_fast_path import _task
 
 pytestmark = pytest.mark.unit
 
-SK = (slice_kernels.__name__, rise_kernels.__name__)  # the kernels these tests switch (not the simulated drive's)
+SK = (slice_kernels.__name__, rise_kernels.__name__, kalman_kernels.__name__)  # (not the simulated drive's)
 TK = thermal_kernels.__name__  # the thermal task's bookkeeping
 MODES = ["python", pytest.param("compiled", marks=pytest.mark.skipif(not jit.ENABLED, reason=jit.off_reason()))]
 THESIS = dict(r1=4.0, r2=1.5, r3=0.1, c1=0.4, c2=0.8, c3=0.2, r_air=2.0)
@@ -174,6 +175,34 @@ def test_rise_step_matches_numpy(kernels, filtered, monkeypatch):
     assert np.isnan(a.t1_hat[2]) and np.isfinite(np.delete(a.t1_hat, 2)).all()
 
 
+@pytest.mark.parametrize("model", ["heat_random_walk", "integrated_random_walk", "random_walk"])
+def test_kalman_steady_step_matches_numpy(kernels, model, monkeypatch):
+    rng = np.random.default_rng(4)
+    n = 7
+    rc = SliceRC.from_values([THESIS] * n)  # one model for all: the steady step's shared case
+    kw = dict(model=model, q_heat=3.0, q_rate=1e-4, q_t1=1e-2)
+    a, b = (SliceKalman(rc, 1.0, 0.5, **kw, kernels=k) for k in (False, True))
+    assert b.kernels == (model != "random_walk")  # (a four-entry state)
+    b.warm_up()
+    calls = count_calls(monkeypatch, kalman_kernels, "steady_rows")
+    t2, t3, t4 = 300 + rng.normal(size=n), 200 + rng.normal(size=n), 25 + rng.normal(size=n)
+    for f in (a, b):
+        f.reset(t2, t3, t4)
+        f._p[:] = f._cur.p_filt  # (straight to the steady state: the step under test)
+        f.at_steady_state[:] = True
+    for step in range(400):
+        t2 = 300 + 10 * np.sin(step / 30 + np.arange(n)) + 0.5 * rng.normal(size=n)
+        t3 = 200 + 5 * np.cos(step / 40) + 0.5 * rng.normal(size=n)
+        t4 = 25 + 0.5 * rng.normal(size=n)
+        out = [f.step(t2, t3, t4, 1.0) for f in (a, b)]
+        for x, y in zip(*out):
+            np.testing.assert_allclose(y, x, rtol=1e-12, atol=1e-9)  # (numpy's products: BLAS's order)
+        for name in ("t2_hat", "t3_hat", "_u_prev"):
+            np.testing.assert_allclose(getattr(b, name), getattr(a, name), rtol=1e-12, atol=1e-9)
+    assert calls["steady_rows"] == (400 if b.kernels else 0)
+    assert np.ptp(a.q_hat) > 1.0  # (the slices differ: not one value broadcast)
+
+
 def _cfg(n: int, kernels: str, method: str = "rise"):
     raw = load_config(None).model_dump()
     tmpl = raw["thermal"]["slices"][0]
@@ -221,6 +250,18 @@ def test_the_thermal_task_gives_the_same_with_compiled_kernels(method, caplog):
         assert watched  # (the readings lose inputs: sensor alarms in their on-delay)
     finally:
         jit.python_kernels(*SK, TK)
+
+
+@pytest.mark.skipif(not jit.ENABLED, reason=jit.off_reason())
+def test_the_row_kernels_compile_with_noalias():
+    # (what lets LLVM vectorise them: a numba without the flag would run them 2-3x slower)
+    jit.compile_kernels(*SK)
+    try:
+        for k in (slice_kernels.estimation_rows, slice_kernels.estimation_outputs_rows, rise_kernels.rise_rows):
+            assert k.targetoptions.get("noalias") is True
+        assert "noalias" not in slice_kernels.estimation_step.targetoptions  # (it takes whole arrays)
+    finally:
+        jit.python_kernels(*SK)
 
 
 def _alarm(a) -> tuple:

@@ -9,6 +9,10 @@ compiled one. Until then, or without numba, or with the environment variable KIL
 kernel runs as the Python function it is (the tests' reference of the compiled code). numba is
 imported only then: a process that does not use the kernels does not pay its import (~0.2-0.4 s).
 
+A `@row_kernel` takes its arrays' rows as separate 1-D arrays that never overlap; it is compiled
+with numba's noalias flag too, so that LLVM vectorises its loop over the slices (the same IEEE
+arithmetic per lane: the same bits).
+
 Compiled with nogil (a thermal step on thousands of slices leaves the drive thread the
 interpreter), error_model "numpy" (a division by zero gives inf or NaN as numpy's arrays do, no
 exception) and no fastmath (the same IEEE arithmetic, in the order written: no reassociation, no

@@ -54,6 +54,7 @@ from typing import Literal
 
 import numpy as np
 
+from kilnd.algorithms import kalman_kernels
 from kilnd.algorithms.linalg import discretize_foh, discretize_noise, steady_state_kalman
 from kilnd.algorithms.rc_model import SliceRC
 
@@ -65,6 +66,11 @@ _CACHE = 8
 _DT_GRID = math.log(1.02)  # off-nominal dt quantised to 2 % steps (model dt within 1 %)
 _SNAP = 1e-6  # relative distance of P from the steady state at which a slice snaps to it
 _SOA_MIN = 64  # slices from which per-slice models step as structure of arrays (below: batched)
+
+
+def _c(x: np.ndarray) -> np.ndarray:
+    """x as a C-contiguous float array (a kernel's argument type; a copy only if it is not)."""
+    return np.ascontiguousarray(x, dtype=float)
 
 
 def _per_slice(value, n: int, name: str, positive: bool = False) -> np.ndarray:
@@ -156,6 +162,7 @@ class SliceKalman:
         t1_std0=300.0,
         q_std0=None,
         dt_tolerance: float = 0.1,
+        kernels: bool = False,
     ) -> None:
         if model not in _MODELS:
             raise ValueError(f"model must be one of {_MODELS}, got {model!r}")
@@ -202,8 +209,11 @@ class SliceKalman:
         self._nominal = self._get_model(dt)
         self._cur = self._nominal
 
-        # preallocated state and scratch
-        self._x = np.zeros((n, nx))
+        # preallocated state and scratch; the state (N, nx) a view of (nx, N) rows, what the
+        # compiled steady step takes (kernels: kalman_kernels.steady_rows, four states, one model)
+        self._x = np.zeros((nx, n)).T
+        self._x_rows = tuple(self._x.T)
+        self.kernels = bool(kernels) and nx == 4
         self._x_prev = np.zeros((n, nx))
         self._xp = np.zeros((n, nx))
         self._p = self._nominal.p_filt.copy()
@@ -224,6 +234,15 @@ class SliceKalman:
         self.t3_hat = np.zeros(n)
         self.t1_std = self._nominal.t1_std.copy()
         self.q_std = self._nominal.q_std.copy()
+
+    def warm_up(self) -> None:
+        """Compile the steady step's kernel (or load it from numba's cache) on scratch copies."""
+        if not self.kernels:
+            return
+        z = np.zeros(self.n)
+        rows = tuple(r.copy() for r in self._x_rows)
+        m = (np.zeros((4, 4)), np.zeros((2, 4)), np.zeros((2, 4)), np.zeros(4))
+        kalman_kernels.steady_rows(rows, z.copy(), z, z, z, *m, self._i2, self._i3, *(z.copy() for _ in range(4)))
 
     # ------------------------------------------------------------------------------- model
     def _continuous(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -412,6 +431,13 @@ class SliceKalman:
         x- = F x + G0 u[k-1] + G1 u[k], as matrix products over all slices at once."""
         x, xp, up, tmp, u2, e2 = self._x, self._xp, self._u_prev, self._tmp, self._u2, self._e2
         i2, i3 = self._i2, self._i3
+        if self.kernels and m.shared is not None:
+            f_t, g, k_t, c_q = m.shared[:4]
+            kalman_kernels.steady_rows(
+                self._x_rows, up, _c(t2), _c(t3), _c(u), f_t, g, k_t, c_q, i2, i3, self.t1_hat, self.t2_hat,
+                self.t3_hat, self.q_hat,
+            )  # fmt: skip
+            return self.t1_hat, self.q_hat
         if self.model == "random_walk":
             self._x_prev[:] = x
         u2[:, 0] = up

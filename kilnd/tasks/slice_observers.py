@@ -73,10 +73,12 @@ class KalmanSlices:
     def __init__(self, rc: SliceRC, cfg: Thermal, dt: float, kernels: bool = False) -> None:
         k = cfg.kalman
         assert k is not None  # method = "kalman" requires the table (validated)
-        self.kf = SliceKalman(rc, dt, k.sigma_tc_c, model=k.model, q_t1=k.q_t1, q_rate=k.q_rate, q_heat=k.q_heat)
+        self.kf = SliceKalman(
+            rc, dt, k.sigma_tc_c, model=k.model, q_t1=k.q_t1, q_rate=k.q_rate, q_heat=k.q_heat, kernels=kernels
+        )
 
     def warm_up(self) -> None:
-        pass  # no compiled kernel of its own: its steady step is a few BLAS products
+        self.kf.warm_up()
 
     @property
     def t1_std(self) -> np.ndarray:

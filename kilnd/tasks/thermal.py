@@ -27,7 +27,7 @@ import time
 
 import numpy as np
 
-from kilnd.algorithms import jit, rise_kernels, slice_kernels
+from kilnd.algorithms import jit, kalman_kernels, rise_kernels, slice_kernels
 from kilnd.config.parts import ThermalPart
 from kilnd.io.hardware import Hardware, TruthSignal
 from kilnd.io.image import IOImage
@@ -111,7 +111,7 @@ class ThermalTask:
         # image scan (thermal_kernels), once a cycle
         self._bad = np.zeros(len(self.image.inputs), dtype=bool)
         self._usable = np.zeros(len(self.image.inputs), dtype=bool)
-        self._scan = (-math.inf, -math.inf, False)
+        self._scan = (-math.inf, -math.inf, False, False)
         self.hottest_c = math.nan
         self.commands = commands
         self.command_log = command_log
@@ -120,7 +120,9 @@ class ThermalTask:
         self.kernels, self.kernels_line = jit.choose(th.kernels, n)
         self.warm_up_s = 0.0
         if self.kernels:
-            jit.compile_kernels(slice_kernels.__name__, rise_kernels.__name__, thermal_kernels.__name__)
+            jit.compile_kernels(
+                slice_kernels.__name__, rise_kernels.__name__, kalman_kernels.__name__, thermal_kernels.__name__
+            )
         self.obs = slice_observers(self.rc, th, self.period, self.kernels)
         if isinstance(self.obs, RiseSlices) and self.settle_s < float(np.max(self.obs.convergence_t1)):
             log.info(
@@ -135,9 +137,17 @@ class ThermalTask:
         self._node_idx = {
             node: _as_index(np.array([idx(slice_key(i, node)) for i in range(1, n + 1)])) for node in self.nodes
         }
-        # Last good value of each observer input and when it was good (-inf: never).
-        self.held = {node: np.full(n, np.nan) for node in self.nodes}
-        self.last_good = {node: np.full(n, -np.inf) for node in self.nodes}
+        # Last good value of each observer input and when it was good (-inf: never): rows of one
+        # array each (the image scan keeps them); for the scan, each input's node and slice.
+        self._held = np.full((len(self.nodes), n), np.nan)
+        self._last_good = np.full((len(self.nodes), n), -np.inf)
+        self.held = {node: self._held[j] for j, node in enumerate(self.nodes)}
+        self.last_good = {node: self._last_good[j] for j, node in enumerate(self.nodes)}
+        self._node_of = np.full(len(self.image.inputs), -1, dtype=np.int64)
+        self._slice_of = np.zeros(len(self.image.inputs), dtype=np.int64)
+        for j, node in enumerate(self.nodes):
+            self._node_of[self._node_idx[node]] = j
+            self._slice_of[self._node_idx[node]] = np.arange(n)
         self.max_hold_s = th.max_hold_s
         # When each slice's T1 hat and q hat may be good again: settle_s after its start, the
         # observer's own convergence time after a long gap (RISE; a Kalman filter's std says).
@@ -153,6 +163,7 @@ class ThermalTask:
         # every input good, skip the masks (the same results, without the masking work).
         self._all_running = False
         self._every = np.ones(n, dtype=bool)
+        self._q_in = np.zeros(n, dtype=np.int8)  # the all-good path's worst input quality per slice
         with_t1 = [i for i, sl in enumerate(th.slices) if sl.t1 is not None]
         self.estimation = (
             OnlineEstimation(th.estimator, th.slices, part.burner, self.rc, with_t1, self.kernels)
@@ -204,8 +215,11 @@ class ThermalTask:
     def _warm_up_bookkeeping(self) -> None:
         """thermal_kernels' two, on scratch arrays of the types a cycle hands them."""
         n_in, n = len(self.image.inputs), self.n
-        scratch = (np.zeros(n_in, dtype=bool), np.zeros(n_in, dtype=bool))
-        thermal_kernels.image_scan(np.zeros(n_in), np.zeros(n_in, np.int8), self._tc_mask, self._shell_mask, *scratch)
+        scratch = (np.zeros(n_in, dtype=bool), np.zeros(n_in, dtype=bool), self._held.copy(), self._last_good.copy())
+        thermal_kernels.image_scan(
+            np.zeros(n_in), np.zeros(n_in, np.int8), self._tc_mask, self._shell_mask, self._node_of, self._slice_of,
+            0.0, *scratch, self._q_in.copy(),
+        )  # fmt: skip
         q, no = np.zeros(n, np.int8), np.zeros(n, dtype=bool)
         gf = np.zeros(n)
         thermal_kernels.slice_qualities(0.0, q, gf, gf, no, no, True, no, np.zeros(n), q.copy(), q.copy())
@@ -252,8 +266,9 @@ class ThermalTask:
         quality = np.asarray(self.image.quality, dtype=np.int8)
         if self.kernels:
             self._scan = thermal_kernels.image_scan(
-                value, quality, self._tc_mask, self._shell_mask, self._bad, self._usable
-            )
+                value, quality, self._tc_mask, self._shell_mask, self._node_of, self._slice_of, t, self._bad,
+                self._usable, self._held, self._last_good, self._q_in,
+            )  # fmt: skip
         self._measured_alarms(t, value, quality)
         if self._all_running and self._step_all_good(t, dt, value, quality):
             return
@@ -303,14 +318,21 @@ class ThermalTask:
         """compute() once every slice runs, when no observer input is bad: what the general
         path does then, without its masks (every slice fresh and moving, none new). False
         (nothing done) when an input is bad."""
-        qs = [quality[self._node_idx[node]] for node in self.nodes]
-        if any((q == BAD).any() for q in qs):
-            return False
-        q_in = np.maximum.reduce(qs) if len(qs) > 1 else qs[0].copy()
-        np.maximum(q_in, GOOD, out=q_in)
-        for node in self.nodes:
-            np.copyto(self.held[node], value[self._node_idx[node]])
-            self.last_good[node].fill(t)
+        q_in = self._q_in
+        if self.kernels:  # the image scan's: no input bad, each slice's worst, the held inputs
+            if self._scan[3]:
+                return False
+        else:
+            first, *rest = (quality[self._node_idx[node]] for node in self.nodes)
+            np.copyto(q_in, first)
+            for q in rest:
+                np.maximum(q_in, q, out=q_in)
+            if (q_in == BAD).any():  # (BAD is the worst quality: some input is BAD)
+                return False
+            np.maximum(q_in, GOOD, out=q_in)
+            for node in self.nodes:
+                np.copyto(self.held[node], value[self._node_idx[node]])
+            self._last_good.fill(t)
         gap = t - self._last_fresh
         self._last_fresh.fill(t)
         every = self._every
@@ -381,7 +403,7 @@ class ThermalTask:
             alarm.update_condition(bool(bad[k]), t)
             self._sensor_watching[k] = alarm.watching
         if self.kernels:
-            _, shell, any_shell = self._scan
+            _, shell, any_shell, _ = self._scan
             if self._shell is not None and self._shell_idx.size and any_shell:
                 self._shell.update_value(float(shell), t)
         elif self._shell is not None and self._shell_idx.size:

@@ -8,7 +8,8 @@ wins, as in np.max):
 
 - ``image_scan``: over the image, which inputs are bad and which usable (not bad, finite) for
   the sensor alarms and the estimator, the hottest good finite thermocouple (ThermalTask._hottest)
-  and the hottest good shell reading (ThermalTask._measured_alarms).
+  and the hottest good shell reading (ThermalTask._measured_alarms); the observers' held inputs
+  where good, and each slice's worst input quality (ThermalTask._step_all_good).
 - ``slice_qualities``: ThermalTask._quality's two quality arrays from the inputs' quality and
   when each slice settles, then the maxima over the slices that _hottest and the BZT alarm take.
 """
@@ -25,28 +26,44 @@ _NEG_INF = -math.inf
 
 
 @kernel
-def image_scan(value, quality, tc_mask, shell_mask, bad, usable):
-    """bad[k] (quality BAD) and usable[k] (not bad and finite), filled; returns (the hottest good
-    finite thermocouple, -inf if none; the hottest good shell reading, NaN if one is NaN, -inf
-    if none; whether any shell reading is good)."""
+def image_scan(value, quality, tc_mask, shell_mask, node_of, slice_of, t, bad, usable, held, last_good, q_obs):
+    """bad[k] (quality BAD) and usable[k] (not bad and finite), filled. An observer input k (node
+    node_of[k] >= 0 of slice slice_of[k]) not bad: held[node, slice] := its value, last_good := t
+    (ThermalTask's rule for its held inputs), and q_obs (N,) the worst quality of a slice's good
+    observer inputs (GOOD if none). Returns (the hottest good finite thermocouple, -inf if none;
+    the hottest good shell reading, NaN if one is NaN, -inf if none; whether any shell reading is
+    good; whether any observer input is bad)."""
     hot = _NEG_INF
     shell = _NEG_INF
     any_shell = False
+    obs_bad = False
+    for i in range(q_obs.shape[0]):
+        q_obs[i] = _GOOD
     for k in range(value.shape[0]):
         v = value[k]
-        b = quality[k] == _BAD
+        q = quality[k]
+        b = q == _BAD
         finite = math.isfinite(v)
         bad[k] = b
         usable[k] = finite and not b
+        j = node_of[k]
         if b:
+            if j >= 0:
+                obs_bad = True
             continue
+        if j >= 0:
+            i = slice_of[k]
+            held[j, i] = v
+            last_good[j, i] = t
+            if q > q_obs[i]:
+                q_obs[i] = q
         if tc_mask[k] and finite and v > hot:
             hot = v
         if shell_mask[k]:
             any_shell = True
             if shell == shell and (v != v or v > shell):
                 shell = v
-    return hot, shell, any_shell
+    return hot, shell, any_shell, obs_bad
 
 
 @kernel
