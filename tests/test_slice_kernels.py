@@ -1,8 +1,9 @@
-"""The per-slice kernels (kilnd.algorithms.slice_kernels) against the numpy path they replace,
-bit for bit, on runs that take every branch: masks and per-channel steps, restarts after gaps,
-bridges, projection onto theta_min, the P clip, NaN inputs, a change of gains. Each test runs
-with the kernels as plain Python (what they are without numba) and, where numba is installed,
-compiled; the thermal task with thermal.kernels "numpy" against "compiled"."""
+"""The per-slice kernels (kilnd.algorithms.slice_kernels, rise_kernels, kalman_kernels) against
+the numpy path they replace, bit for bit (the Kalman step to rounding), on runs that take every
+branch: masks and per-channel steps, restarts after gaps, bridges, projection onto theta_min, the
+P clip, NaN inputs, a change of gains; and that the common cycle runs on the row kernels. Each
+test runs with the kernels as plain Python (what they are without numba) and, where numba is
+installed, compiled; the thermal task with thermal.kernels "numpy" against "compiled"."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
-"""Per-slice kernels of the thermal step's least-squares estimator: one pass over the slices where the numpy code makes
-~60 whole-array passes (kilnd.algorithms.jit: compiled by numba when it is installed, else
-plain Python, which is how the tests run them without numba).
+"""Per-slice kernels of the thermal step's least-squares estimator: one pass over the slices
+where the numpy code makes ~60 whole-array passes (kilnd.algorithms.jit: compiled by numba when
+it is installed, else plain Python, which is how the tests run them without numba).
 
 Each kernel does the arithmetic of its numpy counterpart in the same order, so compiled (no
 fastmath: no reassociation, no FMA contraction) it gives the same bits; the one exception is a
