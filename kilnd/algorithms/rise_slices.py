@@ -224,17 +224,9 @@ class RiseSliceObservers:
         )  # fmt: skip
         st, prev, primed = (tuple(a.copy()) for a in (self._state, self._prev, self._primed))
         f_alpha = self.t1_filter.gain(self.dt).copy()
+        active = self.t1_filter.active
         rise_kernels.rise_rows(
-            st,
-            prev,
-            primed,
-            tuple(self._consts),
-            pending,
-            pending,
-            self.dt,
-            f_alpha,
-            self.t1_filter.active,
-            pending.copy(),
+            st, prev, primed, tuple(self._consts), pending, pending, self.dt, f_alpha, active, pending.copy()
         )
 
     def _bridge(self, t2, t3, elapsed, moving, n_sub) -> tuple[np.ndarray, np.ndarray]:

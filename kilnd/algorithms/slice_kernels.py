@@ -197,6 +197,16 @@ def _estimator(s, prev, fresh, last, counts, k, i, ok, y, w1, w2, t, max_gap, dt
 
 
 @kernel
+def _common_dt(dt0, max_gap):  # both estimators' common dt the common case may step over
+    return 0.0 < dt0[0] <= max_gap and 0.0 < dt0[1] <= max_gap
+
+
+@kernel
+def _in_step_at(ok3, ok4, last, t, dt0, i):  # slice i: both estimators' inputs usable, last at t - dt0
+    return ok3[i] and ok4[i] and t - last[0, i] == dt0[0] and t - last[1, i] == dt0[1]
+
+
+@kernel
 def estimation_step(
     s1,
     prev1,
@@ -232,6 +242,7 @@ def estimation_step(
     and c0s (2, 5): each estimator's common dt and its coefficients. With outputs, then
     estimation_outputs' into info, identified, values, in the same pass."""
     c01, c02 = c0s[0], c0s[1]
+    common = _common_dt(dt0, max_gap)
     for i in range(s1.shape[1]):
         a1, b1 = q_w[i], t2[i] - t1[i]
         a2, b2 = t1[i] - t2[i], t3[i] - t2[i]
@@ -240,28 +251,18 @@ def estimation_step(
             b1 *= scale[i, 1]
             a2 *= scale[i, 2]
             b2 *= scale[i, 3]
-        if (
-            ok3[i]
-            and ok4[i]
-            and t - last[0, i] == dt0[0]
-            and t - last[1, i] == dt0[1]
-            and dt0[0] > 0.0
-            and dt0[1] > 0.0
-        ):
-            if dt0[0] <= max_gap and dt0[1] <= max_gap:
-                # the common case: both estimators step over the common dt, one after the other
-                # with no branch between (the processor overlaps their chains of dependent
-                # operations)
-                d1, d2 = dt0[0], dt0[1]
-                _ls_one(s1, prev1, i, t1[i], a1, b1, d1, c01, par1, zoh1, False)
-                _ls_one(s2, prev2, i, t2[i], a2, b2, d2, c02, par2, False, False)
-                counts[0, 0, i] += 1
-                counts[0, 1, i] += 1
-                last[0, i] = t
-                last[1, i] = t
-                if outputs:
-                    _outputs_at(s1, s2, i, scale, scaled, threshold, info, identified, values)
-                continue
+        if common and _in_step_at(ok3, ok4, last, t, dt0, i):
+            # the common case: both estimators step over the common dt, one after the other with
+            # no branch between (the processor overlaps their chains of dependent operations)
+            _ls_one(s1, prev1, i, t1[i], a1, b1, dt0[0], c01, par1, zoh1, False)
+            _ls_one(s2, prev2, i, t2[i], a2, b2, dt0[1], c02, par2, False, False)
+            counts[0, 0, i] += 1
+            counts[0, 1, i] += 1
+            last[0, i] = t
+            last[1, i] = t
+            if outputs:
+                _outputs_at(s1, s2, i, scale, scaled, threshold, info, identified, values)
+            continue
         _estimator(s1, prev1, fresh1, last, counts, 0, i, ok3[i], t1[i], a1, b1, t, max_gap, dt0[0], c01, par1, zoh1)
         _estimator(s2, prev2, fresh2, last, counts, 1, i, ok4[i], t2[i], a2, b2, t, max_gap, dt0[1], c02, par2, False)
         if outputs:
@@ -329,12 +330,11 @@ def estimation_outputs(s1, s2, scale, scaled, threshold, info, identified, value
 
 @kernel
 def in_step(ok3, ok4, last, t, dt0, max_gap):
-    """Whether every slice takes estimation_step's common case: both estimators' inputs usable,
-    both last stepped at t - dt0 (0 < dt0 <= max_gap)."""
-    if not (0.0 < dt0[0] <= max_gap and 0.0 < dt0[1] <= max_gap):
+    """Whether every slice takes estimation_step's common case."""
+    if not _common_dt(dt0, max_gap):
         return False
     for i in range(ok3.shape[0]):
-        if not (ok3[i] and ok4[i] and t - last[0, i] == dt0[0] and t - last[1, i] == dt0[1]):
+        if not _in_step_at(ok3, ok4, last, t, dt0, i):
             return False
     return True
 

@@ -280,8 +280,9 @@ class ThermalTask:
             q = quality[idx]
             ok_nodes[node] = ok = q != BAD
             fresh &= ok
-            self.held[node][ok] = value[idx][ok]
-            self.last_good[node][ok] = t
+            if not self.kernels:  # (else the image scan has kept them)
+                self.held[node][ok] = value[idx][ok]
+                self.last_good[node][ok] = t
             # A held input makes the slice uncertain; held past max_hold_s, bad.
             stale = (t - self.last_good[node]) > self.max_hold_s
             q_in = np.maximum(q_in, np.where(ok, q, np.where(stale, BAD, UNCERTAIN)).astype(np.int8))
