@@ -75,6 +75,19 @@ class Rig:
         )
         return self.profile.revolution
 
+    def set_fault(self, mode: str) -> None:
+        """Set the emulator's fault mode and read until the image holds a revolution published
+        under it. The revolution in flight when the mode changes may still carry the old mode;
+        the one after it cannot."""
+        self.faults.mode = mode
+        published = self.emu.published
+        assert wait_until(lambda: self.emu.published >= published + 2, 10.0, poll=0.01)
+        counter = self.emu.counter
+        assert wait_until(lambda: self.read() and self.profile.revolution >= counter, 10.0, poll=0.02), (
+            self.hw.health(),
+            self.driver.status,
+        )
+
 
 def _rig(port: int, **over) -> Rig:
     source = Recorded(n_points=500, lap_s=LAP_S)
@@ -181,13 +194,11 @@ def test_missed_revolutions_make_that_revolution_uncertain(rig):
 def test_dropouts_are_bad_points_and_an_uncertain_profile(rig):
     rig.next_revolution()
     blocked = rig.profile.view()[2] == BAD  # the tyre bands
-    rig.faults.mode = "dust"
-    rig.next_revolution()
+    rig.set_fault("dust")
     q = rig.profile.view()[2]
     assert np.count_nonzero(q == BAD) > np.count_nonzero(blocked)  # runs beyond the tyres
     assert rig.read()[1] == UNCERTAIN and "dropouts" in rig.driver.status
-    rig.faults.mode = "ok"
-    rig.next_revolution()
+    rig.set_fault("ok")
     assert np.count_nonzero(rig.profile.view()[2] == BAD) == np.count_nonzero(blocked)
 
 
