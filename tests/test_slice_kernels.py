@@ -114,7 +114,7 @@ def test_estimation_step_matches_numpy(kernels, scaled, q_w_held, seed, theta_mi
     kw = dict(q_w_held=q_w_held, theta_min=theta_min)
     a, b = (SliceEstimation(n, 2.0, 1.0, (1.0, 3.0), 1.0, theta0, scale, kernels=k, **kw) for k in (False, True))
     b.warm_up()  # on scratch copies: changes nothing
-    assert same(a.ls1._state, b.ls1._state) and same(a._last, b._last)
+    assert same(a.ls1._state, b.ls1._state) and same(a.last, b.last)
     calls = count_calls(monkeypatch, slice_kernels, "estimation_rows", "estimation_step", "estimation_outputs_rows")
     for t, t1, t2, t3, q, ok3, ok4 in samples:
         outs = []
@@ -128,22 +128,28 @@ def test_estimation_step_matches_numpy(kernels, scaled, q_w_held, seed, theta_mi
         for k in ("ls1", "ls2"):
             sa, sb = getattr(a, k), getattr(b, k)
             assert same(sa._state, sb._state) and same(sa._prev, sb._prev)
-        assert same(a._counts, b._counts) and same(a._last, b._last)
+        assert same(a.steps, b.steps) and same(a._counts, b._counts) and same(a.last, b.last)  # (steps: saved)
     assert a.restarts.sum() > 0 and a.skipped.sum() > 0  # gaps and bad samples were taken
-    # the slices' common case on the state's rows, unless theta is scaled; the rest slice by slice
-    assert (calls["estimation_rows"] > 0) != scaled and calls["estimation_step"] > 0
+    # the slices' common case on the state's rows, unless theta is scaled: every cycle where all
+    # slices step after a cycle where all stepped (within the gap); the rest slice by slice
+    every = [bool(np.all(ok3) and np.all(ok4)) for *_, ok3, ok4 in samples]
+    times = [s[0] for s in samples]
+    together = sum(every[j] and every[j - 1] and times[j] - times[j - 1] <= a.max_gap_s for j in range(1, len(samples)))
+    assert together > 100 and calls["estimation_rows"] == (0 if scaled else together)
+    assert calls["estimation_step"] > 0
     assert (calls["estimation_outputs_rows"] == len(samples)) != scaled
     assert (theta_min > 1e-9) == bool(np.any(a.ls1._theta_rows == theta_min) or np.any(a.ls2._theta_rows == theta_min))
 
 
-@pytest.mark.parametrize("filtered", [False, True])
-def test_rise_step_matches_numpy(kernels, filtered, monkeypatch):
+@pytest.mark.parametrize("filtered, shared", [(False, True), (True, True), (True, False)])
+def test_rise_step_matches_numpy(kernels, filtered, shared, monkeypatch):
     rng = np.random.default_rng(3)
     n = 8
     rc = SliceRC.from_values([{k: v * rng.uniform(0.7, 1.3) for k, v in THESIS.items()} for _ in range(n)])
     filt = np.where(np.arange(n) % 2, 0.5, 0.0) if filtered else 0.0  # (some slices without a filter)
+    k1 = 1.0 if shared else np.linspace(0.8, 1.2, n)  # (gains of every slice alike, or each its own)
     a, b = (
-        RiseSliceObservers(rc, (1.0, 0.1, 2.0), (1.0, 0.05, 2.0), 0.1, filter_rad_s=filt, kernels=k)
+        RiseSliceObservers(rc, (k1, 0.1, 2.0), (1.0, 0.05, 2.0), 0.1, filter_rad_s=filt, kernels=k)
         for k in (False, True)
     )
     b.warm_up()
@@ -152,7 +158,7 @@ def test_rise_step_matches_numpy(kernels, filtered, monkeypatch):
         o.reset(t2, t3)
     blind = np.zeros(n, dtype=int)
     restarts = bridged = 0
-    calls = count_calls(monkeypatch, rise_kernels, "rise_rows", "rise_step")
+    calls = count_calls(monkeypatch, rise_kernels, "rise_rows", "rise_rows_shared", "rise_step")
     for step in range(3000):
         t2 = 300 + 10 * np.sin(step / 50 + np.arange(n)) + 0.1 * rng.normal(size=n)
         t3 = 200 + 5 * np.cos(step / 70) + 0.1 * rng.normal(size=n)
@@ -162,9 +168,9 @@ def test_rise_step_matches_numpy(kernels, filtered, monkeypatch):
         blind = np.maximum(blind - 1, 0)
         if step == 1500:
             t2[2] = np.nan
-        if step == 1000:
+        if step in (1000, 2000):  # new gains: at 1000 the same for every slice, at 2000 each its own
             for o in (a, b):
-                o.set_gains("t1", k1=0.8)
+                o.set_gains("t1", k1=0.8 if step == 1000 else np.linspace(0.7, 0.9, n))
         for o in (a, b):
             o.step(t2, t3, 0.1, moving)
         for name in ("_state", "_prev", "_primed", "_pending", "restarted", "gap"):
@@ -172,7 +178,9 @@ def test_rise_step_matches_numpy(kernels, filtered, monkeypatch):
         restarts += int(a.restarted.sum())
         bridged += int(np.sum(moving & (a.gap > a.substep * 1.5)))
     assert restarts and bridged
-    assert calls["rise_rows"] > 1000 and calls["rise_step"] > 0  # every slice over dt: on the rows
+    # every slice over dt: on the rows, the gains as one value while every slice has the same
+    # (from step 1000 to 2000 in either case)
+    assert calls["rise_rows_shared"] > 100 and calls["rise_rows"] > 100 and calls["rise_step"] > 0
     assert np.isnan(a.t1_hat[2]) and np.isfinite(np.delete(a.t1_hat, 2)).all()
 
 
@@ -258,7 +266,8 @@ def test_the_row_kernels_compile_with_noalias():
     # (what lets LLVM vectorise them: a numba without the flag would run them 2-3x slower)
     jit.compile_kernels(*SK)
     try:
-        for k in (slice_kernels.estimation_rows, slice_kernels.estimation_outputs_rows, rise_kernels.rise_rows):
+        rows = (slice_kernels.estimation_rows, slice_kernels.estimation_outputs_rows)
+        for k in (*rows, rise_kernels.rise_rows, rise_kernels.rise_rows_shared):
             assert k.targetoptions.get("noalias") is True
         assert "noalias" not in slice_kernels.estimation_step.targetoptions  # (it takes whole arrays)
     finally:

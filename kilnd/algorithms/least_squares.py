@@ -93,15 +93,19 @@ class TwoParameterLeastSquares:
         self._theta0 = np.broadcast_to(np.asarray(theta0, dtype=float), (self.n, 2)).copy()
         if np.any(self._p0 <= 0.0) or np.any(self._theta0 < self.theta_min):
             raise ValueError("p0 must be > 0 and theta0 >= theta_min")
-        # The state is one (13, N) array (slice_kernels.LS_ROWS), each quantity a contiguous row:
+        # The state is one (11, N) array (slice_kernels.LS_ROWS), each quantity a contiguous row:
         # theta (N, 2) is a view of its first two rows; P and F as their three distinct entries
         # (cheaper and clearer than (N, 2, 2) einsums).
-        self._state = np.zeros((13, self.n))
+        self._state = np.zeros((11, self.n))
         self._theta_rows = self._state[0:2]
         self.theta = self._theta_rows.T
         self.p11, self.p12, self.p22 = self._state[2:5]
         self.f11, self.f12, self.f22 = self._state[5:8]
-        self.z, self.wf1, self.wf2, self.a_f, self.eps = self._state[8:13]
+        self.z, self.wf1, self.wf2 = self._state[8:11]
+        # a_f and the residual eps of the last numpy step: not state (no step reads them), kept
+        # for the residual history of the offline tool (slice_estimation's keep_residuals, numpy
+        # only); the kernels do not write them, so they stay as the last numpy step left them.
+        self.a_f, self.eps = np.zeros((2, self.n))
         self._prev = np.zeros((3, self.n))  # y, w1, w2 at the last sample
         # A regressor flagged zoh is an input held over the step that ends at the sample it comes
         # with (a heat input applied by an actuator); the others are interpolated linearly.

@@ -7,7 +7,7 @@ fastmath), so the same bits:
 - ``rise_step``: RiseSliceObservers.step without a bridge: the T1 observer, its output filter and
   the heat-rate observer, frozen where a slice is not moving;
 - ``rise_rows``: the same when every slice moves over dt, on the state's rows (vectorised:
-  jit.row_kernel).
+  jit.row_kernel), and ``rise_rows_shared`` where every slice has the same gains.
 """
 
 from __future__ import annotations
@@ -48,7 +48,8 @@ def rise_prepare(pending, gap, restarted, moving, mv, dt, restart_after, substep
 # heat-rate observer: t1_model, core e, u, e0, u0, int_e, int_sgn; the filter's y.
 # Held inputs (4, N): prev T2, T3 (T1 observer), prev T1 hat, T2 (q observer), primed (4, N) bool.
 # Constants (12, N): T1 observer inv_r1c2, inv_r2c2, scale, a, k2, inv_tau; q observer inv_c1,
-# inv_r1c1, scale, a, k2, inv_tau.
+# inv_r1c1, scale, a, k2, inv_tau. The gains' rows (a, k2, inv_tau of each):
+SHARED_GAINS = (3, 4, 5, 9, 10, 11)
 
 
 @kernel
@@ -130,24 +131,41 @@ def rise_step(st, prev, primed, c, t2, t3, dt0, elapsed, moving, masked, f_alpha
             pending[i] = 0.0
 
 
+@kernel
+def _rise_row(st, prev, primed, ci, i, t2, t3, dt, f_alpha, f_active, pending):
+    """rise_rows' step of slice i (every slice over dt) with its constants ci."""
+    s = (
+        st[0][i], st[1][i], st[2][i], st[3][i], st[4][i], st[5][i], st[6][i], st[7][i], st[8][i], st[9][i],
+        st[10][i], st[11][i], st[12][i], st[13][i], st[14][i],
+    )  # fmt: skip
+    p = (prev[0][i], prev[1][i], prev[2][i], prev[3][i])
+    pr = (primed[0][i], primed[1][i], primed[2][i], primed[3][i])
+    r, p, pr = _rise_math(s, p, pr, ci, t2[i], t3[i], dt, True, f_alpha[i], f_active)
+    st[0][i], st[1][i], st[2][i], st[5][i], st[6][i] = r[0], r[1], r[2], r[3], r[4]
+    st[7][i], st[8][i], st[9][i], st[12][i], st[13][i], st[14][i] = r[5], r[6], r[7], r[8], r[9], r[10]
+    prev[0][i], prev[1][i], prev[2][i], prev[3][i] = p[0], p[1], p[2], p[3]
+    primed[0][i], primed[1][i], primed[2][i], primed[3][i] = pr[0], pr[1], pr[2], pr[3]
+    pending[i] = 0.0
+
+
 @row_kernel
 def rise_rows(st, prev, primed, c, t2, t3, dt, f_alpha, f_active, pending):
     """rise_step's unmasked step (every slice over dt) on rows: st, prev, primed and c tuples
     of their arrays' rows (the state's 15, 4, 4, the constants' 12)."""
     for i in range(t2.shape[0]):
-        s = (
-            st[0][i], st[1][i], st[2][i], st[3][i], st[4][i], st[5][i], st[6][i], st[7][i], st[8][i], st[9][i],
-            st[10][i], st[11][i], st[12][i], st[13][i], st[14][i],
-        )  # fmt: skip
         ci = (
             c[0][i], c[1][i], c[2][i], c[3][i], c[4][i], c[5][i], c[6][i], c[7][i], c[8][i], c[9][i], c[10][i],
             c[11][i],
         )  # fmt: skip
-        p = (prev[0][i], prev[1][i], prev[2][i], prev[3][i])
-        pr = (primed[0][i], primed[1][i], primed[2][i], primed[3][i])
-        r, p, pr = _rise_math(s, p, pr, ci, t2[i], t3[i], dt, True, f_alpha[i], f_active)
-        st[0][i], st[1][i], st[2][i], st[5][i], st[6][i] = r[0], r[1], r[2], r[3], r[4]
-        st[7][i], st[8][i], st[9][i], st[12][i], st[13][i], st[14][i] = r[5], r[6], r[7], r[8], r[9], r[10]
-        prev[0][i], prev[1][i], prev[2][i], prev[3][i] = p[0], p[1], p[2], p[3]
-        primed[0][i], primed[1][i], primed[2][i], primed[3][i] = pr[0], pr[1], pr[2], pr[3]
-        pending[i] = 0.0
+        _rise_row(st, prev, primed, ci, i, t2, t3, dt, f_alpha, f_active, pending)
+
+
+@row_kernel
+def rise_rows_shared(st, prev, primed, c, g, t2, t3, dt, f_alpha, f_active, pending):
+    """rise_rows when every slice has the same gains (as configured, in practice): c the rows of
+    the constants that are the slice's own (SHARED_GAINS' complement, 6), g the gains (6 floats).
+    Half the constants' memory traffic, which bounds this step at 10 000 slices."""
+    g0, g1, g2, g3, g4, g5 = g
+    for i in range(t2.shape[0]):
+        ci = (c[0][i], c[1][i], c[2][i], g0, g1, g2, c[3][i], c[4][i], c[5][i], g3, g4, g5)
+        _rise_row(st, prev, primed, ci, i, t2, t3, dt, f_alpha, f_active, pending)

@@ -120,6 +120,9 @@ class RiseSliceObservers:
             c = obs._core
             consts += [k1, k2, c.scale, c.a, c.k2, c.inv_tau]
         self._consts = np.stack([np.broadcast_to(np.asarray(v, dtype=float), (self.rc.n,)) for v in consts])
+        gains = self._consts[list(rise_kernels.SHARED_GAINS)]
+        # the gains, if every slice has the same (rise_kernels.rise_rows_shared); else None
+        self._gains = tuple(float(v) for v in gains[:, 0]) if np.all(gains == gains[:, :1]) else None
 
     @property
     def t1_hat(self) -> np.ndarray:
@@ -192,7 +195,12 @@ class RiseSliceObservers:
         f_alpha = f.gain(dt) if uniform else f.gain(self._pending)
         if uniform:  # the common case: every slice over dt, on the state's rows
             st, prev, primed, consts = self._rows()
-            rise_kernels.rise_rows(st, prev, primed, consts, t2, t3, dt, f_alpha, f.active, self._pending)
+            if self._gains is None:
+                rise_kernels.rise_rows(st, prev, primed, consts, t2, t3, dt, f_alpha, f.active, self._pending)
+            else:
+                rise_kernels.rise_rows_shared(
+                    st, prev, primed, consts, self._gains, t2, t3, dt, f_alpha, f.active, self._pending
+                )
             return self.t1_filter.y, self.q.q_hat
         rise_kernels.rise_step(
             self._state, self._prev, self._primed, self._consts, t2, t3, dt, self._pending, mv, not uniform,
@@ -202,11 +210,17 @@ class RiseSliceObservers:
 
     def _rows(self) -> tuple[tuple[np.ndarray, ...], ...]:
         """The state, held inputs, primed flags and constants as tuples of their rows (what
-        rise_kernels.rise_rows takes; the constants' again after a change of gains)."""
+        rise_kernels.rise_rows takes; the constants' again after a change of gains): with gains
+        shared by every slice, only the constants of the slices' own (rise_rows_shared)."""
         if self._rows_of is not self._consts:
-            self._row_tuples = tuple(tuple(a) for a in (self._state, self._prev, self._primed, self._consts))
+            consts = self._consts if self._gains is None else self._own_consts()
+            self._row_tuples = tuple(tuple(a) for a in (self._state, self._prev, self._primed, consts))
             self._rows_of = self._consts
         return self._row_tuples
+
+    def _own_consts(self) -> np.ndarray:
+        own = [k for k in range(self._consts.shape[0]) if k not in rise_kernels.SHARED_GAINS]
+        return self._consts[own]
 
     def warm_up(self) -> None:
         """Compile the kernels (or load them from numba's cache) on scratch copies of the state."""
@@ -228,6 +242,13 @@ class RiseSliceObservers:
         rise_kernels.rise_rows(
             st, prev, primed, tuple(self._consts), pending, pending, self.dt, f_alpha, active, pending.copy()
         )
+        # both variants: a change of gains may switch between them, and a compile then would hold
+        # the interpreter (the drive's loop) for seconds
+        gains = (1.0,) * len(rise_kernels.SHARED_GAINS) if self._gains is None else self._gains
+        rise_kernels.rise_rows_shared(
+            st, prev, primed, tuple(self._own_consts()), gains, pending, pending, self.dt, f_alpha, active,
+            pending.copy(),
+        )  # fmt: skip
 
     def _bridge(self, t2, t3, elapsed, moving, n_sub) -> tuple[np.ndarray, np.ndarray]:
         """Substeps over each moving slice's gap, its inputs linear from the last sample before

@@ -73,8 +73,13 @@ class SliceEstimation:
         self.ls2 = TwoParameterLeastSquares(self.n, beta, gamma, float(k2), p0, theta0[:, 2:], theta_min)
         self.max_gap_s = 0.5 / beta if max_gap_s is None else float(max_gap_s)
         self._last = np.full((2, self.n), np.nan)  # time of each estimator's last step (NaN: not started)
-        self._counts = np.zeros((3, 2, self.n), dtype=np.int64)
-        self.steps, self.skipped, self.restarts = self._counts  # skipped: samples not used once started
+        self._counts = np.zeros((3, 2, self.n), dtype=np.int64)  # steps, skipped, restarts
+        # The kernels' common steps, once every slice steps together, are not written slice by
+        # slice (two rows of counts and two of times a step, at 10 000 slices a fifth of its
+        # memory traffic): every slice last stepped at _common_t (NaN: not so), and _unsaved
+        # such steps are not in the counts yet. _save() writes them (the properties call it).
+        self._common_t = np.nan
+        self._unsaved = 0
         self._w = np.zeros((4, self.n))
         self._sync = [False, False]  # every slice of the estimator last stepped at the same time
         self._keep = keep_residuals
@@ -90,8 +95,37 @@ class SliceEstimation:
         # outputs' (N, 4) arrays are columns of (4, N) rows: a stand-in of that layout when none
         self._no_out = (np.zeros((4, 2)).T, np.zeros((4, 2), dtype=bool).T, np.zeros((4, 2)).T)
         # the common case's kernels take the state row by row (slice_kernels.estimation_rows)
-        self._rows = (_rows(self.ls1), _rows(self.ls2), *self._counts[0], *self._last)
+        self._rows = (_rows(self.ls1), _rows(self.ls2))
         self._out_rows: tuple = (None, None)  # (the outputs last given, their rows)
+
+    @property
+    def steps(self) -> np.ndarray:
+        """(2, N) steps of each estimator and slice."""
+        self._save()
+        return self._counts[0]
+
+    @property
+    def skipped(self) -> np.ndarray:
+        """(2, N) samples not used once started (an input not usable)."""
+        return self._counts[1]
+
+    @property
+    def restarts(self) -> np.ndarray:
+        """(2, N) restarts of the filters after a gap."""
+        return self._counts[2]
+
+    @property
+    def last(self) -> np.ndarray:
+        """(2, N) the time of each estimator's last step (NaN: not started)."""
+        self._save()
+        return self._last
+
+    def _save(self) -> None:
+        """The common steps not yet written into the counts and times of each slice."""
+        if self._unsaved:
+            self._counts[0] += self._unsaved
+            self._last.fill(self._common_t)
+            self._unsaved = 0
 
     def step(self, t: float, t1, t2, t3, q_w, ok3, ok4, outputs: tuple | None = None) -> None:
         """Take the samples at time t (s): T1, T2, T3 (degC) and q_w (W) per slice (N,), and
@@ -151,21 +185,31 @@ class SliceEstimation:
 
     def _kernel_call(self, t, x, ok, s1, s2, last, counts, prev=None, fresh=None, outputs=None) -> None:
         ls1, ls2 = self.ls1, self.ls2
+        common = prev is None and self._common_t == self._common_t  # (warm-up: prev given, scratch)
         for k, ls in enumerate((ls1, ls2)):
-            self._dt0[k] = dt0 = t - last[k, 0]
+            self._dt0[k] = dt0 = t - (self._common_t if common else last[k, 0])
             self._c0s[k] = ls.coefficients(dt0)
         if (
             prev is None
             and not self._scaled
-            and slice_kernels.in_step(ok[0], ok[1], last, t, self._dt0, self.max_gap_s)
-        ):
-            r1, r2, n1, n2, l1, l2 = self._rows
-            slice_kernels.estimation_rows(
-                r1, r2, n1, n2, l1, l2, t, x[0], x[1], x[2], x[3], self._dt0, self._c0s, ls1._par, ls2._par, ls1._zoh[0]
+            and (
+                (slice_kernels._common_dt(self._dt0, self.max_gap_s) and ok[0].all() and ok[1].all())
+                if common
+                else slice_kernels.in_step(ok[0], ok[1], last, t, self._dt0, self.max_gap_s)
             )
+        ):
+            r1, r2 = self._rows
+            slice_kernels.estimation_rows(
+                r1, r2, x[0], x[1], x[2], x[3], self._dt0, self._c0s, ls1._par, ls2._par, ls1._zoh[0]
+            )
+            self._common_t = t
+            self._unsaved += 1
             if outputs is not None:
                 self.outputs(*outputs)
             return
+        if prev is None:  # the slices step each on its own: their counts and times as they are
+            self._save()
+            self._common_t = np.nan
         p1, p2 = (ls1._prev, ls2._prev) if prev is None else prev
         f1, f2 = (ls1._fresh, ls2._fresh) if fresh is None else fresh
         slice_kernels.estimation_step(
@@ -200,11 +244,9 @@ class SliceEstimation:
         if self._scaled:
             return
         r1, r2 = (*s1, *ls1._prev.copy()), (*s2, *ls2._prev.copy())
-        (n1, n2), (l1, l2) = self._counts[0].copy(), self._last.copy()
         slice_kernels.estimation_rows(
-            r1, r2, n1, n2, l1, l2, 0.0, x[0], x[1], x[2], x[3], self._dt0.copy(), self._c0s.copy(), ls1._par,
-            ls2._par, ls1._zoh[0],
-        )  # fmt: skip
+            r1, r2, x[0], x[1], x[2], x[3], self._dt0.copy(), self._c0s.copy(), ls1._par, ls2._par, ls1._zoh[0]
+        )
         info, identified, values = (tuple(a.T.copy()) for a in (out, out > 0.0, out))
         slice_kernels.estimation_outputs_rows(r1, r2, 0.0, info, identified, values)
 

@@ -18,7 +18,8 @@ use libm itself).
 
 The RISE observers' kernels are in kilnd.algorithms.rise_kernels.
 
-Layout: a least-squares estimator's state is one (13, N) array, rows ``LS_ROWS``.
+Layout: a least-squares estimator's state is one (11, N) array, rows ``LS_ROWS``. The numpy
+step's a_f and residual are not state (no step reads them): the kernels do not compute them.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ import numpy as np
 
 from kilnd.algorithms.jit import kernel, row_kernel
 
-LS_ROWS = ("th1", "th2", "p11", "p12", "p22", "f11", "f12", "f22", "z", "wf1", "wf2", "a_f", "eps")
+LS_ROWS = ("th1", "th2", "p11", "p12", "p22", "f11", "f12", "f22", "z", "wf1", "wf2")
 _RIDGE = 1e-12
 _TINY = float(np.finfo(float).tiny)
 _NAN = math.nan
@@ -121,17 +122,17 @@ def _ls_math(z, f1, f2, th1, th2, p11, p12, p22, f11, f12, f22, py, pw1, pw2, y,
     f11 += t * f1
     f12 += t * f2
     f22 += (dt * f2) * f2
-    return (th1, th2, p11, p12, p22, f11, f12, f22, z, f1, f2, a_f, eps, y, w1, w2)
+    return (th1, th2, p11, p12, p22, f11, f12, f22, z, f1, f2, y, w1, w2)
 
 
 @kernel
 def _ls_one(s, prev, i, y, w1, w2, dt, c, par, zoh1, zoh2):
-    """One channel's step on (13, N) state and (3, N) previous samples: _ls_math at column i."""
+    """One channel's step on (11, N) state and (3, N) previous samples: _ls_math at column i."""
     r = _ls_math(
         s[8, i], s[9, i], s[10, i], s[0, i], s[1, i], s[2, i], s[3, i], s[4, i], s[5, i], s[6, i], s[7, i],
         prev[0, i], prev[1, i], prev[2, i], y, w1, w2, dt, c, par, zoh1, zoh2,
     )  # fmt: skip
-    for k in range(13):
+    for k in range(11):
         s[k, i] = r[k]
     prev[0, i], prev[1, i], prev[2, i] = y, w1, w2
 
@@ -171,7 +172,7 @@ def ls_update(s, prev, fresh, y, w1, w2, dts, move, masked, dt0, c0s, par, zoh1,
 def _restart(s, prev, fresh, i, y, w1, w2):  # reset_filters of one channel, with its regressors
     fresh[i] = False
     s[8, i] = y
-    s[9, i] = s[10, i] = s[11, i] = s[12, i] = 0.0
+    s[9, i] = s[10, i] = 0.0
     prev[0, i], prev[1, i], prev[2, i] = y, w1, w2
 
 
@@ -322,7 +323,7 @@ def estimation_outputs(s1, s2, scale, scaled, threshold, info, identified, value
 # -- the estimator's common case on rows ---------------------------------------------------------
 # The same steps as estimation_step and estimation_outputs when every slice steps over the
 # common dt (and theta is unscaled), on the state handed over row by row: each row a 1-D array
-# of its own (a tuple of an estimator's 13 LS_ROWS then its 3 previous-sample rows), none
+# of its own (a tuple of an estimator's 11 LS_ROWS then its 3 previous-sample rows), none
 # overlapping another (row_kernel: compiled with numba's noalias, which lets LLVM vectorise the
 # loop over the slices with no run-time overlap checks). The same bits: a vector lane does the
 # IEEE arithmetic of the scalar code.
@@ -341,32 +342,14 @@ def in_step(ok3, ok4, last, t, dt0, max_gap):
 
 @kernel
 def _put(r, i, v):  # rows r at column i := v (written out: a loop over a tuple keeps LLVM from vectorising)
-    r[0][i], r[1][i], r[2][i], r[3][i], r[4][i], r[5][i], r[6][i], r[7][i] = (
-        v[0],
-        v[1],
-        v[2],
-        v[3],
-        v[4],
-        v[5],
-        v[6],
-        v[7],
-    )
-    r[8][i], r[9][i], r[10][i], r[11][i], r[12][i], r[13][i], r[14][i], r[15][i] = (
-        v[8],
-        v[9],
-        v[10],
-        v[11],
-        v[12],
-        v[13],
-        v[14],
-        v[15],
-    )
+    r[0][i], r[1][i], r[2][i], r[3][i], r[4][i], r[5][i], r[6][i] = v[0], v[1], v[2], v[3], v[4], v[5], v[6]
+    r[7][i], r[8][i], r[9][i], r[10][i], r[11][i], r[12][i], r[13][i] = v[7], v[8], v[9], v[10], v[11], v[12], v[13]
 
 
 @row_kernel
-def estimation_rows(r1, r2, steps1, steps2, last1, last2, t, t1, t2, t3, q_w, dt0, c0s, par1, par2, zoh1):
-    """estimation_step's common case on every slice: r1, r2 each estimator's rows; steps and
-    last: rows of counts[0] and of last."""
+def estimation_rows(r1, r2, t1, t2, t3, q_w, dt0, c0s, par1, par2, zoh1):
+    """estimation_step's common case on every slice: r1, r2 each estimator's rows. The slices'
+    counts and times of their last step are the caller's (every slice steps now)."""
     d1, d2 = dt0[0], dt0[1]
     c01, c02 = (
         (c0s[0, 0], c0s[0, 1], c0s[0, 2], c0s[0, 3], c0s[0, 4]),
@@ -375,18 +358,14 @@ def estimation_rows(r1, r2, steps1, steps2, last1, last2, t, t1, t2, t3, q_w, dt
     for i in range(t1.shape[0]):
         a = _ls_math(
             r1[8][i], r1[9][i], r1[10][i], r1[0][i], r1[1][i], r1[2][i], r1[3][i], r1[4][i], r1[5][i], r1[6][i],
-            r1[7][i], r1[13][i], r1[14][i], r1[15][i], t1[i], q_w[i], t2[i] - t1[i], d1, c01, par1, zoh1, False,
+            r1[7][i], r1[11][i], r1[12][i], r1[13][i], t1[i], q_w[i], t2[i] - t1[i], d1, c01, par1, zoh1, False,
         )  # fmt: skip
         b = _ls_math(
             r2[8][i], r2[9][i], r2[10][i], r2[0][i], r2[1][i], r2[2][i], r2[3][i], r2[4][i], r2[5][i], r2[6][i],
-            r2[7][i], r2[13][i], r2[14][i], r2[15][i], t2[i], t1[i] - t2[i], t3[i] - t2[i], d2, c02, par2, False, False,
+            r2[7][i], r2[11][i], r2[12][i], r2[13][i], t2[i], t1[i] - t2[i], t3[i] - t2[i], d2, c02, par2, False, False,
         )  # fmt: skip
         _put(r1, i, a)
         _put(r2, i, b)
-        steps1[i] += 1
-        steps2[i] += 1
-        last1[i] = t
-        last2[i] = t
 
 
 @row_kernel

@@ -111,7 +111,7 @@ class ThermalTask:
         # image scan (thermal_kernels), once a cycle
         self._bad = np.zeros(len(self.image.inputs), dtype=bool)
         self._usable = np.zeros(len(self.image.inputs), dtype=bool)
-        self._scan = (-math.inf, -math.inf, False, False)
+        self._scan = (-math.inf, -math.inf, False, False, False)
         self.hottest_c = math.nan
         self.commands = commands
         self.command_log = command_log
@@ -143,8 +143,9 @@ class ThermalTask:
         self._last_good = np.full((len(self.nodes), n), -np.inf)
         self.held = {node: self._held[j] for j, node in enumerate(self.nodes)}
         self.last_good = {node: self._last_good[j] for j, node in enumerate(self.nodes)}
-        self._node_of = np.full(len(self.image.inputs), -1, dtype=np.int64)
-        self._slice_of = np.zeros(len(self.image.inputs), dtype=np.int64)
+        # (the narrowest types: the scan reads them for every input of the image each cycle)
+        self._node_of = np.full(len(self.image.inputs), -1, dtype=np.int8)
+        self._slice_of = np.zeros(len(self.image.inputs), dtype=np.int32)
         for j, node in enumerate(self.nodes):
             self._node_of[self._node_idx[node]] = j
             self._slice_of[self._node_idx[node]] = np.arange(n)
@@ -396,15 +397,18 @@ class ThermalTask:
                 np.maximum(self._good_from_q, np.where(back, t + obs.convergence_q, -np.inf), out=self._good_from_q)
 
     def _measured_alarms(self, t: float, value: np.ndarray, quality: np.ndarray) -> None:
-        bad = self._bad if self.kernels else quality == BAD
-        if not self._sensor_all:
-            bad = bad[self._sensor_idx]
-        for k in np.flatnonzero(bad | self._sensor_watching).tolist():
-            alarm = self._sensor_alarms[k]  # an idle alarm with a good input would not change
-            alarm.update_condition(bool(bad[k]), t)
-            self._sensor_watching[k] = alarm.watching
+        # an idle alarm with a good input would not change: none to update when no input is
+        # bad (the image scan says) and none is watching
+        if not self.kernels or self._scan[4] or self._sensor_watching.any():
+            bad = self._bad if self.kernels else quality == BAD
+            if not self._sensor_all:
+                bad = bad[self._sensor_idx]
+            for k in np.flatnonzero(bad | self._sensor_watching).tolist():
+                alarm = self._sensor_alarms[k]
+                alarm.update_condition(bool(bad[k]), t)
+                self._sensor_watching[k] = alarm.watching
         if self.kernels:
-            _, shell, any_shell, _ = self._scan
+            _, shell, any_shell, _, _ = self._scan
             if self._shell is not None and self._shell_idx.size and any_shell:
                 self._shell.update_value(float(shell), t)
         elif self._shell is not None and self._shell_idx.size:

@@ -32,11 +32,12 @@ def image_scan(value, quality, tc_mask, shell_mask, node_of, slice_of, t, bad, u
     (ThermalTask's rule for its held inputs), and q_obs (N,) the worst quality of a slice's good
     observer inputs (GOOD if none). Returns (the hottest good finite thermocouple, -inf if none;
     the hottest good shell reading, NaN if one is NaN, -inf if none; whether any shell reading is
-    good; whether any observer input is bad)."""
+    good; whether any observer input is bad; whether any input is bad)."""
     hot = _NEG_INF
     shell = _NEG_INF
     any_shell = False
     obs_bad = False
+    any_bad = False
     for i in range(q_obs.shape[0]):
         q_obs[i] = _GOOD
     for k in range(value.shape[0]):
@@ -48,6 +49,7 @@ def image_scan(value, quality, tc_mask, shell_mask, node_of, slice_of, t, bad, u
         usable[k] = finite and not b
         j = node_of[k]
         if b:
+            any_bad = True
             if j >= 0:
                 obs_bad = True
             continue
@@ -63,7 +65,7 @@ def image_scan(value, quality, tc_mask, shell_mask, node_of, slice_of, t, bad, u
             any_shell = True
             if shell == shell and (v != v or v > shell):
                 shell = v
-    return hot, shell, any_shell, obs_bad
+    return hot, shell, any_shell, obs_bad, any_bad
 
 
 @kernel
