@@ -274,6 +274,34 @@ def test_the_row_kernels_compile_with_noalias():
         jit.python_kernels(*SK)
 
 
+@pytest.mark.skipif(not jit.ENABLED, reason=jit.off_reason())
+@pytest.mark.parametrize("method", ["rise", "kalman"])
+def test_the_warm_up_compiles_what_a_cycle_calls(method, monkeypatch):
+    # A kernel compiled in a cycle holds the interpreter, and the drive's loop with it, for a
+    # fraction of a second or more: the task's start must have called every kernel with every
+    # layout of arguments that its cycles call it with, the common and the general path.
+    jit.compile_kernels(*SK, TK)
+    calls: set[tuple] = set()
+    for (module, name), dispatcher in list(jit._compiled.items()):
+        if module in (*SK, TK) and not name.startswith("_"):  # (the helpers are inlined)
+
+            def typed(*args, _d=dispatcher, _name=name):
+                calls.add((_name, tuple(_d.typeof_pyval(a) for a in args)))
+                return _d(*args)
+
+            monkeypatch.setitem(jit._compiled, (module, name), typed)  # (the task's compile puts it in place)
+    try:
+        task = _task(_cfg(5, "compiled", method), 4, fast=True)  # started: warmed up
+        warm, _ = set(calls), calls.clear()
+        for c in range(200):  # (its readings lose inputs: both paths)
+            task.read(float(c), 1.0)
+            task.compute(float(c), 1.0)
+        assert {name for name, _ in calls} >= {"image_scan", "estimation_rows", "estimation_step"}
+        assert calls <= warm, sorted(str(c) for c in calls - warm)
+    finally:
+        jit.python_kernels(*SK, TK)
+
+
 def _alarm(a) -> tuple:
     return (a.name, a.state, a.active, a.since, getattr(a, "value", None))
 

@@ -189,15 +189,7 @@ class SliceEstimation:
         for k, ls in enumerate((ls1, ls2)):
             self._dt0[k] = dt0 = t - (self._common_t if common else last[k, 0])
             self._c0s[k] = ls.coefficients(dt0)
-        if (
-            prev is None
-            and not self._scaled
-            and (
-                (slice_kernels._common_dt(self._dt0, self.max_gap_s) and ok[0].all() and ok[1].all())
-                if common
-                else slice_kernels.in_step(ok[0], ok[1], last, t, self._dt0, self.max_gap_s)
-            )
-        ):
+        if prev is None and not self._scaled and self._all_in_step(t, ok, last, common):
             r1, r2 = self._rows
             slice_kernels.estimation_rows(
                 r1, r2, x[0], x[1], x[2], x[3], self._dt0, self._c0s, ls1._par, ls2._par, ls1._zoh[0]
@@ -222,6 +214,14 @@ class SliceEstimation:
                 if ls._any_fresh:
                     ls._any_fresh = bool(ls._fresh.any())
 
+    def _all_in_step(self, t: float, ok, last: np.ndarray, common: bool) -> bool:
+        """Whether every slice takes the common case (slice_kernels.in_step); with every slice
+        last stepped at _common_t, without reading each slice's time."""
+        if not common:
+            return slice_kernels.in_step(ok[0], ok[1], last, t, self._dt0, self.max_gap_s)
+        d1, d2, gap = self._dt0[0], self._dt0[1], self.max_gap_s  # (slice_kernels._common_dt)
+        return 0.0 < d1 <= gap and 0.0 < d2 <= gap and bool(ok[0].all()) and bool(ok[1].all())
+
     def warm_up(self, outputs: tuple | None = None) -> None:
         """Compile the kernels (or load them from numba's cache) on scratch copies of the state
         (and of the step's outputs, if it will be given them: their layout is part of the
@@ -243,6 +243,7 @@ class SliceEstimation:
         slice_kernels.estimation_outputs(s1, s2, self._scale_c, self._scaled, 0.0, out, out > 0.0, out.copy())
         if self._scaled:
             return
+        slice_kernels.in_step(ok[0], ok[1], self._last.copy(), 0.0, self._dt0.copy(), self.max_gap_s)
         r1, r2 = (*s1, *ls1._prev.copy()), (*s2, *ls2._prev.copy())
         slice_kernels.estimation_rows(
             r1, r2, x[0], x[1], x[2], x[3], self._dt0.copy(), self._c0s.copy(), ls1._par, ls2._par, ls1._zoh[0]
