@@ -292,7 +292,8 @@ def test_the_warm_up_compiles_what_a_cycle_calls(method, monkeypatch):
             monkeypatch.setitem(jit._compiled, (module, name), typed)  # (the task's compile puts it in place)
     try:
         task = _task(_cfg(5, "compiled", method), 4, fast=True)  # started: warmed up
-        warm, _ = set(calls), calls.clear()
+        warm = set(calls)
+        calls.clear()
         for c in range(200):  # (its readings lose inputs: both paths)
             task.read(float(c), 1.0)
             task.compute(float(c), 1.0)
